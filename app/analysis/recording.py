@@ -1,0 +1,130 @@
+"""Typed recording objects: what the readers produce and the methods consume.
+
+Time bases
+----------
+* Kinect times (``*_s`` on :class:`JointTrack` and :class:`ColorVideo`) are seconds
+  from the **first color frame** (``frames.csv`` row 0), on the Kinect clock.
+* Accelerometer times are seconds on the accelerometer file's **own** clock, as the
+  file gives them (the alignment finds the offset between the two clocks).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from app.analysis.io.manifest import Manifest
+
+# Kinect v2 tracking states.
+NOT_TRACKED, INFERRED, TRACKED = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole intrinsics in pixels; distortion is OpenCV's ``[k1, k2, p1, p2, k3]``."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    color: CameraIntrinsics
+    depth: CameraIntrinsics | None = None
+
+
+@dataclass(frozen=True)
+class ColorVideo:
+    """The color video and its per-frame times.
+
+    ``frame_times_s[i]`` is the time of decoded frame ``i``; ``timestamps_us`` are the
+    raw ``frames.csv`` values (device RelativeTime).
+    """
+
+    path: Path
+    frame_times_s: np.ndarray
+    timestamps_us: np.ndarray
+    width: int
+    height: int
+    codec: str
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.frame_times_s.size)
+
+    @property
+    def fps(self) -> float:
+        """Median frame rate (the Kinect drops to 15 fps in low light)."""
+        if self.n_frames < 2:
+            return float("nan")
+        return float(1.0 / np.median(np.diff(self.frame_times_s)))
+
+
+@dataclass(frozen=True)
+class JointTrack:
+    """One joint of one body over time, on the Kinect time base.
+
+    ``position_m``: (N, 3) camera space (x left, y up, z forward); ``color_px``: (N, 2)
+    color-image pixels (NaN where unmappable); ``state``: (N,) 0/1/2.
+    """
+
+    name: str
+    times_s: np.ndarray
+    position_m: np.ndarray
+    color_px: np.ndarray
+    state: np.ndarray
+
+
+@dataclass(frozen=True)
+class Skeleton:
+    """The analysed body: its joints by Kinect JointType name."""
+
+    body_id: str
+    joints: dict[str, JointTrack]
+
+    def joint(self, name: str) -> JointTrack:
+        from app.analysis.errors import InvalidRecording
+
+        try:
+            return self.joints[name]
+        except KeyError:
+            raise InvalidRecording(f"body {self.body_id} has no {name} joint") from None
+
+
+@dataclass(frozen=True)
+class AccelRecording:
+    """Tri-axial acceleration in m/s², gravity included, on the file's own clock."""
+
+    times_s: np.ndarray
+    accel_ms2: np.ndarray
+    source: str
+    channel: int | None = None
+
+    @property
+    def rate_hz(self) -> float:
+        """Median sample rate (sample steps may be uneven)."""
+        return float(1.0 / np.median(np.diff(self.times_s)))
+
+
+@dataclass(frozen=True)
+class SessionRecording:
+    """Everything in one bundle, read and typed."""
+
+    root: Path
+    manifest: Manifest
+    video: ColorVideo
+    calibration: Calibration
+    skeleton: Skeleton
+    accelerometer: AccelRecording | None = None
+    depth_dir: Path | None = None
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def side(self) -> str:
+        return self.manifest.side
