@@ -1,0 +1,31 @@
+"""Shared test fixtures.
+
+``SAMPLES_DIR``: the real public recordings in ``../shared/samples`` (beside the repo).
+``require_service(name, reason)``: skip a test that lacks a service, except under
+``TREMOR_REQUIRE_SERVICES=1`` (CI), where the same condition fails the test.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO_DIR = Path(__file__).resolve().parents[1]
+SAMPLES_DIR = REPO_DIR.parent / "shared" / "samples"
+REQUIRE_SERVICES = os.environ.get("TREMOR_REQUIRE_SERVICES") == "1"
+
+
+def require_service(name: str, reason: str) -> None:
+    """Skip (locally) or fail (CI) when a real service the test needs is missing."""
+    message = f"{name} unavailable: {reason}"
+    if REQUIRE_SERVICES:
+        pytest.fail(message + " (TREMOR_REQUIRE_SERVICES=1 forbids skipping)")
+    pytest.skip(message)
+
+
+@pytest.fixture(scope="session")
+def samples_dir() -> Path:
+    if not SAMPLES_DIR.is_dir():
+        require_service("shared samples", f"{SAMPLES_DIR} not found")
+    return SAMPLES_DIR
