@@ -1,0 +1,1 @@
+"""Celery workers: thin tasks that take an id, re-fetch, and call a service in ``app``."""
