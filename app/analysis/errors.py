@@ -39,3 +39,9 @@ class InvalidRecording(AnalysisError):
 class NothingToAnalyse(AnalysisError):
     """The recording is valid but holds no window that can be analysed
     (for example the limb never stays still for a whole window)."""
+
+
+class InvalidSignal(AnalysisError):
+    """A signal handed to the signal-processing chain cannot be processed as asked:
+    non-finite samples, too few samples (after trimming), or a sample rate or band
+    outside its bounds. The message names the broken bound."""
