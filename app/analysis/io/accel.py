@@ -1,0 +1,202 @@
+"""Accelerometer files: Slam Stick / enDAQ ``.IDE`` (through idelib) and CSV.
+
+Both give an :class:`~app.analysis.recording.AccelRecording`: times in seconds on the
+file's own clock (as the file gives them, no shift), acceleration in m/s² with
+gravity included. Sample steps may be uneven (the Slam Stick's DC channel steps
+between 305 and 319 µs); the checks are that time strictly increases, every value is
+finite and the median rate is at least :data:`MIN_RATE_HZ`.
+"""
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from app.analysis.errors import InvalidRecording, Problem
+from app.analysis.io._csvtext import header_problem
+from app.analysis.recording import AccelRecording
+
+__all__ = ["STANDARD_GRAVITY_MS2", "MIN_RATE_HZ", "DEFAULT_IDE_CHANNELS", "CSV_HEADER",
+           "read_ide", "read_accel_csv", "read_accel", "validate_accel"]
+
+STANDARD_GRAVITY_MS2 = 9.80665
+MIN_RATE_HZ = 50.0
+# Slam Stick X DC MEMS accelerometer, then the enDAQ S-series 40 g DC accelerometer.
+DEFAULT_IDE_CHANNELS = (32, 80)
+CSV_HEADER = ["time", "x", "y", "z"]
+
+_G_UNITS = {"g", "gn", "g0"}
+_MS2_UNITS = {"m/s2", "m/s²", "m/s^2", "m/s/s"}
+
+
+def validate_accel(times_s: np.ndarray, accel_ms2: np.ndarray, name: str) -> list[Problem]:
+    """Problems with an acceleration series: shape, NaNs, time order, rate below 50 Hz."""
+    problems = []
+    if times_s.ndim != 1 or accel_ms2.shape != (times_s.size, 3):
+        return [Problem(name, f"expected N times and N x 3 values, got {times_s.shape} and "
+                              f"{accel_ms2.shape}")]
+    if times_s.size < 2:
+        return [Problem(name, f"needs at least 2 samples, got {times_s.size}")]
+    bad_t = ~np.isfinite(times_s)
+    bad_a = ~np.isfinite(accel_ms2).all(axis=1)
+    if bad_t.any() or bad_a.any():
+        first = int(np.flatnonzero(bad_t | bad_a)[0])
+        problems.append(Problem(name, f"{int((bad_t | bad_a).sum())} samples hold NaN or inf "
+                                      f"(first at sample {first})"))
+        return problems
+    steps = np.diff(times_s)
+    if (steps <= 0).any():
+        first = int(np.flatnonzero(steps <= 0)[0]) + 1
+        problems.append(Problem(name, f"time does not strictly increase: sample {first} at "
+                                      f"{times_s[first]:.6f} s follows {times_s[first - 1]:.6f} s "
+                                      f"({int((steps <= 0).sum())} such steps)"))
+        return problems
+    rate_hz = 1.0 / float(np.median(steps))
+    if rate_hz < MIN_RATE_HZ:
+        problems.append(Problem(name, f"sample rate {rate_hz:.1f} Hz is below the minimum of "
+                                      f"{MIN_RATE_HZ:.0f} Hz"))
+    return problems
+
+
+def _finish(times_s: np.ndarray, accel_ms2: np.ndarray, name: str, source: str,
+            channel: int | None) -> AccelRecording:
+    problems = validate_accel(times_s, accel_ms2, name)
+    if problems:
+        raise InvalidRecording(problems)
+    return AccelRecording(times_s=times_s, accel_ms2=accel_ms2, source=source, channel=channel)
+
+
+# --------------------------------------------------------------------------- IDE
+def _axis_index(subchannel_names: list[str], axis: str) -> int | None:
+    for i, sub in enumerate(subchannel_names):
+        if sub.strip().upper().split(" ")[0] == axis:
+            return i
+    return None
+
+
+def read_ide(path: Path | str, *, channel: int | None = None, name: str | None = None
+             ) -> AccelRecording:
+    """Read a tri-axial acceleration channel of a Slam Stick / enDAQ ``.IDE`` file.
+
+    Parameters
+    ----------
+    path : the .IDE file.
+    channel : idelib channel id; default 32 (Slam Stick X DC MEMS), else 80 (enDAQ 40 g DC).
+    name : how problems name the file (its path in the bundle).
+
+    The channel's X, Y and Z subchannels are read with idelib's array access
+    (``EventArray.arraySlice``); times in µs become seconds, values in g become m/s².
+    """
+    import idelib  # imported here: idelib is slow to import and only IDE files need it
+
+    path = Path(path)
+    name = name or path.name
+    try:
+        doc = idelib.importFile(str(path))
+    except Exception as exc:  # idelib raises many types on foreign or truncated files
+        raise InvalidRecording(Problem(name, f"not a readable IDE file ({type(exc).__name__}: "
+                                             f"{exc})")) from None
+    try:
+        channels = doc.channels
+        if channel is None:
+            chosen = next((c for c in DEFAULT_IDE_CHANNELS if c in channels), None)
+            if chosen is None:
+                raise InvalidRecording(Problem(name, _no_channel_msg(doc, "neither channel 32 nor "
+                                                                          "channel 80 is present")))
+        else:
+            chosen = int(channel)
+            if chosen not in channels:
+                raise InvalidRecording(Problem(name, _no_channel_msg(doc, f"channel {chosen} is "
+                                                                          "not in the file")))
+        ch = channels[chosen]
+        subs = list(ch.subchannels)
+        names = [s.name for s in subs]
+        idx = [_axis_index(names, axis) for axis in ("X", "Y", "Z")]
+        if None in idx:
+            raise InvalidRecording(Problem(name, f"channel {chosen} ({ch.name}) has no X, Y, Z "
+                                                 f"subchannels (it has {', '.join(names)})"))
+        units = {str(subs[i].units[1]).strip().lower() for i in idx}
+        if units <= _G_UNITS:
+            scale = STANDARD_GRAVITY_MS2
+        elif units <= _MS2_UNITS:
+            scale = 1.0
+        else:
+            raise InvalidRecording(Problem(name, f"channel {chosen} ({ch.name}) is in "
+                                                 f"{', '.join(sorted(units))}, not an acceleration "
+                                                 "in g or m/s²"))
+        events = ch.getSession()
+        if len(events) == 0:
+            raise InvalidRecording(Problem(name, f"channel {chosen} ({ch.name}) holds no samples"))
+        block = np.asarray(events.arraySlice(), dtype=np.float64)  # rows: time_us, sub0, sub1...
+    finally:
+        doc.close()
+    times_s = block[0] / 1e6
+    accel_ms2 = np.ascontiguousarray(block[[1 + i for i in idx]].T) * scale
+    return _finish(times_s, accel_ms2, name, source="ide", channel=chosen)
+
+
+def _no_channel_msg(doc, what: str) -> str:
+    accel = [f"{cid} ({ch.name})" for cid, ch in sorted(doc.channels.items())
+             if any(str(s.units[0]).lower().startswith("acceleration") for s in ch.subchannels)]
+    listed = ", ".join(accel) if accel else "none"
+    return f"{what}; acceleration channels in the file: {listed}"
+
+
+# --------------------------------------------------------------------------- CSV
+def read_accel_csv(path: Path | str, *, units: str, time_unit: str, name: str | None = None
+                   ) -> AccelRecording:
+    """Read an accelerometer CSV: header ``time, x, y, z``, then one sample per row.
+
+    Parameters
+    ----------
+    units : ``"g"`` or ``"m/s2"`` (the axes).
+    time_unit : ``"s"`` or ``"us"`` (the time column, any origin).
+    """
+    if units not in ("g", "m/s2"):
+        raise ValueError(f"units must be 'g' or 'm/s2', got {units!r}")
+    if time_unit not in ("s", "us"):
+        raise ValueError(f"time_unit must be 's' or 'us', got {time_unit!r}")
+    path = Path(path)
+    name = name or path.name
+    try:
+        with path.open("r", encoding="utf-8-sig", newline="") as handle:
+            header_line = handle.readline()
+            header = [h.strip().lower() for h in header_line.strip().split(",")]
+            if not header_line.strip():
+                raise InvalidRecording(Problem(name, "file is empty (expected header 'time, x, y, z')"))
+            if header != CSV_HEADER:
+                raise header_problem(name, header, CSV_HEADER)
+            try:
+                with warnings.catch_warnings():  # an empty body is reported below
+                    warnings.simplefilter("ignore", UserWarning)
+                    data = np.loadtxt(handle, delimiter=",", dtype=np.float64, ndmin=2)
+            except ValueError as exc:
+                raise InvalidRecording(Problem(name, f"bad data row ({exc}); every row must hold "
+                                                     "4 numbers: time, x, y, z")) from None
+    except OSError as exc:
+        raise InvalidRecording(Problem(name, f"cannot open: {exc}")) from None
+    except UnicodeDecodeError as exc:
+        raise InvalidRecording(Problem(name, f"not a UTF-8 text file: {exc}")) from None
+    if data.shape[0] == 0:
+        raise InvalidRecording(Problem(name, "no samples after the header"))
+    if data.shape[1] != 4:
+        raise InvalidRecording(Problem(name, f"every row must hold 4 columns (time, x, y, z), "
+                                             f"got {data.shape[1]}"))
+    times_s = data[:, 0] / (1e6 if time_unit == "us" else 1.0)
+    accel_ms2 = data[:, 1:4] * (STANDARD_GRAVITY_MS2 if units == "g" else 1.0)
+    return _finish(times_s, np.ascontiguousarray(accel_ms2), name, source="csv", channel=None)
+
+
+def read_accel(path: Path | str, file_format: str, *, channel: int | None = None,
+               units: str | None = None, time_unit: str | None = None, name: str | None = None
+               ) -> AccelRecording:
+    """Read an accelerometer file in the manifest's format (``ide`` or ``csv``)."""
+    if file_format == "ide":
+        return read_ide(path, channel=channel, name=name)
+    if file_format == "csv":
+        if units is None or time_unit is None:
+            raise InvalidRecording(Problem(name or Path(path).name, "a csv accelerometer needs "
+                                           "units (g or m/s2) and time_unit (s or us)"))
+        return read_accel_csv(path, units=units, time_unit=time_unit, name=name)
+    raise ValueError(f"accelerometer format must be 'ide' or 'csv', got {file_format!r}")
