@@ -1,0 +1,126 @@
+"""Dense optical flow between consecutive gray frames, and its sampling at points.
+
+POFF needs the motion of the forearm to a small fraction of a pixel: a 1 mm tremor at
+3 m moves the wrist by about 0.36 px in a 1080p Kinect v2 color frame. OpenCV's DIS
+(Dense Inverse Search, Kroeger et al. 2016) is used by default, tuned for accuracy rather
+than speed: patches are matched down to the finest pyramid level (``finest_scale=0``) and
+the field is refined variationally. Farneback is kept as the alternative; the choice is
+made by ``bench/accuracy.py`` and ``bench/speed.py`` (see ``docs/benchmarks.md``).
+
+Flow arrays are ``float32`` of shape ``(H, W, 2)``: ``flow[y, x] = (dx, dy)`` in pixels
+per frame, from the earlier frame to the later one.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+
+FlowMethod = Literal["dis", "farneback"]
+FLOW_METHODS: tuple[str, ...] = ("dis", "farneback")
+
+
+@dataclass(frozen=True)
+class DisSettings:
+    """DIS parameters (OpenCV names). The defaults favour sub-pixel accuracy.
+
+    ``finest_scale=0`` matches patches on the full-resolution image (OpenCV's presets stop
+    one or two pyramid levels above, which blurs sub-pixel motion); a patch of 8 px with a
+    stride of 4 keeps the cost near the "medium" preset.
+    """
+
+    finest_scale: int = 0
+    patch_size: int = 8
+    patch_stride: int = 4
+    gradient_descent_iterations: int = 16
+    variational_iterations: int = 5
+    variational_alpha: float = 20.0
+    variational_delta: float = 5.0
+    variational_gamma: float = 10.0
+    mean_normalization: bool = True
+    spatial_propagation: bool = True
+
+
+@dataclass(frozen=True)
+class FarnebackSettings:
+    """``cv2.calcOpticalFlowFarneback`` parameters."""
+
+    pyr_scale: float = 0.5
+    levels: int = 3
+    winsize: int = 15
+    iterations: int = 3
+    poly_n: int = 5
+    poly_sigma: float = 1.1
+
+
+class DenseFlow:
+    """Computes dense flow from one gray frame to the next with the chosen method.
+
+    One instance holds one OpenCV algorithm object; it is cheap to create but not
+    thread-safe, so use one per thread.
+    """
+
+    def __init__(self, method: str = "dis", dis: DisSettings | None = None,
+                 farneback: FarnebackSettings | None = None):
+        if method not in FLOW_METHODS:
+            raise ValueError(f"flow method {method!r} is not one of {', '.join(FLOW_METHODS)}")
+        self.method = method
+        self.dis_settings = dis or DisSettings()
+        self.farneback_settings = farneback or FarnebackSettings()
+        self._dis = self._make_dis(self.dis_settings) if method == "dis" else None
+
+    @staticmethod
+    def _make_dis(s: DisSettings) -> cv2.DISOpticalFlow:
+        dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+        dis.setFinestScale(s.finest_scale)
+        dis.setPatchSize(s.patch_size)
+        dis.setPatchStride(s.patch_stride)
+        dis.setGradientDescentIterations(s.gradient_descent_iterations)
+        dis.setVariationalRefinementIterations(s.variational_iterations)
+        dis.setVariationalRefinementAlpha(s.variational_alpha)
+        dis.setVariationalRefinementDelta(s.variational_delta)
+        dis.setVariationalRefinementGamma(s.variational_gamma)
+        dis.setUseMeanNormalization(s.mean_normalization)
+        dis.setUseSpatialPropagation(s.spatial_propagation)
+        return dis
+
+    def __call__(self, prev_gray: np.ndarray, next_gray: np.ndarray) -> np.ndarray:
+        """Flow from ``prev_gray`` to ``next_gray`` (both 2-D ``uint8`` of one shape)."""
+        if prev_gray.shape != next_gray.shape or prev_gray.ndim != 2:
+            raise ValueError(f"flow needs two 2-D frames of one shape, got {prev_gray.shape} "
+                             f"and {next_gray.shape}")
+        if min(prev_gray.shape) < 2 * self.dis_settings.patch_size:
+            raise ValueError(f"frame {prev_gray.shape} is smaller than two flow patches "
+                             f"({2 * self.dis_settings.patch_size} px)")
+        prev_gray = np.ascontiguousarray(prev_gray, dtype=np.uint8)
+        next_gray = np.ascontiguousarray(next_gray, dtype=np.uint8)
+        if self._dis is not None:
+            return self._dis.calc(prev_gray, next_gray, None)
+        f = self.farneback_settings
+        return cv2.calcOpticalFlowFarneback(prev_gray, next_gray, None, f.pyr_scale, f.levels,
+                                            f.winsize, f.iterations, f.poly_n, f.poly_sigma, 0)
+
+
+def sample_flow_px(flow: np.ndarray, points_px: np.ndarray) -> np.ndarray:
+    """Flow at sub-pixel points, bilinearly interpolated (``cv2.remap``).
+
+    Parameters
+    ----------
+    flow : (H, W, 2) float32
+        Dense flow in pixels per frame.
+    points_px : (N, 2)
+        ``(x, y)`` positions in the flow array's pixel coordinates. Points outside the
+        array take the value at the nearest border.
+
+    Returns
+    -------
+    (N, 2) float64 flow vectors ``(dx, dy)``.
+    """
+    pts = np.asarray(points_px, dtype=np.float32).reshape(1, -1, 2)
+    if pts.shape[1] == 0:
+        return np.zeros((0, 2))
+    sampled = cv2.remap(np.ascontiguousarray(flow, dtype=np.float32), pts[..., 0], pts[..., 1],
+                        interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return sampled.reshape(-1, 2).astype(np.float64)

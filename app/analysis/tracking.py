@@ -1,0 +1,214 @@
+"""Forearm point tracking and the rigid-limb fit (POFF steps 4a-4c).
+
+Points are laid along the forearm from the Kinect's elbow to its wrist, advanced every
+frame by the dense flow, and their motion is projected on the unit vector perpendicular
+to the forearm in the image. A forearm held out and trembling rotates about the elbow,
+so the perpendicular displacement of a point is linear in its distance from the elbow;
+fitting that line to all points every frame (after rejecting points whose motion does
+not follow it) and reading it at the wrist averages the flow noise of every point into
+one wrist displacement.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.analysis.flow import sample_flow_px
+
+#: Points whose residual RMS exceeds the median by this many robust sigmas are rejected.
+OUTLIER_SIGMAS = 3.0
+#: Fewest points the rigid fit accepts.
+MIN_POINTS = 4
+
+
+@dataclass(frozen=True)
+class ForearmPoints:
+    """Points laid on the forearm in the image, in color-image pixels.
+
+    ``along``: each point's position from the elbow (0) to the wrist (1); ``normal``: the
+    unit vector perpendicular to the forearm (image ``(x, y)``).
+    """
+
+    points_px: np.ndarray
+    along: np.ndarray
+    normal: np.ndarray
+    elbow_px: np.ndarray
+    wrist_px: np.ndarray
+
+    @property
+    def length_px(self) -> float:
+        return float(np.hypot(*(self.wrist_px - self.elbow_px)))
+
+
+def forearm_normal(elbow_px: np.ndarray, wrist_px: np.ndarray) -> np.ndarray:
+    """Unit vector perpendicular to elbow→wrist in the image plane (``(x, y)``)."""
+    d = np.asarray(wrist_px, float) - np.asarray(elbow_px, float)
+    n = float(np.hypot(*d))
+    if not np.isfinite(n) or n < 1.0:
+        raise ValueError(f"elbow and wrist are {n:.2f} px apart: at least 1 px is needed "
+                         "to know the forearm's direction")
+    return np.array([-d[1], d[0]]) / n
+
+
+def place_forearm_points(elbow_px: np.ndarray, wrist_px: np.ndarray, n_along: int = 15,
+                         n_across: int = 3, start_fraction: float = 0.2,
+                         end_fraction: float = 1.0, band_fraction: float = 0.08) -> ForearmPoints:
+    """Lay ``n_along`` × ``n_across`` points on the forearm.
+
+    Parameters
+    ----------
+    elbow_px, wrist_px : (2,)
+        The Kinect's elbow and wrist in color pixels in the window's first frame.
+    n_along : int
+        Points from ``start_fraction`` to ``end_fraction`` of elbow→wrist (the part near
+        the elbow hardly moves and says little).
+    n_across : int
+        Lines across the forearm, ``band_fraction`` × forearm length apart (a small band
+        keeps the fit alive when one line runs along an edge without texture).
+    """
+    if n_along < 2 or n_across < 1:
+        raise ValueError(f"need n_along >= 2 and n_across >= 1, got {n_along}, {n_across}")
+    if not 0.0 <= start_fraction < end_fraction <= 1.5:
+        raise ValueError(f"need 0 <= start_fraction < end_fraction <= 1.5, got "
+                         f"{start_fraction}, {end_fraction}")
+    elbow = np.asarray(elbow_px, float)
+    wrist = np.asarray(wrist_px, float)
+    normal = forearm_normal(elbow, wrist)
+    length = float(np.hypot(*(wrist - elbow)))
+    along = np.linspace(start_fraction, end_fraction, n_along)
+    across = (np.arange(n_across) - (n_across - 1) / 2.0) * band_fraction * length
+    a, c = np.meshgrid(along, across, indexing="ij")
+    pts = elbow + a.reshape(-1, 1) * (wrist - elbow) + c.reshape(-1, 1) * normal
+    return ForearmPoints(points_px=pts, along=a.ravel().copy(), normal=normal,
+                         elbow_px=elbow, wrist_px=wrist)
+
+
+class PointTracker:
+    """Advances points frame by frame with the dense flow between consecutive frames.
+
+    ``positions_px`` is ``(n_frames, N, 2)`` after ``n_frames - 1`` calls of
+    :meth:`advance`; row 0 is where the points were laid.
+    """
+
+    def __init__(self, points: ForearmPoints):
+        self.points = points
+        self._positions = [points.points_px.astype(np.float64).copy()]
+
+    def advance(self, flow: np.ndarray, origin_px: tuple[float, float] = (0.0, 0.0)) -> None:
+        """Move every point by the flow at its position.
+
+        ``flow`` may cover a crop of the frame whose top-left corner is ``origin_px``
+        (``(x0, y0)`` in frame pixels).
+        """
+        current = self._positions[-1]
+        local = current - np.asarray(origin_px, float)
+        self._positions.append(current + sample_flow_px(flow, local))
+
+    @property
+    def positions_px(self) -> np.ndarray:
+        return np.stack(self._positions)
+
+    @property
+    def n_frames(self) -> int:
+        return len(self._positions)
+
+    def perpendicular_px(self) -> np.ndarray:
+        """``(n_frames, N)`` displacement of each point from its start along the normal."""
+        pos = self.positions_px
+        return (pos - pos[0]) @ self.points.normal
+
+
+@dataclass(frozen=True)
+class RigidFit:
+    """The rigid-limb model fitted to the perpendicular point displacements.
+
+    ``wrist_px``: ``(n_frames,)`` model displacement at the wrist (``along = 1``);
+    ``r2``: share of the kept points' displacement variance the model explains;
+    ``kept``: which points survived outlier rejection.
+    """
+
+    wrist_px: np.ndarray
+    intercept_px: np.ndarray
+    slope_px: np.ndarray
+    r2: float
+    kept: np.ndarray
+
+    @property
+    def n_kept(self) -> int:
+        return int(self.kept.sum())
+
+
+def _line_fit(d: np.ndarray, along: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-frame least-squares line ``d = a + b·along``; returns a, b and residuals."""
+    design = np.column_stack([np.ones_like(along), along])
+    coef, *_ = np.linalg.lstsq(design, d.T, rcond=None)
+    residual = d - (design @ coef).T
+    return coef[0], coef[1], residual
+
+
+def fit_rigid_limb(perpendicular_px: np.ndarray, along: np.ndarray, at: float = 1.0,
+                   max_iterations: int = 5) -> RigidFit:
+    """Fit ``d(t, s) = a(t) + b(t)·s`` to every frame, rejecting inconsistent points.
+
+    A point is an outlier when its residual RMS over the window is more than
+    :data:`OUTLIER_SIGMAS` robust sigmas (1.4826 × MAD) above the median of all points
+    (a point that slid off the forearm, or lies on an untextured patch); rejection is
+    repeated until no point is dropped.
+
+    Parameters
+    ----------
+    perpendicular_px : (n_frames, N)
+        Displacements from :meth:`PointTracker.perpendicular_px`.
+    along : (N,)
+        Positions of the points from elbow (0) to wrist (1).
+    at : float
+        Where to read the model (1 = the wrist).
+    """
+    d = np.asarray(perpendicular_px, float)
+    along = np.asarray(along, float)
+    if d.ndim != 2 or d.shape[1] != along.size:
+        raise ValueError(f"displacements {d.shape} do not match {along.size} points")
+    finite = np.all(np.isfinite(d), axis=0)
+    kept = finite.copy()
+    if kept.sum() < MIN_POINTS or np.ptp(along[kept]) <= 0:
+        raise ValueError(f"only {int(kept.sum())} finite points spread along the forearm; "
+                         f"the rigid fit needs {MIN_POINTS}")
+    for _ in range(max_iterations):
+        a, b, res = _line_fit(d[:, kept], along[kept])
+        rms = np.sqrt(np.mean(res ** 2, axis=0))
+        med = np.median(rms)
+        sigma = 1.4826 * np.median(np.abs(rms - med))
+        bad = rms > med + OUTLIER_SIGMAS * max(sigma, 1e-9)
+        if not bad.any() or kept.sum() - bad.sum() < MIN_POINTS:
+            break
+        idx = np.flatnonzero(kept)
+        kept[idx[bad]] = False
+    a, b, res = _line_fit(d[:, kept], along[kept])
+    dk = d[:, kept]
+    total = float(np.sum((dk - dk.mean()) ** 2))
+    r2 = 1.0 - float(np.sum(res ** 2)) / total if total > 0 else 0.0
+    return RigidFit(wrist_px=a + b * at, intercept_px=a, slope_px=b, r2=max(0.0, r2), kept=kept)
+
+
+def resample_uniform(times_s: np.ndarray, values: np.ndarray, rate_hz: float
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Resample a signal on uneven frame times to a uniform grid at ``rate_hz``.
+
+    Cubic spline (the Kinect v2 drops frames in low light; a spline keeps the tremor's
+    shape between the frames that remain). Returns ``(uniform_times_s, values)``.
+    """
+    from scipy.interpolate import CubicSpline
+
+    t = np.asarray(times_s, float)
+    v = np.asarray(values, float)
+    if t.size != v.size or t.size < 4:
+        raise ValueError(f"need at least 4 samples with one time each, got {t.size} times "
+                         f"and {v.size} values")
+    if not np.all(np.diff(t) > 0):
+        raise ValueError("frame times must increase strictly")
+    if not rate_hz > 0:
+        raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
+    n = int(np.floor((t[-1] - t[0]) * rate_hz + 1e-9)) + 1
+    grid = t[0] + np.arange(n) / rate_hz
+    return grid, CubicSpline(t, v)(grid)
