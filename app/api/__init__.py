@@ -1,0 +1,1 @@
+"""HTTP layer: the router gathering every domain's endpoints, and shared dependencies."""

@@ -1,0 +1,1 @@
+"""Audit log of every access to patient data, allowed or refused."""

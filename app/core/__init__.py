@@ -1,0 +1,1 @@
+"""Service core: settings, database sessions, security and problem+json errors."""

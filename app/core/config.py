@@ -1,0 +1,79 @@
+"""Service settings: one pydantic-settings class read from ``TREMOR_*`` variables.
+
+The settings refuse a deployment that would be unsafe: outside development mode a
+default or short secret is an error at start-up, not a warning in a log.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, SecretStr, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+#: The placeholder secret; accepted only in development mode.
+DEFAULT_SECRET_KEY = "changethis-development-only"
+MIN_SECRET_KEY_CHARS = 32
+MAX_ACCESS_TOKEN_MINUTES = 30
+
+MiB = 1024 * 1024
+GiB = 1024 * MiB
+
+
+class Settings(BaseSettings):
+    """Everything the API, the CLI and the workers read from the environment."""
+
+    model_config = SettingsConfigDict(env_prefix="TREMOR_", extra="ignore", frozen=True)
+
+    #: ``development`` allows the default secret (the embedded default runs so);
+    #: ``production`` and ``test`` do not.
+    env: Literal["development", "test", "production"] = "development"
+    database_url: str = "sqlite:///./var/tremor.db"
+    #: Redis URL of the Celery broker; ``None`` runs jobs in-process (embedded default).
+    broker_url: str | None = None
+    #: Root of the content-addressed store (bundles and their files) and tus uploads.
+    data_dir: Path = Path("./var/data")
+    secret_key: SecretStr = SecretStr(DEFAULT_SECRET_KEY)
+    #: Lifetime of a user's access token; a stolen token is useful for at most this long.
+    access_token_minutes: int = Field(default=30, ge=1, le=MAX_ACCESS_TOKEN_MINUTES)
+    jwt_algorithm: Literal["HS256", "HS384", "HS512"] = "HS256"
+
+    # Upload limits (see RECORDING_FORMAT.md and the ingest module).
+    #: Largest bundle accepted by the one-request multipart upload (POST /sessions).
+    max_bundle_bytes: int = Field(default=512 * MiB, gt=0)
+    #: Largest bundle accepted by the resumable tus upload.
+    max_upload_bytes: int = Field(default=64 * GiB, gt=0)
+    #: Most entries (files + directories) an archive may hold.
+    max_entries: int = Field(default=100_000, gt=0)
+    #: Largest total uncompressed size of an archive's entries.
+    max_uncompressed_bytes: int = Field(default=128 * GiB, gt=0)
+    #: Uncompressed / compressed size above which an archive is treated as a bomb.
+    max_ratio: float = Field(default=100.0, gt=1.0)
+
+    @model_validator(mode="after")
+    def _refuse_unsafe_secret(self) -> "Settings":
+        if self.env == "development":
+            return self
+        secret = self.secret_key.get_secret_value()
+        if secret == DEFAULT_SECRET_KEY:
+            raise ValueError(
+                f"TREMOR_SECRET_KEY is the development default but TREMOR_ENV={self.env!r}; "
+                "set a random secret (e.g. `python -c 'import secrets; print(secrets.token_urlsafe(48))'`)"
+            )
+        if len(secret) < MIN_SECRET_KEY_CHARS:
+            raise ValueError(
+                f"TREMOR_SECRET_KEY has {len(secret)} characters; at least "
+                f"{MIN_SECRET_KEY_CHARS} are required outside development"
+            )
+        return self
+
+    @property
+    def is_sqlite(self) -> bool:
+        return self.database_url.startswith("sqlite")
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """The process-wide settings (CLI, workers). The API reads ``app.state.settings``."""
+    return Settings()

@@ -1,0 +1,20 @@
+"""SQLAlchemy 2 typed models. Import from here: ``from app.models import Patient``."""
+from app.models.base import Base, UTCDateTime, utcnow
+from app.models.entities import (
+    ActorType,
+    AuditEvent,
+    Outcome,
+    Patient,
+    RecordingSession,
+    Role,
+    SessionStatus,
+    Site,
+    Station,
+    StoredFile,
+    User,
+)
+
+__all__ = [
+    "ActorType", "AuditEvent", "Base", "Outcome", "Patient", "RecordingSession", "Role",
+    "SessionStatus", "Site", "Station", "StoredFile", "UTCDateTime", "User", "utcnow",
+]

@@ -1,0 +1,180 @@
+"""The service's tables: sites, people and stations, patients, sessions, files, audit."""
+from __future__ import annotations
+
+import enum
+import uuid
+from datetime import datetime
+
+from sqlalchemy import BigInteger, Enum, ForeignKey, Index, Integer, String, Text, UniqueConstraint
+from sqlalchemy.orm import Mapped, mapped_column, relationship
+
+from app.models.base import Base, Timestamps, UUIDPk, utcnow
+
+
+def _enum(cls: type[enum.Enum], name: str) -> Enum:
+    """A portable enum column: VARCHAR plus a CHECK constraint (no native PG type to migrate)."""
+    return Enum(
+        cls,
+        name=name,
+        native_enum=False,
+        create_constraint=True,
+        length=max(len(m.value) for m in cls),
+        values_callable=lambda members: [m.value for m in members],
+        validate_strings=True,
+    )
+
+
+class Role(enum.StrEnum):
+    admin = "admin"
+    clinician = "clinician"
+    researcher = "researcher"
+
+
+class SessionStatus(enum.StrEnum):
+    queued = "queued"
+    processing = "processing"
+    done = "done"
+    failed = "failed"
+
+
+class ActorType(enum.StrEnum):
+    user = "user"
+    station = "station"
+    anonymous = "anonymous"
+
+
+class Outcome(enum.StrEnum):
+    allowed = "allowed"
+    denied = "denied"
+    not_found = "not_found"
+
+
+class Site(UUIDPk, Timestamps, Base):
+    """A clinic (hospital site); every user, station and patient belongs to one."""
+
+    __tablename__ = "sites"
+
+    name: Mapped[str] = mapped_column(String(128), unique=True)
+
+
+class User(UUIDPk, Timestamps, Base):
+    __tablename__ = "users"
+
+    email: Mapped[str] = mapped_column(String(320), unique=True)
+    full_name: Mapped[str | None] = mapped_column(String(200))
+    #: Argon2id hash (PHC string); rehashed on login when the parameters change.
+    password_hash: Mapped[str] = mapped_column(String(255))
+    role: Mapped[Role] = mapped_column(_enum(Role, "role"))
+    site_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("sites.id", ondelete="RESTRICT"), index=True)
+    is_active: Mapped[bool] = mapped_column(default=True)
+
+    site: Mapped[Site] = relationship(lazy="joined")
+
+
+class Station(UUIDPk, Timestamps, Base):
+    """An acquisition PC. Authenticates with an API key of which only the SHA-256 is kept."""
+
+    __tablename__ = "stations"
+    __table_args__ = (UniqueConstraint("site_id", "name"),)
+
+    site_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("sites.id", ondelete="RESTRICT"), index=True)
+    name: Mapped[str] = mapped_column(String(128))
+    #: The ``station_id`` an uploaded manifest must carry.
+    station_id: Mapped[str] = mapped_column(String(128), unique=True)
+    #: SHA-256 hex of the API key (the key has 256 random bits, so a fast hash suffices).
+    key_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    #: First characters of the key, to tell keys apart in listings.
+    key_prefix: Mapped[str] = mapped_column(String(16))
+    is_active: Mapped[bool] = mapped_column(default=True)
+
+    site: Mapped[Site] = relationship(lazy="joined")
+
+
+class Patient(UUIDPk, Timestamps, Base):
+    """A patient of one site, created on the first upload that names them."""
+
+    __tablename__ = "patients"
+    __table_args__ = (UniqueConstraint("site_id", "external_id"),)
+
+    site_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("sites.id", ondelete="RESTRICT"), index=True)
+    #: The hospital's identifier (manifest ``patient.external_id``); never shown to researchers.
+    external_id: Mapped[str] = mapped_column(String(128))
+    #: Random identifier shown to researchers instead of ``external_id``.
+    pseudonym: Mapped[str] = mapped_column(String(32), unique=True)
+
+
+class RecordingSession(UUIDPk, Timestamps, Base):
+    """One uploaded session bundle and its processing state."""
+
+    __tablename__ = "sessions"
+    __table_args__ = (Index("ix_sessions_patient_id_acquired_at", "patient_id", "acquired_at"),)
+
+    patient_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("patients.id", ondelete="RESTRICT"))
+    station_id: Mapped[uuid.UUID] = mapped_column(
+        ForeignKey("stations.id", ondelete="RESTRICT"), index=True
+    )
+    acquired_at: Mapped[datetime]
+    limb: Mapped[str] = mapped_column(String(32))
+    pose: Mapped[str] = mapped_column(String(32))
+    clothing: Mapped[str | None] = mapped_column(String(64))
+    #: SHA-256 of the uploaded archive: the same bundle twice is one session.
+    bundle_sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    bundle_size_bytes: Mapped[int] = mapped_column(BigInteger)
+    status: Mapped[SessionStatus] = mapped_column(
+        _enum(SessionStatus, "session_status"), default=SessionStatus.queued, index=True
+    )
+    #: Why processing failed, in words a clinician can read.
+    error: Mapped[str | None] = mapped_column(Text)
+    #: Pipeline progress while ``processing``: stage name and percent (0-100).
+    stage: Mapped[str | None] = mapped_column(String(32))
+    progress_pct: Mapped[float | None]
+
+    patient: Mapped[Patient] = relationship(lazy="raise")
+    station: Mapped[Station] = relationship(lazy="raise")
+    files: Mapped[list["StoredFile"]] = relationship(
+        back_populates="session", lazy="selectin", cascade="all, delete-orphan",
+        order_by="StoredFile.role",
+    )
+
+
+class StoredFile(UUIDPk, Base):
+    """A file of a session's bundle, stored once under ``DATA_DIR`` by its SHA-256."""
+
+    __tablename__ = "stored_files"
+    __table_args__ = (UniqueConstraint("session_id", "role"),)
+
+    session_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"))
+    sha256: Mapped[str] = mapped_column(String(64), index=True)
+    size_bytes: Mapped[int] = mapped_column(BigInteger)
+    #: The file's path inside the bundle (``manifest.json``, ``kinect/color.mp4``, ...).
+    role: Mapped[str] = mapped_column(String(512))
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+    session: Mapped[RecordingSession] = relationship(back_populates="files")
+
+
+class AuditEvent(Base):
+    """One access to patient data, allowed or refused. Append-only.
+
+    ``patient_id`` and ``session_id`` are plain columns, not foreign keys: an event
+    may name an id that does not exist (``not_found``) and must outlive its objects.
+    """
+
+    __tablename__ = "audit_events"
+    __table_args__ = (
+        Index("ix_audit_events_patient_id_at", "patient_id", "at"),
+        Index("ix_audit_events_session_id_at", "session_id", "at"),
+        Index("ix_audit_events_actor_id_at", "actor_id", "at"),
+    )
+
+    id: Mapped[int] = mapped_column(BigInteger().with_variant(Integer, "sqlite"), primary_key=True)
+    at: Mapped[datetime] = mapped_column(default=utcnow, index=True)
+    actor_type: Mapped[ActorType] = mapped_column(_enum(ActorType, "actor_type"))
+    actor_id: Mapped[uuid.UUID | None]
+    actor_role: Mapped[str | None] = mapped_column(String(32))
+    action: Mapped[str] = mapped_column(String(64))
+    patient_id: Mapped[uuid.UUID | None]
+    session_id: Mapped[uuid.UUID | None]
+    outcome: Mapped[Outcome] = mapped_column(_enum(Outcome, "outcome"), index=True)
+    client_addr: Mapped[str | None] = mapped_column(String(64))
+    detail: Mapped[str | None] = mapped_column(String(500))

@@ -1,0 +1,1 @@
+"""Patients: created by uploads, read by clinicians (own site) and researchers (pseudonymised)."""
