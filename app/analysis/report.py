@@ -133,7 +133,7 @@ class AnalysisParameters(_Model):
     max_travel_mm: float = 100.0
     flow: str = "dis"
     default_estimator: Literal["burg", "lsq"] = "lsq"
-    burg_order: int = 0
+    burg_order: int = 12
     nfft: int = 1024
 
 

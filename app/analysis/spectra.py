@@ -1,0 +1,335 @@
+"""Spectral estimators of the dominant tremor frequency.
+
+Two estimators run on every band-passed, trimmed window:
+
+* :func:`burg_psd` — the thesis's Burg autoregressive PSD, compatible with MATLAB's
+  ``pburg(x, order, nfft, fs)`` (no demeaning inside Burg, one-sided PSD with
+  MATLAB's scaling), and :func:`peak_frequency_hz` reading its peak in the tremor
+  band with parabolic interpolation.
+* :func:`lsq_sinusoid` — a zero-padded periodogram peak refined by nonlinear least
+  squares of ``offset + b cos(2πft) + c sin(2πft)``: the maximum-likelihood
+  frequency of a tone in white noise, which reaches the Cramér-Rao bound on 2 s
+  windows where Burg floors near 0.03 Hz (see ``bench/spectra.py``).
+
+:func:`spectral_snr_db` measures how much the peak stands out of the band.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import optimize
+from statsmodels.tsa.stattools import levinson_durbin_pacf, pacf_burg
+
+from app.analysis.errors import InvalidSignal
+from app.analysis.filters import DEFAULT_BAND_HZ, validate_band, validate_fs
+
+__all__ = [
+    "DEFAULT_BURG_ORDER",
+    "DEFAULT_NFFT",
+    "MIN_NFFT",
+    "SinusoidFit",
+    "burg_ar",
+    "burg_psd",
+    "fixed_frequency_fit",
+    "cramer_rao_frequency_std_hz",
+    "lsq_sinusoid",
+    "peak_frequency_hz",
+    "spectral_snr_db",
+]
+
+#: Default AR order of the Burg PSD. Chosen on 2 s windows (60 samples at 30 Hz)
+#: of band-passed tones in noise by ``bench/spectra.py``; see docs/benchmarks.md.
+DEFAULT_BURG_ORDER = 12
+DEFAULT_NFFT = 1024
+MIN_NFFT = 256
+
+
+def _as_signal(x: np.ndarray, min_samples: int, what: str = "signal") -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    if x.ndim != 1:
+        raise InvalidSignal(f"{what} must be one-dimensional, got shape {x.shape}")
+    if not np.all(np.isfinite(x)):
+        n_bad = int(np.count_nonzero(~np.isfinite(x)))
+        raise InvalidSignal(f"{what} has {n_bad} non-finite sample(s) (NaN or inf)")
+    if x.size < min_samples:
+        raise InvalidSignal(f"{what} has {x.size} samples; at least {min_samples} are needed")
+    return x
+
+
+def burg_psd(
+    x: np.ndarray, fs_hz: float, order: int = DEFAULT_BURG_ORDER, nfft: int = DEFAULT_NFFT
+) -> tuple[np.ndarray, np.ndarray]:
+    """One-sided Burg AR power spectral density, as MATLAB's ``pburg(x, order, nfft, fs)``.
+
+    The AR coefficients ``a`` (``A(z) = 1 + a1 z^-1 + ... + ap z^-p``) and the
+    prediction-error variance ``sigma2`` come from Burg's method *without* removing
+    the mean first (statsmodels ``burg(x, order, demean=False)``, as ``arburg``).
+    Then ``S(f) = sigma2 / (fs |A(e^{j2πf/fs})|²)``, evaluated on ``nfft`` points of
+    the unit circle and folded to one side: doubled except at DC and (even
+    ``nfft``) Nyquist, so that the PSD integrates over 0..fs/2 to the AR model's
+    variance.
+
+    Parameters
+    ----------
+    x : ndarray, shape (N,)
+        Uniformly sampled signal (any unit u); N > order.
+    fs_hz : float
+        Sample rate, Hz.
+    order : int
+        AR model order, 1 <= order < N.
+    nfft : int
+        FFT length, >= 256 (the issue's bound; MATLAB's default is 256).
+
+    Returns
+    -------
+    frequency_hz : ndarray, shape (nfft // 2 + 1,)
+        0 to fs/2 (even nfft) in steps of fs / nfft.
+    psd : ndarray
+        u²/Hz.
+    """
+    fs = validate_fs(fs_hz)
+    if isinstance(order, bool) or int(order) != order or order < 1:
+        raise InvalidSignal(f"Burg order must be an integer >= 1, got {order!r}")
+    order = int(order)
+    if isinstance(nfft, bool) or int(nfft) != nfft or nfft < MIN_NFFT:
+        raise InvalidSignal(f"nfft must be an integer >= {MIN_NFFT}, got {nfft!r}")
+    nfft = int(nfft)
+    x = _as_signal(x, order + 2)
+    if not np.any(x != x[0]):
+        raise InvalidSignal("signal is constant; its Burg spectrum is undefined")
+    ar_phi, sigma2 = burg_ar(x, order)
+    a = np.concatenate(([1.0], -ar_phi))
+    big_a = np.fft.rfft(a, n=nfft)
+    psd = float(sigma2) / (fs * np.abs(big_a) ** 2)
+    if nfft % 2 == 0:
+        psd[1:-1] *= 2.0
+    else:
+        psd[1:] *= 2.0
+    frequency_hz = np.arange(psd.size) * fs / nfft
+    return frequency_hz, psd
+
+
+def burg_ar(x: np.ndarray, order: int) -> tuple[np.ndarray, float]:
+    """Burg AR fit without demeaning, with MATLAB ``arburg``'s noise variance.
+
+    Returns ``(phi, sigma2)`` with ``x_t = sum_i phi_i x_{t-i} + e_t`` (so MATLAB's
+    ``a = [1, -phi]``) and ``sigma2 = mean(x²) · prod(1 - k_i²)`` over the reflection
+    coefficients ``k_i`` — MATLAB's and Marple's definition. The coefficients are
+    those of statsmodels ``burg(x, order, demean=False)`` (the same two statsmodels
+    steps, :func:`pacf_burg` then :func:`levinson_durbin_pacf`); statsmodels' own
+    ``sigma2`` divides each stage's error energy by ``N - k`` instead, which differs
+    from MATLAB by a few per cent on short windows.
+    """
+    x = _as_signal(x, int(order) + 2)
+    result = pacf_burg(x, int(order), demean=False)
+    reflection = np.asarray(result.pacf[1:], dtype=float)
+    phi = np.asarray(levinson_durbin_pacf(result.pacf).arcoefs, dtype=float)
+    sigma2 = float(np.mean(x**2) * np.prod(1.0 - reflection**2))
+    return phi, sigma2
+
+
+def _band_indices(frequency_hz: np.ndarray, band_hz: tuple[float, float]) -> np.ndarray:
+    low, high = float(band_hz[0]), float(band_hz[1])
+    if not (0 <= low < high):
+        raise InvalidSignal(f"band must satisfy 0 <= low < high, got ({low:g}, {high:g}) Hz")
+    idx = np.flatnonzero((frequency_hz >= low) & (frequency_hz <= high))
+    if idx.size == 0:
+        raise InvalidSignal(
+            f"no PSD bin lies in the band ({low:g}, {high:g}) Hz "
+            f"(PSD covers {frequency_hz[0]:g} to {frequency_hz[-1]:g} Hz)"
+        )
+    return idx
+
+
+def peak_frequency_hz(
+    frequency_hz: np.ndarray, psd: np.ndarray, band_hz: tuple[float, float] = DEFAULT_BAND_HZ
+) -> float:
+    """Frequency of the largest PSD value in ``band_hz``, refined by a parabola.
+
+    The parabola goes through the log power (dB) of the peak bin and its two
+    neighbours — on a log scale a spectral peak is close to a parabola, so the vertex
+    is less biased than on linear power. Neighbours just outside the band are used
+    when the peak bin is at the band's edge; the result is clipped to the band.
+    Uniformly spaced frequency bins are assumed.
+    """
+    f = np.asarray(frequency_hz, dtype=float)
+    p = np.asarray(psd, dtype=float)
+    if f.ndim != 1 or f.shape != p.shape or f.size < 3:
+        raise InvalidSignal(f"frequency and PSD must be equal 1-D arrays of >= 3 bins, got {f.shape} and {p.shape}")
+    if not np.all(np.isfinite(p)) or np.any(p < 0):
+        raise InvalidSignal("PSD must be finite and non-negative")
+    idx = _band_indices(f, band_hz)
+    k = int(idx[np.argmax(p[idx])])
+    if k == 0 or k == f.size - 1:
+        return float(f[k])
+    y0, y1, y2 = np.log(np.maximum(p[k - 1 : k + 2], np.finfo(float).tiny))
+    denom = y0 - 2.0 * y1 + y2
+    delta = 0.0 if denom >= 0 else 0.5 * (y0 - y2) / denom
+    delta = float(np.clip(delta, -0.5, 0.5))
+    step = f[k + 1] - f[k]
+    return float(np.clip(f[k] + delta * step, band_hz[0], band_hz[1]))
+
+
+def spectral_snr_db(
+    frequency_hz: np.ndarray,
+    psd: np.ndarray,
+    peak_hz: float,
+    band_hz: tuple[float, float] = DEFAULT_BAND_HZ,
+    half_width_hz: float = 0.5,
+) -> float:
+    """Spectral SNR of the peak, dB: power within ``peak ± half_width_hz`` over the power
+    in the rest of ``band_hz`` (both integrated over the PSD with the trapezoid rule).
+
+    For a tone in band-limited noise this approximates the tone's power over the
+    in-band noise power, a time-domain SNR. +inf when the rest of the band holds no
+    power; -inf when the peak region holds none.
+    """
+    f = np.asarray(frequency_hz, dtype=float)
+    p = np.asarray(psd, dtype=float)
+    if f.shape != p.shape or f.ndim != 1:
+        raise InvalidSignal("frequency and PSD must be equal 1-D arrays")
+    idx = _band_indices(f, band_hz)
+    fb, pb = f[idx], p[idx]
+    in_peak = np.abs(fb - float(peak_hz)) <= float(half_width_hz)
+    step = float(f[1] - f[0]) if f.size > 1 else 1.0
+    # Bin-wise rectangle integration (equivalent to the trapezoid on a uniform grid
+    # apart from the two end bins) keeps the split between the regions exact.
+    signal_power = float(np.sum(pb[in_peak]) * step)
+    noise_power = float(np.sum(pb[~in_peak]) * step)
+    if noise_power <= 0:
+        return math.inf
+    if signal_power <= 0:
+        return -math.inf
+    return 10.0 * math.log10(signal_power / noise_power)
+
+
+@dataclass(frozen=True)
+class SinusoidFit:
+    """Least-squares sinusoid ``offset + amplitude * cos(2π f t + phase)``.
+
+    ``t`` is seconds from the first sample; ``amplitude`` (> 0) and ``offset`` are in
+    the input's unit; ``phase`` in radians, in (-π, π]. ``residual_rms`` is the RMS of
+    the fit residual (the input's unit).
+    """
+
+    frequency_hz: float
+    amplitude: float
+    phase: float
+    offset: float
+    residual_rms: float = float("nan")
+
+
+def _linear_fit(x: np.ndarray, t: np.ndarray, f_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    w = 2.0 * math.pi * f_hz
+    design = np.column_stack((np.ones_like(t), np.cos(w * t), np.sin(w * t)))
+    coef, *_ = np.linalg.lstsq(design, x, rcond=None)
+    return coef, x - design @ coef
+
+
+def fixed_frequency_fit(x: np.ndarray, fs_hz: float, frequency_hz: float) -> SinusoidFit:
+    """Linear least-squares ``offset + b cos + c sin`` at a given frequency (no search)."""
+    fs = validate_fs(fs_hz)
+    x = _as_signal(x, 4)
+    t = np.arange(x.size) / fs
+    t_mid = 0.5 * (t[0] + t[-1])
+    (a, b, c), resid = _linear_fit(x, t - t_mid, frequency_hz)
+    return _make_fit(frequency_hz, a, b, c, t_mid, resid)
+
+
+def _make_fit(f_hz: float, a: float, b: float, c: float, t_mid: float, resid: np.ndarray) -> SinusoidFit:
+    phase_mid = math.atan2(-c, b)
+    phase0 = phase_mid - 2.0 * math.pi * f_hz * t_mid
+    phase0 = math.atan2(math.sin(phase0), math.cos(phase0))
+    return SinusoidFit(
+        frequency_hz=float(f_hz),
+        amplitude=float(math.hypot(b, c)),
+        phase=float(phase0),
+        offset=float(a),
+        residual_rms=float(np.sqrt(np.mean(resid**2))),
+    )
+
+
+def lsq_sinusoid(
+    x: np.ndarray,
+    fs_hz: float,
+    band_hz: tuple[float, float] = DEFAULT_BAND_HZ,
+    zero_pad: int = 16,
+) -> SinusoidFit:
+    """Frequency, amplitude and phase of the dominant sinusoid by nonlinear least squares.
+
+    1. Start: the peak in ``band_hz`` of the periodogram of ``x - mean(x)``, zero
+       padded to ``zero_pad * N`` points (at least 4096), refined by a parabola on
+       log power — always inside the main lobe of the true tone.
+    2. Refine: :func:`scipy.optimize.least_squares` of
+       ``offset + b cos(2πf t) + c sin(2πf t) - x`` over ``(f, offset, b, c)`` with
+       the analytic Jacobian and ``f`` bounded to the band; time is centred on the
+       window for conditioning.
+
+    For one real tone in white Gaussian noise this is the maximum-likelihood
+    estimate: its variance reaches the Cramér-Rao bound
+    (:func:`cramer_rao_frequency_std_hz`) at moderate SNR.
+
+    Parameters
+    ----------
+    x : ndarray, shape (N,)
+        Uniformly sampled signal, N >= 8.
+    fs_hz : float
+        Sample rate, Hz.
+    band_hz : (float, float)
+        Search band, Hz, ``0 < low < high < fs/2``.
+    """
+    fs = validate_fs(fs_hz)
+    low, high = validate_band(band_hz, fs)
+    x = _as_signal(x, 8)
+    n = x.size
+    t = np.arange(n) / fs
+    t_mid = 0.5 * (t[0] + t[-1])
+    tc = t - t_mid
+
+    nfft = max(4096, int(zero_pad) * n)
+    spec = np.abs(np.fft.rfft(x - x.mean(), n=nfft)) ** 2
+    freqs = np.fft.rfftfreq(nfft, d=1.0 / fs)
+    f0 = peak_frequency_hz(freqs, spec, (low, high)) if np.any(spec > 0) else 0.5 * (low + high)
+    f0 = float(np.clip(f0, low, high))
+    (a0, b0, c0), _ = _linear_fit(x, tc, f0)
+
+    def residual(p: np.ndarray) -> np.ndarray:
+        w = 2.0 * math.pi * p[0]
+        return p[1] + p[2] * np.cos(w * tc) + p[3] * np.sin(w * tc) - x
+
+    def jacobian(p: np.ndarray) -> np.ndarray:
+        w = 2.0 * math.pi * p[0]
+        cw, sw = np.cos(w * tc), np.sin(w * tc)
+        df = 2.0 * math.pi * tc * (-p[2] * sw + p[3] * cw)
+        return np.column_stack((df, np.ones_like(tc), cw, sw))
+
+    # Keep the start strictly inside the bounds least_squares requires.
+    eps = 1e-9 * (high - low)
+    start = np.array([min(max(f0, low + eps), high - eps), a0, b0, c0])
+    result = optimize.least_squares(
+        residual,
+        start,
+        jac=jacobian,
+        bounds=([low, -np.inf, -np.inf, -np.inf], [high, np.inf, np.inf, np.inf]),
+        method="trf",
+        x_scale="jac",
+        xtol=1e-12,
+        ftol=1e-12,
+        gtol=1e-12,
+        max_nfev=200,
+    )
+    f_hat, a_hat, b_hat, c_hat = result.x
+    return _make_fit(float(f_hat), a_hat, b_hat, c_hat, t_mid, result.fun)
+
+
+def cramer_rao_frequency_std_hz(amplitude: float, noise_std: float, n: int, fs_hz: float) -> float:
+    """Cramér-Rao bound (as a standard deviation, Hz) for the frequency of one real tone
+    of ``amplitude`` in white Gaussian noise of ``noise_std``, from ``n`` samples at ``fs_hz``:
+
+    ``var(f) >= 12 fs² / ((2π)² SNR N (N² - 1))`` with ``SNR = A² / (2 σ²)``.
+    """
+    snr = amplitude**2 / (2.0 * noise_std**2)
+    var = 12.0 * fs_hz**2 / ((2.0 * math.pi) ** 2 * snr * n * (n**2 - 1))
+    return math.sqrt(var)

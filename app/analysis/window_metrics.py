@@ -1,0 +1,164 @@
+"""One analysis window through the whole spectral chain: THE function every method calls.
+
+POFF, the Kinect baseline and the accelerometer ground truth each produce a raw
+(un-filtered), uniformly sampled displacement for a window and hand it to
+:func:`analyse_window`, which applies the thesis's steps in one place:
+
+1. zero-phase Butterworth band-pass (default 1-10 Hz, order 4, SOS);
+2. drop ``trim_s`` (1 s) at each end, where the filter transients are;
+3. Burg AR PSD (MATLAB ``pburg`` compatible) and its peak in the band;
+4. the least-squares sinusoid fit (the Cramér-Rao-efficient second estimator);
+5. the dominant frequency from the default estimator; amplitude, RMS and
+   peak-to-peak corrected for the band-pass gain there; the spectral SNR of the peak.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from app.analysis.amplitude import amplitude_metrics
+from app.analysis.errors import InvalidSignal
+from app.analysis.filters import DEFAULT_BAND_HZ, DEFAULT_ORDER, bandpass, trim_edges, validate_band, validate_fs
+from app.analysis.spectra import (
+    DEFAULT_BURG_ORDER,
+    DEFAULT_NFFT,
+    burg_psd,
+    lsq_sinusoid,
+    peak_frequency_hz,
+    spectral_snr_db,
+)
+
+__all__ = ["DEFAULT_ESTIMATOR", "MIN_TRIMMED_SAMPLES", "WindowMetrics", "analyse_window"]
+
+Estimator = Literal["lsq", "burg"]
+
+#: Chosen by ``bench/spectra.py`` (frequency MAE on 2 s windows; see docs/benchmarks.md).
+DEFAULT_ESTIMATOR: Estimator = "lsq"
+#: Fewest samples left after trimming (also at least ``2 * burg_order``).
+MIN_TRIMMED_SAMPLES = 16
+
+
+@dataclass(frozen=True)
+class WindowMetrics:
+    """Spectral and amplitude results of one window.
+
+    Frequencies in Hz; amplitudes in the input's unit (mm). ``psd_power`` is the Burg
+    PSD of ``filtered`` (mm²/Hz) at ``psd_frequency_hz``. ``filtered`` is the
+    band-passed, trimmed displacement (mm, not gain-corrected); its first sample is
+    ``trimmed_time_offset_s`` after the first input sample.
+    """
+
+    dominant_frequency_hz: float
+    burg_frequency_hz: float
+    lsq_frequency_hz: float
+    amplitude_mm: float
+    rms_mm: float
+    peak_to_peak_mm: float
+    snr_db: float
+    psd_frequency_hz: np.ndarray
+    psd_power: np.ndarray
+    filtered: np.ndarray
+    trimmed_time_offset_s: float
+    estimator: Estimator = DEFAULT_ESTIMATOR
+    burg_order: int = DEFAULT_BURG_ORDER
+    fs_hz: float = float("nan")
+    lsq_amplitude_mm: float = float("nan")
+    band_gain: float = float("nan")
+
+
+def analyse_window(
+    x_mm: np.ndarray,
+    fs_hz: float,
+    *,
+    band_hz: tuple[float, float] = DEFAULT_BAND_HZ,
+    trim_s: float = 1.0,
+    order: int = DEFAULT_ORDER,
+    burg_order: int = DEFAULT_BURG_ORDER,
+    nfft: int = DEFAULT_NFFT,
+    default_estimator: Estimator = DEFAULT_ESTIMATOR,
+) -> WindowMetrics:
+    """Frequency and amplitude of the tremor in one window of raw displacement.
+
+    Parameters
+    ----------
+    x_mm : ndarray, shape (N,)
+        Raw (not yet filtered) displacement of one window, mm, uniformly sampled at
+        ``fs_hz`` (resample uneven frames to uniform time first). Its mean and slow
+        drift are removed by the band-pass.
+    fs_hz : float
+        Sample rate, Hz.
+    band_hz : (float, float)
+        Tremor band, Hz (``0 < low < high < fs/2``).
+    trim_s : float
+        Seconds dropped at each end after filtering.
+    order : int
+        Butterworth order (``scipy.signal.butter``'s N).
+    burg_order : int
+        AR order of the Burg PSD.
+    nfft : int
+        FFT length of the PSD (>= 256).
+    default_estimator : "lsq" or "burg"
+        Which frequency becomes ``dominant_frequency_hz`` (and drives the amplitude
+        and the SNR).
+
+    Raises
+    ------
+    InvalidSignal
+        NaN/inf samples, a window too short after trimming, a bad rate, band or
+        estimator, or a window with no motion in the band.
+    """
+    if default_estimator not in ("lsq", "burg"):
+        raise InvalidSignal(f"default_estimator must be 'lsq' or 'burg', got {default_estimator!r}")
+    fs = validate_fs(fs_hz)
+    band = validate_band(band_hz, fs)
+    x = np.asarray(x_mm, dtype=float)
+    if x.ndim != 1:
+        raise InvalidSignal(f"window must be one-dimensional, got shape {x.shape}")
+    n_bad = int(np.count_nonzero(~np.isfinite(x)))
+    if n_bad:
+        raise InvalidSignal(
+            f"window has {n_bad} of {x.size} samples NaN or inf; fill or drop them before analysis"
+        )
+    if not math.isfinite(float(trim_s)) or trim_s < 0:
+        raise InvalidSignal(f"trim_s must be >= 0 s, got {trim_s!r}")
+    n_trim = int(round(float(trim_s) * fs))
+    n_needed = max(MIN_TRIMMED_SAMPLES, 2 * int(burg_order))
+    if x.size - 2 * n_trim < n_needed:
+        raise InvalidSignal(
+            f"window of {x.size} samples ({x.size / fs:.3g} s at {fs:g} Hz) leaves "
+            f"{max(x.size - 2 * n_trim, 0)} after trimming {trim_s:g} s at each end; "
+            f"at least {n_needed} are needed (Burg order {burg_order})"
+        )
+
+    filtered = trim_edges(bandpass(x, fs, band, order), fs, trim_s)
+    scale = float(np.max(np.abs(filtered)))
+    if not scale > 1e-12 * max(float(np.max(np.abs(x))), 1e-300):
+        raise InvalidSignal("window shows no motion in the band: the band-passed signal is zero")
+
+    psd_f, psd_p = burg_psd(filtered, fs, burg_order, nfft)
+    burg_f = peak_frequency_hz(psd_f, psd_p, band)
+    fit = lsq_sinusoid(filtered, fs, band)
+    dominant = fit.frequency_hz if default_estimator == "lsq" else burg_f
+    amp = amplitude_metrics(filtered, fs, dominant, band, order)
+    snr = spectral_snr_db(psd_f, psd_p, dominant, band)
+    return WindowMetrics(
+        dominant_frequency_hz=float(dominant),
+        burg_frequency_hz=float(burg_f),
+        lsq_frequency_hz=float(fit.frequency_hz),
+        amplitude_mm=amp.amplitude_mm,
+        rms_mm=amp.rms_mm,
+        peak_to_peak_mm=amp.peak_to_peak_mm,
+        snr_db=float(snr),
+        psd_frequency_hz=psd_f,
+        psd_power=psd_p,
+        filtered=filtered,
+        trimmed_time_offset_s=n_trim / fs,
+        estimator=default_estimator,
+        burg_order=int(burg_order),
+        fs_hz=fs,
+        lsq_amplitude_mm=fit.amplitude / amp.band_gain,
+        band_gain=amp.band_gain,
+    )

@@ -1,0 +1,136 @@
+"""Burg PSD against a reference implementation; LSQ against the Cramér-Rao bound."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import spectrum
+from scipy import signal
+
+from app.analysis.errors import InvalidSignal
+from app.analysis.spectra import (
+    burg_ar,
+    burg_psd,
+    cramer_rao_frequency_std_hz,
+    lsq_sinusoid,
+    peak_frequency_hz,
+    spectral_snr_db,
+)
+
+FS = 30.0
+
+
+def _window(f_hz, snr_db, rng, n=60, fs=FS, amplitude=1.0, offset=0.0):
+    t = np.arange(n) / fs
+    sigma = np.sqrt(amplitude**2 / (2 * 10 ** (snr_db / 10)))
+    return offset + amplitude * np.cos(2 * np.pi * f_hz * t + rng.uniform(0, 2 * np.pi)) + sigma * rng.standard_normal(n)
+
+
+@pytest.mark.parametrize("order", [2, 8, 12, 20])
+def test_burg_matches_spectrum_arburg_without_demeaning(order):
+    rng = np.random.default_rng(order)
+    x = _window(5.3, 20, rng, offset=0.7)  # non-zero mean: demeaning would change the fit
+    phi, sigma2 = burg_ar(x, order)
+    a_ref, rho_ref, _ = spectrum.arburg(x, order)
+    np.testing.assert_allclose(-phi, np.real(a_ref), atol=1e-10)
+    assert sigma2 == pytest.approx(rho_ref, rel=1e-10)
+    # and demeaning would have given something else
+    a_dm, _, _ = spectrum.arburg(x - x.mean(), order)
+    assert np.max(np.abs(-phi - np.real(a_dm))) > 1e-3
+
+
+def test_burg_psd_grid_scaling_and_area():
+    rng = np.random.default_rng(3)
+    x = _window(4.0, 10, rng)
+    f, p = burg_psd(x, FS, order=6, nfft=1024)
+    assert f.shape == p.shape == (513,)
+    assert f[0] == 0 and f[-1] == pytest.approx(FS / 2) and f[1] == pytest.approx(FS / 1024)
+    # MATLAB's one-sided PSD integrates over 0..fs/2 to the AR model's variance sigma2 * sum(h²)
+    phi, sigma2 = burg_ar(x, 6)
+    h = signal.lfilter([1.0], np.concatenate(([1.0], -phi)), np.r_[1.0, np.zeros(20000)])
+    model_var = sigma2 * np.sum(h**2)
+    f_fine, p_fine = burg_psd(x, FS, order=6, nfft=2**16)
+    area = np.sum(p_fine) * (f_fine[1] - f_fine[0]) - 0.5 * (p_fine[0] + p_fine[-1]) * (f_fine[1] - f_fine[0])
+    assert area == pytest.approx(model_var, rel=1e-3)
+    # same values as the two-sided formula sigma2 / (fs |A|^2), doubled off DC and Nyquist
+    _, hz = signal.freqz([1.0], np.concatenate(([1.0], -phi)), worN=f, fs=FS)
+    expected = sigma2 / FS * np.abs(hz) ** 2
+    expected[1:-1] *= 2
+    np.testing.assert_allclose(p, expected, rtol=1e-9)
+
+
+def test_burg_psd_rejects_bad_arguments():
+    x = np.random.default_rng(0).standard_normal(60)
+    with pytest.raises(InvalidSignal, match="nfft must be an integer >= 256"):
+        burg_psd(x, FS, 12, nfft=128)
+    with pytest.raises(InvalidSignal, match="at least"):
+        burg_psd(x[:10], FS, 12)
+    with pytest.raises(InvalidSignal, match="order"):
+        burg_psd(x, FS, 0)
+    with pytest.raises(InvalidSignal, match="non-finite"):
+        burg_psd(np.r_[x, np.nan], FS, 4)
+
+
+def test_burg_peak_on_a_clean_tone():
+    rng = np.random.default_rng(11)
+    x = _window(5.3, 30, rng)
+    f, p = burg_psd(x, FS, 12)
+    assert peak_frequency_hz(f, p) == pytest.approx(5.3, abs=0.06)
+
+
+def test_parabolic_interpolation_is_on_log_power():
+    # a Gaussian peak is an exact parabola in log power: the vertex is recovered exactly
+    f = np.arange(0, 15, 0.03)
+    p = 3.0 * np.exp(-((f - 5.1234) ** 2) / 0.2)
+    assert peak_frequency_hz(f, p, (1, 10)) == pytest.approx(5.1234, abs=1e-9)
+    # the peak outside the band is ignored
+    p2 = p + 10 * np.exp(-((f - 12.0) ** 2) / 0.2)
+    assert peak_frequency_hz(f, p2, (1, 10)) == pytest.approx(5.1234, abs=1e-6)
+
+
+def test_lsq_is_exact_without_noise():
+    fs, n = 30.0, 60
+    t = np.arange(n) / fs
+    x = 0.4 + 2.5 * np.cos(2 * np.pi * 6.137 * t + 1.1)
+    fit = lsq_sinusoid(x, fs, (1, 10))
+    assert fit.frequency_hz == pytest.approx(6.137, abs=1e-8)
+    assert fit.amplitude == pytest.approx(2.5, rel=1e-8)
+    assert fit.phase == pytest.approx(1.1, abs=1e-7)
+    assert fit.offset == pytest.approx(0.4, abs=1e-8)
+    assert fit.residual_rms < 1e-8
+
+
+def test_lsq_reaches_the_cramer_rao_bound_on_2s_windows_at_20db():
+    rng = np.random.default_rng(2026)
+    n, snr_db, trials = 60, 20.0, 300
+    sigma = np.sqrt(1 / (2 * 10 ** (snr_db / 10)))
+    crb_std = cramer_rao_frequency_std_hz(1.0, sigma, n, FS)
+    assert crb_std == pytest.approx(0.00356, abs=1e-5)  # the issue's "0.004 Hz at 20 dB"
+    errors = []
+    for _ in range(trials):
+        f = rng.uniform(3.0, 8.0)
+        errors.append(lsq_sinusoid(_window(f, snr_db, rng, n=n), FS, (1, 10)).frequency_hz - f)
+    errors = np.asarray(errors)
+    mse = float(np.mean(errors**2))
+    assert mse <= 1.5 * crb_std**2, (mse / crb_std**2)
+    assert abs(errors.mean()) < 3 * crb_std / np.sqrt(trials) + 1e-4
+
+
+def test_lsq_rejects_bad_input():
+    with pytest.raises(InvalidSignal, match="0 < low < high < fs/2"):
+        lsq_sinusoid(np.ones(60), FS, (1, 20))
+    with pytest.raises(InvalidSignal, match="non-finite"):
+        lsq_sinusoid(np.r_[np.ones(59), np.inf], FS)
+
+
+def test_spectral_snr_orders_clean_noisy_and_pure_noise():
+    rng = np.random.default_rng(5)
+    values = []
+    for snr_db in (30, 10):
+        x = _window(5.0, snr_db, rng, n=120)
+        f, p = burg_psd(x, FS, 12)
+        values.append(spectral_snr_db(f, p, peak_frequency_hz(f, p), (1, 10)))
+    noise = rng.standard_normal(120)
+    f, p = burg_psd(noise, FS, 12)
+    values.append(spectral_snr_db(f, p, peak_frequency_hz(f, p), (1, 10)))
+    assert values[0] > values[1] > values[2]
+    assert values[0] > 15 and values[2] < 0

@@ -1,0 +1,78 @@
+"""analyse_window: the chain every method calls, on known tones, and its errors."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.analysis.errors import AnalysisError, InvalidSignal
+from app.analysis.report import AnalysisParameters
+from app.analysis.spectra import DEFAULT_BURG_ORDER, DEFAULT_NFFT
+from app.analysis.window_metrics import DEFAULT_ESTIMATOR, analyse_window
+
+FS = 30.0
+
+
+def _raw(f_hz, amplitude_mm, seconds=4.0, fs=FS, snr_db=30.0, seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(round(seconds * fs))) / fs
+    sigma = amplitude_mm * np.sqrt(1 / (2 * 10 ** (snr_db / 10)))
+    drift = 12.0 + 4.0 * t  # posture drift: the band-pass removes it
+    return drift + amplitude_mm * np.sin(2 * np.pi * f_hz * t + 0.4) + sigma * rng.standard_normal(t.size)
+
+
+def test_report_defaults_match_the_chain():
+    p = AnalysisParameters()
+    assert (p.burg_order, p.nfft, p.default_estimator) == (DEFAULT_BURG_ORDER, DEFAULT_NFFT, DEFAULT_ESTIMATOR)
+
+
+def test_tone_frequency_amplitude_rms_and_peak_to_peak():
+    m = analyse_window(_raw(5.2, 3.0), FS)
+    assert m.filtered.shape == (60,) and m.trimmed_time_offset_s == pytest.approx(1.0)
+    assert m.dominant_frequency_hz == m.lsq_frequency_hz
+    assert m.lsq_frequency_hz == pytest.approx(5.2, abs=0.01)
+    assert m.burg_frequency_hz == pytest.approx(5.2, abs=0.08)
+    assert m.amplitude_mm == pytest.approx(3.0, rel=0.03)
+    assert m.rms_mm == pytest.approx(3.0 / np.sqrt(2), rel=0.05)
+    assert m.peak_to_peak_mm == pytest.approx(6.0, rel=0.10)
+    assert m.snr_db > 15
+    assert m.psd_frequency_hz.shape == m.psd_power.shape == (DEFAULT_NFFT // 2 + 1,)
+    assert np.argmin(np.abs(m.psd_frequency_hz - 5.2)) == pytest.approx(np.argmax(m.psd_power), abs=3)
+
+
+@pytest.mark.parametrize("f_hz", [1.2, 9.5])
+def test_amplitude_is_corrected_for_the_band_pass_gain_near_the_edges(f_hz):
+    m = analyse_window(_raw(f_hz, 2.0, seconds=8.0, snr_db=40.0), FS)
+    assert m.band_gain < 0.97  # the correction matters here
+    assert m.dominant_frequency_hz == pytest.approx(f_hz, abs=0.02)
+    assert m.amplitude_mm == pytest.approx(2.0, rel=0.05)
+    assert np.max(np.abs(m.filtered)) < 2.0 * 0.99  # raw filtered output is attenuated
+
+
+def test_burg_as_default_estimator():
+    m = analyse_window(_raw(6.0, 1.0), FS, default_estimator="burg")
+    assert m.estimator == "burg" and m.dominant_frequency_hz == m.burg_frequency_hz
+    assert m.dominant_frequency_hz == pytest.approx(6.0, abs=0.08)
+
+
+def test_accelerometer_rate_window():
+    m = analyse_window(_raw(4.7, 0.5, fs=200.0), 200.0, burg_order=20)
+    assert m.filtered.shape == (400,)
+    assert m.dominant_frequency_hz == pytest.approx(4.7, abs=0.01)
+    assert m.amplitude_mm == pytest.approx(0.5, rel=0.03)
+
+
+def test_errors_are_analysis_errors_with_clear_messages():
+    x = _raw(5.0, 1.0)
+    x[[3, 70]] = np.nan
+    with pytest.raises(InvalidSignal, match="2 of 120 samples NaN"):
+        analyse_window(x, FS)
+    with pytest.raises(InvalidSignal, match="after trimming"):
+        analyse_window(_raw(5.0, 1.0, seconds=2.5), FS)
+    with pytest.raises(InvalidSignal, match="no motion"):
+        analyse_window(np.full(120, 3.0), FS)
+    with pytest.raises(InvalidSignal, match="default_estimator"):
+        analyse_window(_raw(5.0, 1.0), FS, default_estimator="welch")
+    with pytest.raises(InvalidSignal, match="fs/2"):
+        analyse_window(_raw(5.0, 1.0), FS, band_hz=(1, 16))
+    with pytest.raises(AnalysisError, match="one-dimensional"):
+        analyse_window(np.zeros((2, 60)), FS)
