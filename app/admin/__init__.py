@@ -1,0 +1,1 @@
+"""Administration: sites, users and stations (admins only; no patient data)."""

@@ -1,0 +1,83 @@
+from __future__ import annotations
+
+import uuid
+from datetime import datetime
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from app.models import Role
+
+MIN_PASSWORD_CHARS = 10
+_NAME = Field(min_length=1, max_length=128, pattern=r"^\S(.*\S)?$")
+
+
+class _Out(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+
+class SiteCreate(BaseModel):
+    name: str = _NAME
+
+
+class SiteUpdate(BaseModel):
+    name: str | None = _NAME
+
+
+class SiteOut(_Out):
+    id: uuid.UUID
+    name: str
+    created_at: datetime
+
+
+class UserCreate(BaseModel):
+    email: str = Field(max_length=320, pattern=r"^[^@\s]+@[^@\s]+\.[^@\s]+$")
+    password: str = Field(min_length=MIN_PASSWORD_CHARS, max_length=256)
+    role: Role
+    site_id: uuid.UUID
+    full_name: str | None = Field(default=None, max_length=200)
+
+
+class UserUpdate(BaseModel):
+    password: str | None = Field(default=None, min_length=MIN_PASSWORD_CHARS, max_length=256)
+    role: Role | None = None
+    site_id: uuid.UUID | None = None
+    full_name: str | None = Field(default=None, max_length=200)
+    is_active: bool | None = None
+
+
+class UserOut(_Out):
+    id: uuid.UUID
+    email: str
+    full_name: str | None
+    role: Role
+    site_id: uuid.UUID
+    is_active: bool
+    created_at: datetime
+
+
+class StationCreate(BaseModel):
+    name: str = _NAME
+    site_id: uuid.UUID
+    #: The manifest's ``station_id``; defaults to ``name``.
+    station_id: str | None = Field(default=None, min_length=1, max_length=128,
+                                   pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+
+
+class StationUpdate(BaseModel):
+    name: str | None = _NAME
+    is_active: bool | None = None
+
+
+class StationOut(_Out):
+    id: uuid.UUID
+    name: str
+    station_id: str
+    site_id: uuid.UUID
+    key_prefix: str
+    is_active: bool
+    created_at: datetime
+
+
+class StationWithKey(StationOut):
+    #: The API key, shown this once; only its SHA-256 is stored.
+    api_key: str

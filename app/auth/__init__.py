@@ -1,0 +1,1 @@
+"""User login (OAuth2 password flow) and who-am-I."""
