@@ -13,6 +13,7 @@ from app.models.entities import (
     StoredFile,
     User,
 )
+from app.models import analysis as analysis  # noqa: E402,F401  pipeline tables (issue 4)
 
 __all__ = [
     "ActorType", "AuditEvent", "Base", "Outcome", "Patient", "RecordingSession", "Role",
