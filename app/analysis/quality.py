@@ -1,0 +1,135 @@
+"""Per-window quality evidence, the ``usable`` verdict in words, and method summaries.
+
+A window is usable when the limb was still, the skeleton saw the wrist, the spectral
+peak stands out of the band's floor and (for POFF) the forearm's points moved as one
+rigid limb. Every rejection is a sentence a clinician can read.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from app.analysis.recording import INFERRED, TRACKED, ColorVideo
+from app.analysis.report import MethodSummary, Psd, WindowQuality, WindowResult
+
+#: A window whose wrist is Inferred (or not tracked) in more frames than this is unusable.
+MAX_INFERRED_FRACTION = 0.25
+#: Lowest spectral SNR of the peak against the rest of the band.
+MIN_SNR_DB = 6.0
+#: Lowest R² of the rigid-limb fit (POFF).
+MIN_FLOW_R2 = 0.5
+#: Fewest forearm points left after outlier rejection (POFF).
+MIN_KEPT_POINTS = 6
+
+#: Below these bits per pixel per frame the codec has likely erased sub-pixel motion.
+#: H.264 at CRF 18 on a mostly static clinic scene is about 0.05 bpp at 1080p30;
+#: MJPEG at quality 90 is above 1 bpp. Lossless codecs are never flagged.
+LOW_BPP = {"h264": 0.02, "avc1": 0.02, "hevc": 0.015, "hev1": 0.015, "hvc1": 0.015,
+           "mp4v": 0.05, "mpeg4": 0.05, "xvid": 0.05, "mjpg": 0.8, "mjpeg": 0.8}
+
+
+def _fraction(mask: np.ndarray) -> float:
+    return float(np.mean(mask)) if mask.size else 0.0
+
+
+def window_quality(wrist_state: np.ndarray, elbow_state: np.ndarray, travel_mm: float,
+                   max_travel_mm: float, snr_db: float | None = None,
+                   flow_r2: float | None = None, n_points: int | None = None,
+                   failure: str | None = None) -> WindowQuality:
+    """Collect a window's evidence and the reasons (if any) it is not usable.
+
+    ``failure`` is a message from a step that could not run (it becomes a reason).
+    """
+    wrist_state = np.asarray(wrist_state)
+    elbow_state = np.asarray(elbow_state)
+    reasons: list[str] = []
+    wrist_inferred = _fraction(wrist_state < TRACKED)
+    elbow_inferred = _fraction(elbow_state < TRACKED)
+    if not np.isfinite(travel_mm):
+        reasons.append("wrist position unknown in this window")
+    elif travel_mm >= max_travel_mm:
+        reasons.append(f"wrist moved {travel_mm / 10:.0f} cm: not stationary "
+                       f"(limit {max_travel_mm / 10:.0f} cm)")
+    if wrist_inferred > MAX_INFERRED_FRACTION:
+        reasons.append(f"wrist inferred in {100 * wrist_inferred:.0f} % of frames "
+                       f"(limit {100 * MAX_INFERRED_FRACTION:.0f} %)")
+    if failure:
+        reasons.append(failure)
+    if snr_db is not None and snr_db < MIN_SNR_DB:
+        reasons.append(f"peak SNR {snr_db:.1f} dB below {MIN_SNR_DB:.0f} dB")
+    if flow_r2 is not None and flow_r2 < MIN_FLOW_R2:
+        reasons.append(f"forearm points do not move as one limb (R² {flow_r2:.2f} below "
+                       f"{MIN_FLOW_R2:.2f})")
+    if n_points is not None and n_points < MIN_KEPT_POINTS:
+        reasons.append(f"only {n_points} forearm points tracked (need {MIN_KEPT_POINTS})")
+    return WindowQuality(
+        wrist_tracked_fraction=_fraction(wrist_state == TRACKED),
+        wrist_inferred_fraction=_fraction(wrist_state == INFERRED),
+        elbow_inferred_fraction=_fraction(elbow_state == INFERRED),
+        wrist_travel_mm=None if not np.isfinite(travel_mm) else float(travel_mm),
+        snr_db=None if snr_db is None else float(np.clip(snr_db, -200.0, 200.0)),
+        flow_consistency=None if flow_r2 is None else float(flow_r2),
+        n_points=n_points,
+        reasons=reasons,
+    )
+
+
+def _median(values: list[float]) -> float | None:
+    return float(np.median(values)) if values else None
+
+
+def _iqr(values: list[float]) -> float | None:
+    if len(values) < 2:
+        return None
+    q1, q3 = np.percentile(values, [25, 75])
+    return float(q3 - q1)
+
+
+def mean_psd(psds: list[Psd]) -> Psd | None:
+    """Mean of PSDs (on the first one's frequency grid; others are interpolated)."""
+    if not psds:
+        return None
+    f = np.asarray(psds[0].frequency_hz)
+    stack = [np.interp(f, p.frequency_hz, p.power) for p in psds]
+    return Psd(frequency_hz=f.tolist(), power=np.mean(stack, axis=0).tolist(),
+               estimator=psds[0].estimator, ar_order=psds[0].ar_order)
+
+
+def summarize(windows: list[WindowResult]) -> MethodSummary:
+    """Medians, interquartile ranges and mean PSD over the usable windows."""
+    good = [w for w in windows if w.usable and w.dominant_frequency_hz is not None]
+    freq = [w.dominant_frequency_hz for w in good]
+    amp = [w.amplitude_mm for w in good if w.amplitude_mm is not None]
+    return MethodSummary(
+        dominant_frequency_hz=_median(freq),
+        amplitude_mm=_median(amp),
+        rms_mm=_median([w.rms_mm for w in good if w.rms_mm is not None]),
+        peak_to_peak_mm=_median([w.peak_to_peak_mm for w in good if w.peak_to_peak_mm is not None]),
+        n_windows=len(good),
+        n_windows_total=len(windows),
+        frequency_iqr_hz=_iqr(freq),
+        amplitude_iqr_mm=_iqr(amp),
+        psd=mean_psd([w.psd for w in good if w.psd is not None]),
+    )
+
+
+def bits_per_pixel(video: ColorVideo) -> float | None:
+    """Mean coded bits per pixel per frame of the color video file (None if unknown)."""
+    try:
+        size = video.path.stat().st_size
+    except OSError:
+        return None
+    pixels = video.n_frames * video.width * video.height
+    return 8.0 * size / pixels if pixels > 0 else None
+
+
+def compression_warning(video: ColorVideo) -> str | None:
+    """A warning when the video's bitrate is low for its codec, else None."""
+    codec = (video.codec or "").strip().lower()
+    limit = LOW_BPP.get(codec)
+    bpp = bits_per_pixel(video)
+    if limit is None or bpp is None or math.isnan(bpp) or bpp >= limit:
+        return None
+    return (f"heavy video compression ({codec.upper()} at {bpp:.3f} bits per pixel, below "
+            f"{limit:g}): small amplitudes may be underestimated")
