@@ -1,0 +1,442 @@
+"""Archive safety checks and streaming extraction for bundle uploads (zip, tar, tar.gz).
+
+An uploaded archive is untrusted. :func:`extract_archive` refuses, entry by entry and
+with the entry's name in each :class:`~app.analysis.errors.Problem`:
+
+* absolute paths, ``..`` components and backslashes (the bundle contract's path rule);
+* symbolic links, hard links, device, fifo, socket and other special entries;
+* duplicate entries and encrypted zip entries;
+* more entries than :attr:`ArchiveLimits.max_entries`;
+* more uncompressed bytes than :attr:`ArchiveLimits.max_total_bytes`;
+* a compression ratio (uncompressed / compressed) above :attr:`ArchiveLimits.max_ratio`
+  (100 by default): a decompression bomb.
+
+Nothing is decompressed before the declared sizes have passed the limits; for zip the
+central directory is checked whole before any byte is written, for tar the headers are
+checked as the stream goes. Sizes that cannot be known in advance (tar.gz) are enforced
+while decompressing, so a bomb stops after at most one chunk past the bound. Data is
+copied in bounded chunks (stored zip entries and plain tar members with
+``os.copy_file_range``, in the kernel), so memory stays flat whatever the archive size.
+
+Extraction writes only regular files and directories under ``dest`` and never
+follows a link (none is ever created). When problems are returned, the caller must
+discard ``dest`` as a whole.
+"""
+from __future__ import annotations
+
+import os
+import stat
+import struct
+import tarfile
+import zipfile
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import BinaryIO, Literal
+
+from app.analysis.errors import Problem
+from app.analysis.io.manifest import check_bundle_path
+
+ArchiveFormat = Literal["zip", "tar", "tar.gz"]
+
+CHUNK_BYTES = 1 << 20
+"""Copy buffer: the most archive data held in memory at once."""
+
+RATIO_FLOOR_BYTES = 1 << 20
+"""Below this many uncompressed bytes the compression ratio is not judged: tiny
+files (a JSON of zeros, an empty CSV) compress well without being bombs."""
+
+_ZIP_LOCAL_HEADER = struct.Struct("<4s5H3L2H")  # signature .. extra field length
+_ZIP_LOCAL_MAGIC = b"PK\x03\x04"
+
+
+@dataclass(frozen=True)
+class ArchiveLimits:
+    """Bounds an archive must respect; the defaults suit a 30 s Kinect session with depth."""
+
+    max_entries: int = 20_000
+    max_total_bytes: int = 8 << 30
+    max_ratio: float = 100.0
+
+    def __post_init__(self) -> None:
+        if self.max_entries < 1:
+            raise ValueError(f"max_entries must be >= 1, got {self.max_entries}")
+        if self.max_total_bytes < 1:
+            raise ValueError(f"max_total_bytes must be >= 1, got {self.max_total_bytes}")
+        if self.max_ratio <= 1:
+            raise ValueError(f"max_ratio must be > 1, got {self.max_ratio}")
+
+
+@dataclass(frozen=True)
+class ExtractedFile:
+    """A regular file written under the extraction root: its bundle path and size in bytes."""
+
+    path: str
+    size: int
+
+
+@dataclass
+class Extraction:
+    """What :func:`extract_archive` did: the format, the files written, the problems."""
+
+    format: ArchiveFormat | None
+    files: list[ExtractedFile] = field(default_factory=list)
+    problems: list[Problem] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+    @property
+    def total_bytes(self) -> int:
+        return sum(f.size for f in self.files)
+
+
+class _Abort(Exception):
+    """A limit was crossed: stop reading the archive (the problem is already recorded)."""
+
+
+def detect_format(path: Path) -> ArchiveFormat | None:
+    """The archive format from its leading bytes (not its name), or ``None``."""
+    with open(path, "rb") as f:
+        head = f.read(512)
+    if head[:4] in (_ZIP_LOCAL_MAGIC, b"PK\x05\x06"):
+        return "zip"
+    if head[:2] == b"\x1f\x8b":
+        return "tar.gz"
+    if len(head) >= 262 and head[257:262] == b"ustar":
+        return "tar"
+    return None
+
+
+def normalise_entry_name(raw: str) -> str:
+    """Strip the ``./`` prefixes and trailing ``/`` that archivers add; nothing else."""
+    name = raw
+    while name.startswith("./"):
+        name = name[2:]
+    return name.rstrip("/")
+
+
+def entry_name_problem(raw: str) -> str | None:
+    """Why an entry name is not a valid bundle path, or ``None`` when it is."""
+    if "\x00" in raw:
+        return "entry name contains a NUL byte"
+    name = normalise_entry_name(raw)
+    if raw.startswith(("/", "\\")) or (len(raw) > 1 and raw[1] == ":"):
+        return "absolute path: every entry must be relative to the bundle root"
+    try:
+        check_bundle_path(name)
+    except ValueError as exc:
+        return f"invalid path: {exc}"
+    if any(part in ("", ".") for part in name.split("/")):
+        return "invalid path: empty or '.' path component"
+    return None
+
+
+class _Extractor:
+    """Shared bookkeeping: entry count, total bytes, ratio, duplicates, safe file creation."""
+
+    def __init__(self, dest: Path, limits: ArchiveLimits, compressed_bytes: int):
+        self.dest = dest.resolve()
+        self.limits = limits
+        self.compressed_bytes = max(compressed_bytes, 1)
+        self.result: Extraction
+        self.entries = 0
+        self.declared_bytes = 0
+        self.seen: set[str] = set()
+        self.dirs: set[str] = set()
+
+    def problem(self, path: str, message: str) -> None:
+        self.result.problems.append(Problem(path, message))
+
+    def count_entry(self) -> None:
+        self.entries += 1
+        if self.entries > self.limits.max_entries:
+            self.problem("", f"archive has more than {self.limits.max_entries} entries "
+                             f"(limit max_entries={self.limits.max_entries})")
+            raise _Abort
+
+    def check_name(self, raw: str, is_dir: bool) -> str | None:
+        """Validate a name; return the normalised bundle path or ``None`` (problem recorded)."""
+        why = entry_name_problem(raw)
+        if why is not None:
+            self.problem(raw, why)
+            return None
+        name = normalise_entry_name(raw)
+        if name in self.seen or (not is_dir and name in self.dirs):
+            self.problem(name, "duplicate entry: the archive holds this path more than once")
+            return None
+        parents = name.split("/")[:-1]
+        for i in range(1, len(parents) + 1):
+            if "/".join(parents[:i]) in self.seen:
+                self.problem(name, "entry lies under a path that is a file in the archive")
+                return None
+        (self.dirs if is_dir else self.seen).add(name)
+        if not is_dir:
+            self.dirs.update("/".join(parents[:i]) for i in range(1, len(parents) + 1))
+        return name
+
+    def declare(self, name: str, size: int, compressed: int | None) -> bool:
+        """Check a file's declared size (and its compressed size when known) before copying."""
+        self.declared_bytes += size
+        if self.declared_bytes > self.limits.max_total_bytes:
+            self.problem(name, f"total uncompressed size exceeds the limit of "
+                               f"{self.limits.max_total_bytes} bytes (max_total_bytes)")
+            raise _Abort
+        if compressed is not None and size > RATIO_FLOOR_BYTES:
+            ratio = size / max(compressed, 1)
+            if ratio > self.limits.max_ratio:
+                self.problem(name, f"compression ratio {ratio:.0f} exceeds "
+                                   f"{self.limits.max_ratio:.0f}: refusing a possible "
+                                   "decompression bomb")
+                return False
+        return True
+
+    def check_stream_ratio(self, name: str, uncompressed: int, compressed: int) -> None:
+        """Running ratio of a stream whose sizes are only known while it decompresses."""
+        if uncompressed > RATIO_FLOOR_BYTES:
+            ratio = uncompressed / max(compressed, 1)
+            if ratio > self.limits.max_ratio:
+                self.problem(name, f"compression ratio {ratio:.0f} exceeds "
+                                   f"{self.limits.max_ratio:.0f}: refusing a possible "
+                                   "decompression bomb")
+                raise _Abort
+
+    def target(self, name: str) -> Path:
+        path = (self.dest / name).resolve()
+        if self.dest not in path.parents:  # defence in depth; names are already checked
+            raise ValueError(f"{name!r} resolves outside the extraction root")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return path
+
+    def open_target(self, name: str) -> int:
+        flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0)
+        return os.open(self.target(name), flags, 0o600)
+
+
+def _special_kind_tar(member: tarfile.TarInfo) -> str | None:
+    if member.issym():
+        return f"symbolic link (to {member.linkname!r}): links are not allowed in a bundle"
+    if member.islnk():
+        return f"hard link (to {member.linkname!r}): links are not allowed in a bundle"
+    if member.ischr() or member.isblk():
+        return "device entry: only regular files and directories are allowed"
+    if member.isfifo():
+        return "fifo entry: only regular files and directories are allowed"
+    if not (member.isreg() or member.isdir()):
+        return f"unsupported tar entry type {member.type!r}: only regular files and directories"
+    return None
+
+
+def _special_kind_zip(info: zipfile.ZipInfo) -> str | None:
+    mode = info.external_attr >> 16
+    if info.create_system == 3 and mode:  # Unix attributes present
+        if stat.S_ISLNK(mode):
+            return "symbolic link: links are not allowed in a bundle"
+        if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+            return "device entry: only regular files and directories are allowed"
+        if stat.S_ISFIFO(mode):
+            return "fifo entry: only regular files and directories are allowed"
+        if stat.S_ISSOCK(mode):
+            return "socket entry: only regular files and directories are allowed"
+    if info.flag_bits & 0x1:
+        return "encrypted entry: bundles must not be encrypted"
+    return None
+
+
+def _copy_range(src_fd: int, dst_fd: int, offset: int, size: int) -> None:
+    """Copy ``size`` bytes at ``offset`` of ``src_fd`` in the kernel (read/write fallback)."""
+    done = 0
+    while done < size:
+        n = min(size - done, 1 << 30)
+        try:
+            got = os.copy_file_range(src_fd, dst_fd, n, offset + done)
+        except OSError:
+            got = 0
+        if got == 0:  # unsupported filesystem or short source: plain copy
+            os.lseek(src_fd, offset + done, os.SEEK_SET)
+            buf = os.read(src_fd, min(size - done, CHUNK_BYTES))
+            if not buf:
+                raise EOFError(f"archive ends {size - done} bytes before the entry does")
+            got = os.write(dst_fd, buf)
+        done += got
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
+
+
+def _zip_entry_count(f: BinaryIO) -> int | None:
+    """Entry count from the end-of-central-directory record, read before ``ZipFile``
+    loads the whole directory into memory (``None`` when it cannot be read)."""
+    try:
+        endrec = zipfile._EndRecData(f)  # type: ignore[attr-defined]
+    except (OSError, AttributeError):
+        return None
+    if not endrec:
+        return None
+    return int(endrec[zipfile._ECD_ENTRIES_TOTAL])  # type: ignore[attr-defined]
+
+
+def _extract_zip(path: Path, ex: _Extractor) -> None:
+    with open(path, "rb") as raw:
+        count = _zip_entry_count(raw)
+        if count is not None and count > ex.limits.max_entries:
+            ex.problem("", f"archive has {count} entries, above the limit of "
+                           f"{ex.limits.max_entries} (max_entries)")
+            raise _Abort
+        try:
+            zf = zipfile.ZipFile(raw)
+        except (zipfile.BadZipFile, OSError, ValueError) as exc:
+            ex.problem("", f"not a readable zip archive: {exc}")
+            raise _Abort from None
+        with zf:
+            plan: list[tuple[str, zipfile.ZipInfo]] = []
+            for info in zf.infolist():  # phase 1: every header, nothing written
+                ex.count_entry()
+                special = _special_kind_zip(info)
+                if special:
+                    ex.problem(info.filename, special)
+                    continue
+                name = ex.check_name(info.filename, info.is_dir())
+                if name is None or info.is_dir():
+                    continue
+                if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED,
+                                              zipfile.ZIP_BZIP2, zipfile.ZIP_LZMA):
+                    ex.problem(name, f"unsupported zip compression method {info.compress_type}")
+                    continue
+                if ex.declare(name, info.file_size, info.compress_size):
+                    plan.append((name, info))
+            if not any("compression ratio" in p.message for p in ex.result.problems):
+                # many small entries, each under the floor, can still make a bomb together
+                ex.check_stream_ratio("", ex.declared_bytes, ex.compressed_bytes)
+            if ex.result.problems:
+                return
+            for name, info in plan:  # phase 2: copy
+                fd = ex.open_target(name)
+                try:
+                    if info.compress_type == zipfile.ZIP_STORED and info.file_size > CHUNK_BYTES:
+                        raw.seek(info.header_offset)
+                        header = _ZIP_LOCAL_HEADER.unpack(raw.read(_ZIP_LOCAL_HEADER.size))
+                        if header[0] != _ZIP_LOCAL_MAGIC:
+                            ex.problem(name, "corrupt zip: bad local file header")
+                            raise _Abort
+                        data_at = (info.header_offset + _ZIP_LOCAL_HEADER.size
+                                   + header[9] + header[10])
+                        _copy_range(raw.fileno(), fd, data_at, info.file_size)
+                    else:
+                        with zf.open(info) as src:
+                            while chunk := src.read(CHUNK_BYTES):
+                                _write_all(fd, chunk)
+                except (zipfile.BadZipFile, EOFError, NotImplementedError, RuntimeError) as exc:
+                    ex.problem(name, f"corrupt zip entry: {exc}")
+                    raise _Abort from None
+                finally:
+                    os.close(fd)
+                ex.result.files.append(ExtractedFile(name, info.file_size))
+
+
+class _CountingReader:
+    """File wrapper counting the compressed bytes tarfile has pulled from disk."""
+
+    def __init__(self, f: BinaryIO):
+        self._f = f
+        self.bytes_read = 0
+
+    def read(self, n: int = -1) -> bytes:
+        data = self._f.read(n)
+        self.bytes_read += len(data)
+        return data
+
+
+def _extract_tar(path: Path, ex: _Extractor, compressed: bool) -> None:
+    with open(path, "rb") as raw:
+        counter = _CountingReader(raw)
+        try:
+            tf = (tarfile.open(fileobj=counter, mode="r|gz") if compressed  # type: ignore[call-overload]
+                  else tarfile.open(fileobj=raw, mode="r:"))
+        except (tarfile.TarError, OSError, EOFError) as exc:
+            ex.problem("", f"not a readable {'tar.gz' if compressed else 'tar'} archive: {exc}")
+            raise _Abort from None
+        try:
+            while True:
+                member = tf.next()
+                if member is None:
+                    break
+                if not compressed:
+                    tf.members.clear()  # random-access mode keeps every header: don't
+                ex.count_entry()
+                if compressed:  # the stream so far, headers and skipped data included
+                    ex.check_stream_ratio(member.name, tf.offset, counter.bytes_read)
+                if normalise_entry_name(member.name) == "" and member.isdir():
+                    continue  # the "./" root entry
+                special = _special_kind_tar(member)
+                if special:
+                    ex.problem(member.name, special)
+                    continue
+                name = ex.check_name(member.name, member.isdir())
+                if name is None or member.isdir():
+                    continue
+                if not ex.declare(name, member.size, None) or ex.result.problems:
+                    continue  # keep reading headers to report every problem, write nothing
+                fd = ex.open_target(name)
+                try:
+                    if compressed:
+                        src = tf.extractfile(member)
+                        assert src is not None
+                        written = 0
+                        while chunk := src.read(CHUNK_BYTES):
+                            _write_all(fd, chunk)
+                            written += len(chunk)
+                            ex.check_stream_ratio(name, member.offset_data + written,
+                                                  counter.bytes_read)
+                    else:
+                        _copy_range(raw.fileno(), fd, member.offset_data, member.size)
+                finally:
+                    os.close(fd)
+                ex.result.files.append(ExtractedFile(name, member.size))
+        except (tarfile.TarError, EOFError, zlib.error) as exc:
+            ex.problem("", f"corrupt archive: {exc}")
+            raise _Abort from None
+        finally:
+            tf.close()
+
+
+def extract_archive(archive: Path, dest: Path, limits: ArchiveLimits | None = None) -> Extraction:
+    """Check an untrusted bundle archive and extract its regular files under ``dest``.
+
+    Parameters
+    ----------
+    archive
+        The uploaded file (zip, tar or tar.gz; the format is read from its first bytes).
+    dest
+        An existing empty directory on the filesystem where the files will be stored,
+        so that they can later be renamed into the object store without a copy.
+    limits
+        Entry count, total size and compression ratio bounds.
+
+    Returns
+    -------
+    Extraction
+        ``problems`` names every refused entry; when it is not empty ``dest`` holds a
+        partial extraction that the caller must delete.
+    """
+    limits = limits or ArchiveLimits()
+    fmt = detect_format(archive)
+    result = Extraction(format=fmt)
+    if fmt is None:
+        result.problems.append(Problem("", "not a zip, tar or tar.gz archive (unrecognised "
+                                           "leading bytes)"))
+        return result
+    ex = _Extractor(dest, limits, compressed_bytes=archive.stat().st_size)
+    ex.result = result
+    try:
+        if fmt == "zip":
+            _extract_zip(archive, ex)
+        else:
+            _extract_tar(archive, ex, compressed=(fmt == "tar.gz"))
+    except _Abort:
+        pass
+    return result

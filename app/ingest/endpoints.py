@@ -1,0 +1,187 @@
+"""``POST /api/v1/sessions`` (one-request upload) and ``GET /api/v1/sessions/{id}``.
+
+The upload body is parsed as it arrives (:mod:`app.ingest.streaming`): the ``bundle``
+file goes straight to a spool file under ``<data>/tmp`` while its SHA-256 is computed,
+so memory stays flat and a body over ``TREMOR_MAX_BUNDLE_BYTES`` is refused with 413
+as soon as it crosses the limit (or before reading, from ``Content-Length``). Larger
+bundles use the resumable tus upload (:mod:`app.ingest.tus`, included here).
+"""
+from __future__ import annotations
+
+import uuid
+from datetime import date, datetime
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, Request, Response
+from fastapi.concurrency import run_in_threadpool
+from pydantic import BaseModel
+from starlette.requests import ClientDisconnect
+
+from app.api.deps import STATION, Principal, SessionDep, SettingsDep, allow
+from app.audit.service import record_event
+from app.core.errors import PROBLEM_MEDIA_TYPE, PROBLEM_RESPONSES, BadRequest, NotFound, ProblemDetail
+from app.core.errors import PayloadTooLarge
+from app.ingest import tus
+from app.ingest.service import ingest_bundle
+from app.ingest.storage import HashingWriter, ObjectStore, TooLarge
+from app.ingest.streaming import MultipartError, ThreadedSink, spool_multipart_file
+from app.models import Outcome, RecordingSession, Role, SessionStatus
+from app.patients import repository
+
+router = APIRouter(tags=["sessions"], responses=PROBLEM_RESPONSES)
+router.include_router(tus.router)
+
+#: Multipart framing allowed on top of the bundle itself (boundaries, part headers).
+MULTIPART_OVERHEAD_BYTES = 64 << 10
+
+Uploader = Annotated[Principal, Depends(allow(STATION, audit_action="session.upload"))]
+Reader = Annotated[Principal, Depends(allow(STATION, Role.clinician, Role.researcher,
+                                            audit_action="session.read"))]
+
+
+class SessionAccepted(BaseModel):
+    """Answer to an upload: the session's id and status."""
+
+    id: uuid.UUID
+    status: SessionStatus
+    duplicate: bool = False
+
+
+class StoredFileOut(BaseModel):
+    role: str
+    sha256: str
+    size_bytes: int
+
+
+class SessionOut(BaseModel):
+    """A session's state. Researchers get dates only and no hospital id."""
+
+    id: uuid.UUID
+    status: SessionStatus
+    error: str | None = None
+    #: Pipeline stage while processing (decode, flow, spectra, accelerometer, alignment, store).
+    stage: str | None = None
+    progress_pct: float | None = None
+    patient_id: uuid.UUID
+    patient_pseudonym: str
+    patient_external_id: str | None = None  # clinicians and the uploading station
+    acquired_at: datetime | None = None  # clinicians and the uploading station
+    acquired_on: date
+    limb: str
+    pose: str
+    clothing: str | None = None
+    bundle_sha256: str
+    bundle_size_bytes: int
+    uploaded_on: date
+    files: list[StoredFileOut] = []
+
+
+def session_view(session: RecordingSession, principal: Principal, db: Any) -> SessionOut:
+    """The view of ``session`` that ``principal`` may see."""
+    from app.models import Patient
+
+    patient = db.get(Patient, session.patient_id)
+    identified = principal.role is not Role.researcher
+    return SessionOut(
+        id=session.id, status=session.status, error=session.error, stage=session.stage,
+        progress_pct=session.progress_pct, patient_id=session.patient_id,
+        patient_pseudonym=patient.pseudonym,
+        patient_external_id=patient.external_id if identified else None,
+        acquired_at=session.acquired_at if identified else None,
+        acquired_on=session.acquired_at.date(), limb=session.limb, pose=session.pose,
+        clothing=session.clothing, bundle_sha256=session.bundle_sha256,
+        bundle_size_bytes=session.bundle_size_bytes, uploaded_on=session.created_at.date(),
+        files=[StoredFileOut(role=f.role, sha256=f.sha256, size_bytes=f.size_bytes)
+               for f in session.files],
+    )
+
+
+_UPLOAD_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {"multipart/form-data": {"schema": {
+            "type": "object", "required": ["bundle"],
+            "properties": {"bundle": {"type": "string", "format": "binary",
+                                      "description": "the session bundle (.zip, .tar, .tar.gz)"}},
+        }}},
+    }
+}
+
+
+@router.post(
+    "/sessions", status_code=202, response_model=SessionAccepted, openapi_extra=_UPLOAD_BODY,
+    responses={200: {"model": SessionAccepted, "description": "Duplicate: the same bundle "
+                     "was already uploaded; the existing session"},
+               413: {"model": ProblemDetail, "content": {PROBLEM_MEDIA_TYPE: {}},
+                     "description": "Bundle over TREMOR_MAX_BUNDLE_BYTES (use /uploads)"},
+               507: {"model": ProblemDetail, "content": {PROBLEM_MEDIA_TYPE: {}},
+                     "description": "Data folder full; nothing kept"}},
+)
+async def upload_session(request: Request, response: Response, db: SessionDep,
+                         settings: SettingsDep, principal: Uploader) -> SessionAccepted:
+    """Upload one session bundle as the multipart field ``bundle`` (stations only).
+
+    The bundle is validated completely before anything is kept: a bad bundle is
+    answered 422 with every problem in ``errors``. A new session is ``queued`` (202);
+    the same bundle again answers 200 with the existing session and ``duplicate``.
+    """
+    limit = settings.max_bundle_bytes
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > limit + MULTIPART_OVERHEAD_BYTES:
+        raise PayloadTooLarge(f"the body has {declared} bytes; POST /sessions accepts bundles "
+                              f"up to {limit} bytes (TREMOR_MAX_BUNDLE_BYTES): use the resumable "
+                              "upload /api/v1/uploads/ for larger ones")
+    store = ObjectStore(settings.data_dir)
+    spool = store.scratch_file(".upload")
+    writer = HashingWriter(spool)
+    sink = ThreadedSink(writer.write)
+    try:
+        try:
+            await spool_multipart_file(request.stream(), request.headers.get("content-type"),
+                                       "bundle", sink, limit)
+        except TooLarge as exc:
+            await sink.abandon()
+            raise PayloadTooLarge(f"the bundle exceeds {exc.limit_bytes} bytes "
+                                  "(TREMOR_MAX_BUNDLE_BYTES): use the resumable upload "
+                                  "/api/v1/uploads/") from exc
+        except MultipartError as exc:
+            await sink.abandon()
+            raise BadRequest(str(exc), errors=[_problem("bundle", str(exc))]) from exc
+        except ClientDisconnect:
+            await sink.abandon()
+            raise
+        writer.close()
+        assert principal.station is not None
+        session, duplicate = await run_in_threadpool(
+            ingest_bundle, db, principal.station, spool, writer.hexdigest(),
+            settings=settings, request=request)
+    finally:
+        writer.close()
+        store.remove_tree(spool)
+    if duplicate:
+        response.status_code = 200
+    return SessionAccepted(id=session.id, status=session.status, duplicate=duplicate)
+
+
+def _problem(path: str, message: str):
+    from app.analysis.errors import Problem
+
+    return Problem(path, message)
+
+
+@router.get("/sessions/{session_id}", response_model=SessionOut)
+def read_session(request: Request, session_id: uuid.UUID, db: SessionDep,
+                 principal: Reader) -> SessionOut:
+    """A session's status, error and progress.
+
+    Stations read their own uploads, clinicians their site's sessions, researchers
+    every session pseudonymised; anything else is 404.
+    """
+    session = repository.get_session(db, principal, session_id)
+    if session is None:
+        record_event(db, request, principal, "session.read", Outcome.not_found,
+                     session_id=session_id)
+        raise NotFound(f"no session {session_id}")
+    record_event(db, request, principal, "session.read", Outcome.allowed,
+                 patient_id=session.patient_id, session_id=session.id)
+    return session_view(session, principal, db)

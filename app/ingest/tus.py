@@ -1,0 +1,504 @@
+"""Resumable upload: a tus 1.0.0 server under ``/api/v1/uploads/``.
+
+Protocol (https://tus.io/protocols/resumable-upload): core (``HEAD``, ``PATCH`` with
+``Upload-Offset``), and the extensions ``creation`` (``POST`` with ``Upload-Length`` and
+``Upload-Metadata``, answered with ``Location``), ``termination`` (``DELETE``) and
+``checksum`` (``Upload-Checksum: <algorithm> <base64 digest>`` per PATCH; sha256,
+sha1 and md5; a mismatch answers 460 and the chunk is discarded). ``OPTIONS``
+advertises ``Tus-Version``, ``Tus-Extension``, ``Tus-Max-Size`` and
+``Tus-Checksum-Algorithm``.
+
+State lives only in the data folder, so that several API processes can serve one
+upload in turn::
+
+    <data>/uploads/<id>.bin    the bytes received so far (its size *is* the offset)
+    <data>/uploads/<id>.json   sidecar: owner station, length, metadata, outcome
+    <data>/uploads/<id>.lock   ``flock`` held by the request working on the upload
+
+A second request on an upload that another request holds gets 423 (the client
+retries); a PATCH whose connection drops keeps the bytes received unless it carried a
+checksum (then the chunk is discarded, as it cannot be verified).
+
+When the last byte arrives, the archive goes through the same
+:func:`~app.ingest.service.ingest_bundle` as ``POST /sessions``, in that PATCH
+request. Its answer carries ``Tremor-Session-Id``, ``Tremor-Session-Status``,
+``Tremor-Duplicate`` and ``Tremor-Bundle-Sha256`` (also on later ``HEAD``s, and as JSON
+from ``GET /api/v1/uploads/{id}``); a bad bundle answers 422 problem+json with every
+problem. The sidecar records the outcome only after the session commits, so a failed
+ingest (database down) can be retried with an empty PATCH at the final offset.
+
+Not implemented: the ``expiration``, ``concatenation`` and ``creation-defer-length``
+extensions; finished sidecars (a few hundred bytes) stay until ``DELETE``d.
+"""
+from __future__ import annotations
+
+import base64
+import binascii
+import fcntl
+import hashlib
+import os
+import re
+import threading
+import uuid
+from collections import OrderedDict
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Request, Response
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel
+from starlette.requests import ClientDisconnect
+
+from app.api.deps import STATION, Principal, SessionDep, SettingsDep, allow
+from app.core.db import after_commit, after_transaction
+from app.core.errors import PROBLEM_RESPONSES, AppError, ErrorItem, problem_response
+from app.ingest.service import BundleRejected, ingest_bundle
+from app.ingest.storage import ObjectStore, TooLarge, sha256_file
+from app.ingest.streaming import ThreadedSink, spool_body
+from app.models import RecordingSession, SessionStatus, utcnow
+
+TUS_VERSION = "1.0.0"
+TUS_EXTENSIONS = "creation,termination,checksum"
+CHECKSUM_ALGORITHMS = {"sha256": hashlib.sha256, "sha1": hashlib.sha1, "md5": hashlib.md5}
+OFFSET_CONTENT_TYPE = "application/offset+octet-stream"
+_ID_RE = re.compile(r"^[0-9a-f]{32}$")
+
+router = APIRouter(prefix="/uploads", tags=["uploads"], responses=PROBLEM_RESPONSES)
+
+
+class TusError(AppError):
+    """A tus protocol error: problem+json with ``Tus-Resumable`` (and extra headers)."""
+
+    def __init__(self, status: int, title: str, detail: str, headers: dict[str, str] | None = None):
+        self.status, self.title = status, title
+        super().__init__(detail, headers={"Tus-Resumable": TUS_VERSION, **(headers or {})})
+
+
+def _not_found(upload_id: str) -> TusError:
+    return TusError(404, "Not Found", f"no upload {upload_id}")
+
+
+def require_tus_resumable(request: Request) -> None:
+    """Every tus request but OPTIONS must say ``Tus-Resumable: 1.0.0`` (412 otherwise)."""
+    got = request.headers.get("tus-resumable")
+    if got != TUS_VERSION:
+        raise TusError(412, "Precondition Failed",
+                       f"Tus-Resumable must be {TUS_VERSION!r}, got {got!r}",
+                       {"Tus-Version": TUS_VERSION})
+
+
+StationUploader = Annotated[Principal, Depends(allow(STATION))]
+TusHeader = Depends(require_tus_resumable)
+
+
+class UploadState(BaseModel):
+    """The sidecar of one upload."""
+
+    id: str
+    station_id: uuid.UUID
+    length: int
+    metadata_header: str = ""
+    metadata: dict[str, str] = {}
+    created_at: datetime
+    #: Set once the bundle was ingested (after the session committed) or refused.
+    sha256: str | None = None
+    session_id: uuid.UUID | None = None
+    duplicate: bool | None = None
+    errors: list[ErrorItem] | None = None
+
+    @property
+    def finished(self) -> bool:
+        return self.session_id is not None or self.errors is not None
+
+
+class UploadOut(BaseModel):
+    """``GET /uploads/{id}``: progress and outcome of a resumable upload."""
+
+    id: str
+    length: int
+    offset: int
+    complete: bool
+    metadata: dict[str, str]
+    sha256: str | None = None
+    session_id: uuid.UUID | None = None
+    session_status: SessionStatus | None = None
+    duplicate: bool | None = None
+    errors: list[ErrorItem] | None = None
+
+
+@dataclass(frozen=True)
+class _Paths:
+    data: Path
+    sidecar: Path
+    lock: Path
+
+    @classmethod
+    def of(cls, store: ObjectStore, upload_id: str) -> "_Paths":
+        if not _ID_RE.match(upload_id):
+            raise _not_found(upload_id)
+        base = store.uploads_dir / upload_id
+        return cls(base.with_suffix(".bin"), base.with_suffix(".json"), base.with_suffix(".lock"))
+
+
+def _save(paths: _Paths, state: UploadState) -> None:
+    tmp = paths.sidecar.with_suffix(f".json.{uuid.uuid4().hex}.tmp")
+    tmp.write_text(state.model_dump_json())
+    os.replace(tmp, paths.sidecar)
+
+
+def _load(paths: _Paths, principal: Principal, upload_id: str) -> UploadState:
+    try:
+        state = UploadState.model_validate_json(paths.sidecar.read_bytes())
+    except FileNotFoundError:
+        raise _not_found(upload_id) from None
+    if state.station_id != principal.id:  # another station's upload does not exist for you
+        raise _not_found(upload_id)
+    return state
+
+
+class _Lock:
+    """Exclusive, non-blocking ``flock`` on an upload (works across processes)."""
+
+    def __init__(self, path: Path, upload_id: str):
+        try:  # the lock file is made with the upload: no file, no upload
+            self._fd: int | None = os.open(path, os.O_RDWR)
+        except FileNotFoundError:
+            raise _not_found(upload_id) from None
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(self._fd)
+            self._fd = None
+            raise TusError(423, "Locked", f"upload {upload_id} is busy with another request; "
+                                          "retry in a moment") from None
+
+    def release(self) -> None:
+        if self._fd is not None:
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None
+
+
+# Per-process cache of the running SHA-256 of uploads this process received in order:
+# an optimisation only (spares re-reading the file at the end), keyed by offset, and
+# only used under the upload's lock. Any other process simply re-hashes the file.
+_HASHES: OrderedDict[str, tuple[int, "hashlib._Hash"]] = OrderedDict()
+_HASHES_LOCK = threading.Lock()
+_HASHES_MAX = 64
+
+
+def _take_hash(upload_id: str, offset: int) -> "hashlib._Hash | None":
+    with _HASHES_LOCK:
+        entry = _HASHES.pop(upload_id, None)
+    if entry is not None and entry[0] == offset:
+        return entry[1]
+    if offset == 0:
+        return hashlib.sha256()
+    return None
+
+
+def _put_hash(upload_id: str, offset: int, h: "hashlib._Hash") -> None:
+    with _HASHES_LOCK:
+        _HASHES[upload_id] = (offset, h)
+        while len(_HASHES) > _HASHES_MAX:
+            _HASHES.popitem(last=False)
+
+
+def _drop_hash(upload_id: str) -> None:
+    with _HASHES_LOCK:
+        _HASHES.pop(upload_id, None)
+
+
+def _truncate(path: Path, size: int) -> None:
+    with open(path, "r+b") as f:
+        f.truncate(size)
+
+
+def _base_headers(state: UploadState, offset: int) -> dict[str, str]:
+    headers = {"Tus-Resumable": TUS_VERSION, "Upload-Offset": str(offset),
+               "Upload-Length": str(state.length), "Cache-Control": "no-store"}
+    if state.metadata_header:
+        headers["Upload-Metadata"] = state.metadata_header
+    if state.session_id is not None:
+        headers["Tremor-Session-Id"] = str(state.session_id)
+        headers["Tremor-Duplicate"] = "true" if state.duplicate else "false"
+    if state.sha256:
+        headers["Tremor-Bundle-Sha256"] = state.sha256
+    return headers
+
+
+def _offset(paths: _Paths, state: UploadState) -> int:
+    if state.finished:
+        return state.length
+    try:
+        return paths.data.stat().st_size
+    except FileNotFoundError:
+        return 0
+
+
+def _session_status(db, state: UploadState) -> SessionStatus | None:
+    if state.session_id is None:
+        return None
+    session = db.get(RecordingSession, state.session_id)
+    return session.status if session is not None else None
+
+
+def _rejected_response(state: UploadState) -> JSONResponse:
+    headers = _base_headers(state, state.length)
+    headers["Tremor-Session-Status"] = "rejected"
+    return problem_response(422, "Unprocessable Content",
+                            f"the bundle is invalid: {len(state.errors or [])} problem(s) found",
+                            state.errors or [], headers)
+
+
+def parse_metadata(header: str | None) -> dict[str, str]:
+    """Decode ``Upload-Metadata`` (``key base64,key2 base64``; a key may have no value)."""
+    out: dict[str, str] = {}
+    if not header or not header.strip():
+        return out
+    for item in header.split(","):
+        parts = item.strip().split(" ")
+        key = parts[0]
+        if not key or len(parts) > 2 or key in out:
+            raise TusError(400, "Bad Request", f"malformed Upload-Metadata item {item!r}")
+        try:
+            value = base64.b64decode(parts[1], validate=True) if len(parts) == 2 else b""
+        except binascii.Error:
+            raise TusError(400, "Bad Request",
+                           f"Upload-Metadata value of {key!r} is not base64") from None
+        out[key] = value.decode("utf-8", "replace")
+    return out
+
+
+def parse_checksum(header: str | None) -> tuple[str, bytes] | None:
+    """Decode ``Upload-Checksum: <algorithm> <base64 digest>``."""
+    if header is None:
+        return None
+    algorithm, _, b64 = header.strip().partition(" ")
+    if algorithm not in CHECKSUM_ALGORITHMS:
+        raise TusError(400, "Bad Request", f"checksum algorithm {algorithm!r} is not supported; "
+                                           f"use one of {', '.join(CHECKSUM_ALGORITHMS)}")
+    try:
+        return algorithm, base64.b64decode(b64.strip(), validate=True)
+    except binascii.Error:
+        raise TusError(400, "Bad Request", "Upload-Checksum digest is not base64") from None
+
+
+def _int_header(request: Request, name: str) -> int:
+    value = request.headers.get(name)
+    if value is None or not value.isdigit():
+        raise TusError(400, "Bad Request", f"{name} must be a non-negative integer, got {value!r}")
+    return int(value)
+
+
+def _options_headers(settings) -> dict[str, str]:
+    return {"Tus-Resumable": TUS_VERSION, "Tus-Version": TUS_VERSION,
+            "Tus-Extension": TUS_EXTENSIONS, "Tus-Max-Size": str(settings.max_upload_bytes),
+            "Tus-Checksum-Algorithm": ",".join(CHECKSUM_ALGORITHMS)}
+
+
+@router.options("/", status_code=204, include_in_schema=True)
+@router.options("", status_code=204, include_in_schema=False)
+@router.options("/{upload_id}", status_code=204, include_in_schema=False)
+def tus_options(settings: SettingsDep) -> Response:
+    """Server capabilities (tus discovery; no credentials needed)."""
+    return Response(status_code=204, headers=_options_headers(settings))
+
+
+@router.post("/", status_code=201, dependencies=[TusHeader])
+@router.post("", status_code=201, dependencies=[TusHeader], include_in_schema=False)
+def create_upload(request: Request, settings: SettingsDep, principal: StationUploader) -> Response:
+    """Create an upload (tus ``creation``): ``Upload-Length`` bytes, ``Upload-Metadata``."""
+    if request.headers.get("upload-defer-length") is not None:
+        raise TusError(400, "Bad Request", "Upload-Defer-Length is not supported: send Upload-Length")
+    length = _int_header(request, "upload-length")
+    if length == 0:
+        raise TusError(400, "Bad Request", "Upload-Length is 0: an empty file is not a bundle")
+    if length > settings.max_upload_bytes:
+        raise TusError(413, "Content Too Large",
+                       f"Upload-Length {length} exceeds Tus-Max-Size {settings.max_upload_bytes} "
+                       "(TREMOR_MAX_UPLOAD_BYTES)")
+    header = request.headers.get("upload-metadata", "")
+    metadata = parse_metadata(header)
+    store = ObjectStore(settings.data_dir)
+    upload_id = uuid.uuid4().hex
+    paths = _Paths.of(store, upload_id)
+    paths.data.touch(exist_ok=False)
+    paths.lock.touch(exist_ok=False)
+    _save(paths, UploadState(id=upload_id, station_id=principal.id, length=length,
+                             metadata_header=header.strip(), metadata=metadata,
+                             created_at=utcnow()))
+    location = f"{request.url.path.rstrip('/')}/{upload_id}"
+    return Response(status_code=201, headers={"Location": location, "Tus-Resumable": TUS_VERSION,
+                                              "Upload-Offset": "0"})
+
+
+@router.head("/{upload_id}", dependencies=[TusHeader])
+def upload_head(upload_id: str, db: SessionDep, settings: SettingsDep,
+                principal: StationUploader) -> Response:
+    """The upload's offset (tus core), and its session once finished."""
+    paths = _Paths.of(ObjectStore(settings.data_dir), upload_id)
+    state = _load(paths, principal, upload_id)
+    headers = _base_headers(state, _offset(paths, state))
+    status = _session_status(db, state)
+    if status is not None:
+        headers["Tremor-Session-Status"] = status.value
+    elif state.errors is not None:
+        headers["Tremor-Session-Status"] = "rejected"
+    return Response(status_code=200, headers=headers)
+
+
+@router.get("/{upload_id}", response_model=UploadOut)
+def upload_status(upload_id: str, db: SessionDep, settings: SettingsDep,
+                  principal: StationUploader) -> UploadOut:
+    """Progress and outcome of an upload as JSON (not part of tus)."""
+    paths = _Paths.of(ObjectStore(settings.data_dir), upload_id)
+    state = _load(paths, principal, upload_id)
+    offset = _offset(paths, state)
+    return UploadOut(id=state.id, length=state.length, offset=offset,
+                     complete=offset == state.length, metadata=state.metadata,
+                     sha256=state.sha256, session_id=state.session_id,
+                     session_status=_session_status(db, state), duplicate=state.duplicate,
+                     errors=state.errors)
+
+
+class _ChunkWriter:
+    """Append to the upload file, feeding the chunk checksum and the running SHA-256."""
+
+    def __init__(self, path: Path, checksum: tuple[str, bytes] | None,
+                 bundle_hash: "hashlib._Hash | None"):
+        self._f = open(path, "ab", buffering=0)
+        self.chunk_hash = CHECKSUM_ALGORITHMS[checksum[0]]() if checksum else None
+        self.bundle_hash = bundle_hash
+
+    def write(self, data: bytearray) -> None:
+        if self.chunk_hash is not None:
+            self.chunk_hash.update(data)
+        if self.bundle_hash is not None:
+            self.bundle_hash.update(data)
+        view = memoryview(data)
+        while view:
+            view = view[self._f.write(view):]
+
+    def close(self) -> None:
+        self._f.close()
+
+
+@router.patch("/{upload_id}", status_code=204, dependencies=[TusHeader],
+              responses={409: {"description": "Upload-Offset is not the upload's offset"},
+                         423: {"description": "another request is writing this upload"},
+                         460: {"description": "checksum mismatch: the chunk was discarded"}})
+async def upload_patch(upload_id: str, request: Request, db: SessionDep, settings: SettingsDep,
+                       principal: StationUploader) -> Response:
+    """Append bytes at ``Upload-Offset`` (tus core); the last byte ingests the bundle."""
+    ctype = (request.headers.get("content-type") or "").split(";")[0].strip().lower()
+    if ctype != OFFSET_CONTENT_TYPE:
+        raise TusError(415, "Unsupported Media Type", f"Content-Type must be {OFFSET_CONTENT_TYPE}")
+    client_offset = _int_header(request, "upload-offset")
+    checksum = parse_checksum(request.headers.get("upload-checksum"))
+    store = ObjectStore(settings.data_dir)
+    paths = _Paths.of(store, upload_id)
+    lock = await run_in_threadpool(_Lock, paths.lock, upload_id)
+    release_now = True
+    try:
+        state = _load(paths, principal, upload_id)
+        if state.finished:  # a retried last PATCH: answer as the first time
+            if state.errors is not None:
+                return _rejected_response(state)
+            headers = _base_headers(state, state.length)
+            headers["Tremor-Session-Status"] = (_session_status(db, state) or
+                                                SessionStatus.queued).value
+            return Response(status_code=204, headers=headers)
+        offset = _offset(paths, state)
+        if client_offset != offset:
+            raise TusError(409, "Conflict", f"Upload-Offset {client_offset} is not the upload's "
+                                            f"offset {offset}: HEAD it and resume from there",
+                           {"Upload-Offset": str(offset)})
+        remaining = state.length - offset
+        writer = _ChunkWriter(paths.data, checksum, _take_hash(upload_id, offset))
+        sink = ThreadedSink(writer.write)
+        try:
+            received = await spool_body(request.stream(), sink, remaining)
+        except TooLarge:
+            await sink.abandon()
+            writer.close()
+            _truncate(paths.data, offset)
+            _drop_hash(upload_id)
+            raise TusError(413, "Content Too Large", f"the chunk goes past Upload-Length "
+                                                     f"{state.length}") from None
+        except ClientDisconnect:
+            await sink.abandon()
+            writer.close()
+            _drop_hash(upload_id)
+            if checksum is not None:  # a partial chunk cannot be verified: drop it
+                _truncate(paths.data, offset)
+            raise
+        except BaseException:
+            await sink.abandon()
+            writer.close()
+            _drop_hash(upload_id)
+            raise
+        writer.close()
+        if checksum is not None and writer.chunk_hash is not None \
+                and writer.chunk_hash.digest() != checksum[1]:
+            _truncate(paths.data, offset)
+            _drop_hash(upload_id)
+            raise TusError(460, "Checksum Mismatch", f"the {checksum[0]} of the {received} bytes "
+                                                     "received does not match Upload-Checksum; "
+                                                     "the chunk was discarded",
+                           {"Upload-Offset": str(offset)})
+        new_offset = offset + received
+        if new_offset < state.length:
+            if writer.bundle_hash is not None:
+                _put_hash(upload_id, new_offset, writer.bundle_hash)
+            return Response(status_code=204, headers=_base_headers(state, new_offset))
+
+        # The last byte: ingest exactly as POST /sessions does.
+        _drop_hash(upload_id)
+        sha256 = (writer.bundle_hash.hexdigest() if writer.bundle_hash is not None
+                  else await run_in_threadpool(sha256_file, paths.data))
+        assert principal.station is not None
+        try:
+            session, duplicate = await run_in_threadpool(
+                ingest_bundle, db, principal.station, paths.data, sha256,
+                settings=settings, request=request)
+        except BundleRejected as exc:
+            state = state.model_copy(update={"sha256": sha256, "errors": exc.errors})
+            _save(paths, state)
+            paths.data.unlink(missing_ok=True)
+            return _rejected_response(state)
+        done = state.model_copy(update={"sha256": sha256, "session_id": session.id,
+                                        "duplicate": duplicate})
+
+        def record_outcome() -> None:
+            _save(paths, done)
+            paths.data.unlink(missing_ok=True)
+
+        after_commit(db, record_outcome)
+        after_transaction(db, lock.release)  # hold the upload until the session is committed
+        release_now = False
+        headers = _base_headers(done, state.length)
+        headers["Tremor-Session-Status"] = session.status.value
+        return Response(status_code=204, headers=headers)
+    finally:
+        if release_now:
+            lock.release()
+
+
+@router.delete("/{upload_id}", status_code=204, dependencies=[TusHeader])
+def upload_delete(upload_id: str, settings: SettingsDep, principal: StationUploader) -> Response:
+    """Terminate an upload (tus ``termination``): its bytes and state are removed."""
+    paths = _Paths.of(ObjectStore(settings.data_dir), upload_id)
+    lock = _Lock(paths.lock, upload_id)
+    try:
+        _load(paths, principal, upload_id)
+        paths.data.unlink(missing_ok=True)
+        paths.sidecar.unlink(missing_ok=True)
+        _drop_hash(upload_id)
+        paths.lock.unlink(missing_ok=True)
+    finally:
+        lock.release()
+    return Response(status_code=204, headers={"Tus-Resumable": TUS_VERSION})
