@@ -1,0 +1,385 @@
+"""Every Plotly figure of the dashboard, built here and only here.
+
+The pages receive figure JSON from ``/api/v1/figures/...`` and hand it to
+``Plotly.react`` unchanged, so what a figure shows is decided (and tested) in
+Python. Each builder is a pure function of a :class:`~app.analysis.report.Report`
+(session figures) or of a list of :class:`TrendPoint` (patient trends) and returns a
+:class:`plotly.graph_objects.Figure`; :func:`figure_json` serialises one.
+
+Conventions: units on every axis title; the Okabe-Ito palette with a fixed colour,
+dash and marker per method (:mod:`app.dashboard.palette`); every trace carries
+``meta = {"role": ..., "method": ...}`` so tests and the page can find it.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from datetime import datetime
+from typing import Any, Literal
+
+import numpy as np
+import plotly.graph_objects as go
+from pydantic import BaseModel, ConfigDict, Field
+
+from app.analysis.report import MethodResult, Psd, Report
+from app.dashboard.palette import (
+    ACCENT,
+    BAND_FILLS,
+    INK,
+    METHOD_COLOURS,
+    METHOD_DASHES,
+    METHOD_LABELS,
+    METHOD_SHORT,
+    METHOD_SYMBOLS,
+    METHODS,
+    OKABE_ITO,
+)
+
+Method = Literal["poff", "kinect", "accelerometer"]
+
+#: Clinical amplitude scale (MDS-UPDRS items 3.15-3.17): limits of the tremor's
+#: PEAK-TO-PEAK excursion, in mm: < 1 cm slight, 1-3 cm mild, 3-10 cm moderate, > 10 cm severe.
+AMPLITUDE_BAND_LIMITS_PP_MM: tuple[float, float, float] = (10.0, 30.0, 100.0)
+AMPLITUDE_BAND_LABELS: tuple[str, str, str, str] = (
+    "1 slight: < 1 cm",
+    "2 mild: 1-3 cm",
+    "3 moderate: 3-10 cm",
+    "4 severe: > 10 cm",
+)
+#: Default visible range of the amplitude trend (peak to peak, mm, log axis): all four bands.
+AMPLITUDE_RANGE_PP_MM: tuple[float, float] = (0.5, 200.0)
+#: Frequency axis of the PSD overlay (Hz): the analysis band 1-10 Hz with a margin.
+PSD_RANGE_HZ: tuple[float, float] = (0.0, 12.0)
+#: Largest number of samples drawn per displacement trace (browsers stay responsive).
+MAX_TRACE_POINTS = 6000
+
+_FONT = dict(family="system-ui, -apple-system, 'Segoe UI', Roboto, Arial, sans-serif", size=13, color=INK)
+
+
+def figure_json(figure: go.Figure) -> str:
+    """The figure as the JSON text ``Plotly.react`` takes (data + layout)."""
+    return figure.to_json(validate=False, pretty=False, engine="json")
+
+
+def _base_layout(title: str, **extra: Any) -> dict[str, Any]:
+    layout: dict[str, Any] = dict(
+        title=dict(text=title, x=0.0, xanchor="left", font=dict(size=15)),
+        font=_FONT,
+        paper_bgcolor="#FFFFFF",
+        plot_bgcolor="#FFFFFF",
+        colorway=list(OKABE_ITO.values())[1:],
+        margin=dict(l=70, r=20, t=50, b=60),
+        legend=dict(orientation="h", yanchor="bottom", y=1.0, xanchor="right", x=1.0),
+        hovermode="closest",
+    )
+    layout.update(extra)
+    return layout
+
+
+def _axis(title: str, **extra: Any) -> dict[str, Any]:
+    axis: dict[str, Any] = dict(
+        title=dict(text=title), showline=True, linecolor="#444", ticks="outside",
+        gridcolor="#E5E5E5", zeroline=False, automargin=True,
+    )
+    axis.update(extra)
+    return axis
+
+
+def _empty(figure: go.Figure, message: str) -> go.Figure:
+    figure.add_annotation(text=message, xref="paper", yref="paper", x=0.5, y=0.5,
+                          showarrow=False, font=dict(size=14, color="#555"))
+    return figure
+
+
+# --------------------------------------------------------------------------- session figures
+
+def method_psd(result: MethodResult) -> Psd | None:
+    """The PSD that stands for a method in the overlay.
+
+    The summary's mean PSD of the usable windows when the analysis gave one, else the
+    mean of the usable windows' PSDs that share the first one's frequency grid, else
+    the first window PSD at all (an unusable session still shows its evidence).
+    """
+    if result.summary.psd is not None and result.summary.psd.frequency_hz:
+        return result.summary.psd
+    with_psd = [w for w in result.windows if w.psd is not None and w.psd.frequency_hz]
+    usable = [w for w in with_psd if w.usable] or with_psd
+    if not usable:
+        return None
+    grid = usable[0].psd.frequency_hz  # type: ignore[union-attr]
+    same = [w.psd for w in usable if w.psd is not None and w.psd.frequency_hz == grid]
+    power = np.mean(np.asarray([p.power for p in same], dtype=float), axis=0)
+    return Psd(frequency_hz=list(grid), power=power.tolist(), estimator=same[0].estimator)
+
+
+def _peak_power(psd: Psd, frequency_hz: float) -> float:
+    f = np.asarray(psd.frequency_hz, dtype=float)
+    p = np.asarray(psd.power, dtype=float)
+    return float(np.interp(frequency_hz, f, p))
+
+
+def _present_methods(report: Report) -> list[tuple[str, MethodResult]]:
+    out = []
+    for name in METHODS:
+        result = getattr(report.methods, name)
+        if result is not None:
+            out.append((name, result))
+    return out
+
+
+def psd_figure(report: Report) -> go.Figure:
+    """PSD overlay of POFF, Kinect and accelerometer, each method's peak marked.
+
+    One line per method (power of the band-passed wrist displacement, mm²/Hz, log
+    axis) and one marker per method at its session dominant frequency, labelled in Hz.
+    The 1-10 Hz analysis band is shaded.
+    """
+    figure = go.Figure()
+    low_hz, high_hz = report.parameters.band_hz
+    peaks: list[float] = []
+    for name, result in _present_methods(report):
+        psd = method_psd(result)
+        if psd is None:
+            continue
+        figure.add_trace(go.Scatter(
+            x=psd.frequency_hz, y=psd.power, mode="lines", name=METHOD_LABELS[name],
+            legendgroup=name, meta={"role": "psd", "method": name},
+            line=dict(color=METHOD_COLOURS[name], dash=METHOD_DASHES[name], width=2),
+            hovertemplate=f"{METHOD_SHORT[name]}<br>%{{x:.2f}} Hz<br>%{{y:.3g}} mm²/Hz<extra></extra>",
+        ))
+        f0 = result.summary.dominant_frequency_hz
+        if f0 is None:
+            usable = [w.dominant_frequency_hz for w in result.windows if w.dominant_frequency_hz is not None]
+            f0 = float(np.median(usable)) if usable else None
+        if f0 is None:
+            continue
+        p0 = _peak_power(psd, f0)
+        if p0 > 0:
+            peaks.append(p0)
+        figure.add_trace(go.Scatter(
+            x=[f0], y=[p0], mode="markers+text", name=f"{METHOD_SHORT[name]} peak {f0:.2f} Hz",
+            legendgroup=name, showlegend=False, meta={"role": "peak", "method": name, "frequency_hz": f0},
+            text=[f"{METHOD_SHORT[name]} {f0:.2f} Hz"], textposition="top center",
+            textfont=dict(color=METHOD_COLOURS[name]),
+            marker=dict(symbol=METHOD_SYMBOLS[name], size=11, color=METHOD_COLOURS[name],
+                        line=dict(color=INK, width=1)),
+            hovertemplate=f"{METHOD_SHORT[name]} peak<br>%{{x:.3f}} Hz<extra></extra>",
+        ))
+    yaxis = _axis("Power spectral density (mm²/Hz, log scale)", type="log", exponentformat="power")
+    if peaks:
+        top = max(peaks)
+        yaxis["range"] = [math.log10(min(peaks)) - 3.0, math.log10(top) + 0.6]
+    figure.update_layout(**_base_layout(
+        "Power spectrum of the wrist displacement",
+        xaxis=_axis("Frequency (Hz)", range=list(PSD_RANGE_HZ), dtick=1),
+        yaxis=yaxis,
+        shapes=[dict(type="rect", xref="x", yref="paper", x0=low_hz, x1=high_hz, y0=0, y1=1,
+                     fillcolor=OKABE_ITO["sky_blue"], opacity=0.08, line=dict(width=0), layer="below")],
+    ))
+    if not figure.data:
+        _empty(figure, "No spectrum: no window could be analysed")
+    return figure
+
+
+def _decimate(time_s: Sequence[float], values: Sequence[float], max_points: int) -> tuple[list[float], list[float]]:
+    stride = max(1, math.ceil(len(time_s) / max_points))
+    return list(time_s[::stride]), list(values[::stride])
+
+
+def displacement_figure(report: Report, max_points: int = MAX_TRACE_POINTS) -> go.Figure:
+    """The band-passed wrist displacement by each method on the Kinect time base.
+
+    Traces are already on one time base (seconds from the first color frame; the
+    accelerometer shifted by the alignment offset in the analysis). Long traces are
+    drawn with a stride so at most ``max_points`` samples go to the browser.
+    """
+    figure = go.Figure()
+    for name, result in _present_methods(report):
+        trace = result.trace
+        if trace is None or not trace.time_s:
+            continue
+        t_s, d_mm = _decimate(trace.time_s, trace.displacement_mm, max_points)
+        figure.add_trace(go.Scatter(
+            x=t_s, y=d_mm, mode="lines", name=METHOD_LABELS[name], meta={"role": "displacement", "method": name},
+            line=dict(color=METHOD_COLOURS[name], dash=METHOD_DASHES[name], width=1.5),
+            opacity=0.9 if name != "kinect" else 0.7,
+            hovertemplate=f"{METHOD_SHORT[name]}<br>%{{x:.2f}} s<br>%{{y:.2f}} mm<extra></extra>",
+        ))
+    figure.update_layout(**_base_layout(
+        "Wrist displacement perpendicular to the forearm (band-passed 1-10 Hz)",
+        xaxis=_axis("Time from the first color frame (s)"),
+        yaxis=_axis("Displacement (mm)", zeroline=True, zerolinecolor="#999"),
+    ))
+    if not figure.data:
+        _empty(figure, "No displacement trace in this report")
+    return figure
+
+
+def alignment_figure(report: Report) -> go.Figure:
+    """Normalised cross-correlation of Kinect (or POFF) and accelerometer accelerations
+    against lag, with the chosen lag marked and the offset and drift written out."""
+    figure = go.Figure()
+    alignment = report.alignment
+    layout = _base_layout(
+        "Clock alignment to the accelerometer",
+        xaxis=_axis("Lag: accelerometer clock at the first color frame (s)"),
+        yaxis=_axis("Normalised cross-correlation (unitless, -1 to 1)", range=[-1.05, 1.05]),
+    )
+    if alignment is None:
+        figure.update_layout(**layout)
+        return _empty(figure, "No accelerometer in this session: nothing to align")
+    if alignment.lag_s and alignment.ncc:
+        figure.add_trace(go.Scatter(
+            x=alignment.lag_s, y=alignment.ncc, mode="lines", name="NCC", meta={"role": "ncc"},
+            line=dict(color=INK, width=1.5),
+            hovertemplate="lag %{x:.4f} s<br>NCC %{y:.3f}<extra></extra>",
+        ))
+    figure.add_trace(go.Scatter(
+        x=[alignment.offset_s], y=[alignment.ncc_peak], mode="markers", name="chosen offset",
+        meta={"role": "offset"}, marker=dict(symbol="x", size=12, color=ACCENT, line=dict(width=2, color=ACCENT)),
+        hovertemplate="offset %{x:.4f} s<br>NCC %{y:.3f}<extra></extra>",
+    ))
+    drift = "not estimated" if alignment.drift_ppm is None else f"{alignment.drift_ppm:+.0f} ppm"
+    text = (f"offset {alignment.offset_s:.3f} s · NCC peak {alignment.ncc_peak:.2f} · "
+            f"clock drift {drift} · reference: {METHOD_SHORT.get(alignment.reference, alignment.reference)}")
+    layout["shapes"] = [dict(type="line", xref="x", yref="paper", x0=alignment.offset_s, x1=alignment.offset_s,
+                             y0=0, y1=1, line=dict(color=ACCENT, dash="dash", width=1))]
+    layout["annotations"] = [dict(text=text, xref="paper", yref="paper", x=0.0, y=1.0, xanchor="left",
+                                  yanchor="bottom", showarrow=False, font=dict(size=12))]
+    layout["title"]["y"] = 0.97
+    layout["margin"] = dict(l=70, r=20, t=70, b=60)
+    layout["showlegend"] = False
+    figure.update_layout(**layout)
+    return figure
+
+
+# --------------------------------------------------------------------------- patient trends
+
+class TrendPoint(BaseModel):
+    """One session summary of one method, as the trend plots draw it.
+
+    ``*_q1``/``*_q3``: the spread of the session's usable windows (first and third
+    quartiles); when only an interquartile range is known the builder of the point
+    centres it on the median. Amplitudes are sinusoid amplitudes (half peak to peak).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    session_id: str
+    acquired_at: datetime
+    limb: str
+    method: Method
+    frequency_hz: float | None = None
+    frequency_q1_hz: float | None = None
+    frequency_q3_hz: float | None = None
+    amplitude_mm: float | None = Field(None, description="sinusoid amplitude = half the peak-to-peak")
+    amplitude_q1_mm: float | None = None
+    amplitude_q3_mm: float | None = None
+    n_windows: int = 0
+
+
+def _sorted(points: Sequence[TrendPoint], method: str) -> list[TrendPoint]:
+    return sorted((p for p in points if p.method == method), key=lambda p: p.acquired_at)
+
+
+def _error_bars(values: list[float], q1: list[float | None], q3: list[float | None]) -> dict[str, Any] | None:
+    if not any(a is not None and b is not None for a, b in zip(q1, q3)):
+        return None
+    plus = [max(0.0, b - v) if b is not None else 0.0 for v, b in zip(values, q3)]
+    minus = [max(0.0, v - a) if a is not None else 0.0 for v, a in zip(values, q1)]
+    return dict(type="data", symmetric=False, array=plus, arrayminus=minus, thickness=1.5, width=5,
+                color=METHOD_COLOURS["poff"])
+
+
+def _trend_traces(points: Sequence[TrendPoint], quantity: Literal["frequency", "amplitude"], scale: float) -> list[go.Scatter]:
+    unit = "Hz" if quantity == "frequency" else "mm p-p"
+    traces = []
+    for name in METHODS:
+        rows = [p for p in _sorted(points, name) if getattr(p, f"{quantity}_{'hz' if quantity == 'frequency' else 'mm'}") is not None]
+        if not rows:
+            continue
+        suffix = "hz" if quantity == "frequency" else "mm"
+        values = [getattr(p, f"{quantity}_{suffix}") * scale for p in rows]
+        q1 = [None if getattr(p, f"{quantity}_q1_{suffix}") is None else getattr(p, f"{quantity}_q1_{suffix}") * scale for p in rows]
+        q3 = [None if getattr(p, f"{quantity}_q3_{suffix}") is None else getattr(p, f"{quantity}_q3_{suffix}") * scale for p in rows]
+        common = dict(
+            x=[p.acquired_at.isoformat() for p in rows], y=values, name=METHOD_LABELS[name],
+            meta={"role": "trend", "method": name, "quantity": quantity},
+            customdata=[[p.session_id, p.n_windows] for p in rows],
+            hovertemplate=(f"{METHOD_SHORT[name]}<br>%{{x|%Y-%m-%d %H:%M}}<br>%{{y:.2f}} {unit}"
+                           "<br>%{customdata[1]} usable windows<extra></extra>"),
+        )
+        if name == "poff":
+            traces.append(go.Scatter(
+                mode="lines+markers", line=dict(color=METHOD_COLOURS[name], width=2),
+                marker=dict(symbol=METHOD_SYMBOLS[name], size=9, color=METHOD_COLOURS[name]),
+                error_y=_error_bars(values, q1, q3), **common))
+        elif name == "kinect":
+            traces.append(go.Scatter(
+                mode="lines+markers", opacity=0.4, line=dict(color=METHOD_COLOURS[name], dash="dash", width=1),
+                marker=dict(symbol=METHOD_SYMBOLS[name], size=6, color=METHOD_COLOURS[name]), **common))
+        else:
+            traces.append(go.Scatter(
+                mode="markers", marker=dict(symbol=METHOD_SYMBOLS[name], size=11, color=METHOD_COLOURS[name],
+                                            line=dict(color=INK, width=1)), **common))
+    return traces
+
+
+def frequency_trend_figure(points: Sequence[TrendPoint], limb: str) -> go.Figure:
+    """Dominant tremor frequency per session over time for one limb.
+
+    POFF: session median with the interquartile range of its usable windows as error
+    bars; Kinect baseline faint; accelerometer ground truth as points.
+    """
+    figure = go.Figure(data=_trend_traces([p for p in points if p.limb == limb], "frequency", 1.0))
+    figure.update_layout(**_base_layout(
+        f"Dominant frequency · {limb_label(limb)}",
+        xaxis=_axis("Session date", type="date"),
+        yaxis=_axis("Dominant frequency (Hz)", rangemode="tozero"),
+    ))
+    if not figure.data:
+        _empty(figure, "No analysed session for this limb yet")
+    return figure
+
+
+def amplitude_trend_figure(points: Sequence[TrendPoint], limb: str) -> go.Figure:
+    """Tremor amplitude per session over time for one limb, on the clinical scale.
+
+    The analysis reports ``amplitude_mm`` as the sinusoid amplitude (half the peak to
+    peak); the clinical scale grades the PEAK-TO-PEAK excursion (< 1 cm, 1-3 cm, 3-10 cm,
+    > 10 cm), so values are drawn as 2 × amplitude_mm in mm on a log axis, with the four
+    bands shaded behind.
+    """
+    limb_points = [p for p in points if p.limb == limb]
+    figure = go.Figure(data=_trend_traces(limb_points, "amplitude", 2.0))
+    values_pp = [2.0 * v for p in limb_points for v in (p.amplitude_mm, p.amplitude_q1_mm, p.amplitude_q3_mm)
+                 if v is not None and v > 0]
+    low, high = AMPLITUDE_RANGE_PP_MM
+    if values_pp:
+        low, high = min(low, min(values_pp) / 1.5), max(high, max(values_pp) * 1.5)
+    edges = [low, *AMPLITUDE_BAND_LIMITS_PP_MM, high]
+    shapes, annotations = [], []
+    for i, label in enumerate(AMPLITUDE_BAND_LABELS):
+        y0, y1 = edges[i], edges[i + 1]
+        # On a log axis plotly.js places shapes by data value but annotations by log10.
+        shapes.append(dict(type="rect", xref="paper", yref="y", x0=0, x1=1,
+                           y0=y0, y1=y1, fillcolor=BAND_FILLS[i],
+                           line=dict(width=0), layer="below"))
+        annotations.append(dict(text=label, xref="paper", yref="y", x=1.0, xanchor="right",
+                                y=math.log10(math.sqrt(y0 * y1)), showarrow=False,
+                                font=dict(size=11, color="#444")))
+    figure.update_layout(**_base_layout(
+        f"Amplitude · {limb_label(limb)}",
+        xaxis=_axis("Session date", type="date"),
+        yaxis=_axis("Amplitude, peak to peak (mm, log scale) = 2 × sinusoid amplitude", type="log",
+                    range=[math.log10(low), math.log10(high)]),
+        shapes=shapes, annotations=annotations,
+    ))
+    if not figure.data:
+        _empty(figure, "No analysed session for this limb yet")
+    return figure
+
+
+def limb_label(limb: str) -> str:
+    """``right_forearm`` → ``Right forearm``."""
+    return limb.replace("_", " ").capitalize()

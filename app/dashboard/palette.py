@@ -1,0 +1,49 @@
+"""Colours, dashes and markers of the dashboard: the Okabe-Ito colour-blind-safe palette.
+
+Every method keeps one colour, one line dash and one marker symbol on every figure,
+so a reader who cannot tell two colours apart still tells the methods apart.
+
+References
+----------
+Okabe M., Ito K. (2008) "Color Universal Design (CUD): how to make figures and
+presentations that are friendly to colorblind people", https://jfly.uni-koeln.de/color/
+"""
+from __future__ import annotations
+
+from typing import Final
+
+#: The eight Okabe-Ito colours.
+OKABE_ITO: Final[dict[str, str]] = {
+    "black": "#000000",
+    "orange": "#E69F00",
+    "sky_blue": "#56B4E9",
+    "bluish_green": "#009E73",
+    "yellow": "#F0E442",
+    "blue": "#0072B2",
+    "vermillion": "#D55E00",
+    "reddish_purple": "#CC79A7",
+}
+
+#: Methods in drawing order.
+METHODS: Final[tuple[str, ...]] = ("poff", "kinect", "accelerometer")
+
+METHOD_LABELS: Final[dict[str, str]] = {
+    "poff": "POFF (video + pose)",
+    "kinect": "Kinect skeleton (baseline)",
+    "accelerometer": "Accelerometer (ground truth)",
+}
+METHOD_SHORT: Final[dict[str, str]] = {"poff": "POFF", "kinect": "Kinect", "accelerometer": "Accelerometer"}
+METHOD_COLOURS: Final[dict[str, str]] = {
+    "poff": OKABE_ITO["blue"],
+    "kinect": OKABE_ITO["orange"],
+    "accelerometer": OKABE_ITO["bluish_green"],
+}
+METHOD_DASHES: Final[dict[str, str]] = {"poff": "solid", "kinect": "dash", "accelerometer": "dot"}
+METHOD_SYMBOLS: Final[dict[str, str]] = {"poff": "circle", "kinect": "square", "accelerometer": "diamond"}
+
+#: Shades behind the clinical amplitude bands (light greys: they must not compete with data).
+BAND_FILLS: Final[tuple[str, ...]] = ("#F7F7F7", "#EBEBEB", "#DCDCDC", "#CCCCCC")
+
+#: Colour used for annotations and the alignment curve.
+INK: Final[str] = OKABE_ITO["black"]
+ACCENT: Final[str] = OKABE_ITO["vermillion"]

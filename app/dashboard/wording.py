@@ -1,0 +1,126 @@
+"""What the dashboard says in words: quality flags, session status, failure reasons.
+
+A clinician reads "wrist inferred in 30 % of frames", not ``wrist_inferred_fraction
+= 0.3``. These pure functions turn the report's evidence and a session's status into
+short sentences; the pages show them as they are.
+"""
+from __future__ import annotations
+
+from collections import Counter
+from statistics import median
+
+from app.analysis.report import MethodResult, Report, WindowResult
+from app.dashboard.palette import METHOD_SHORT, METHODS
+
+#: Fraction of Inferred wrist frames above which a window or session is flagged.
+INFERRED_FLAG_FRACTION = 0.10
+#: Spectral SNR of the peak (dB) under which the peak is called weak.
+WEAK_SNR_DB = 6.0
+#: NCC peak under which the clock alignment is called weak.
+WEAK_NCC = 0.5
+
+STAGE_WORDS: dict[str, str] = {
+    "decode": "decoding the video",
+    "flow": "computing the optical flow",
+    "spectra": "computing the spectra",
+    "accelerometer": "processing the accelerometer",
+    "alignment": "aligning the clocks",
+    "store": "storing the results",
+}
+
+
+def _percent(fraction: float) -> str:
+    return f"{100.0 * fraction:.0f} %"
+
+
+def window_flags_in_words(window: WindowResult, max_travel_mm: float = 100.0) -> list[str]:
+    """The flags of one window: the analysis's own reasons, then what its numbers show.
+
+    Numbers the analysis did not already explain are worded here, so an unusable
+    window always says why.
+    """
+    words: list[str] = list(window.quality.reasons)
+    said = " ".join(words).lower()
+    q = window.quality
+    if q.wrist_inferred_fraction is not None and q.wrist_inferred_fraction >= INFERRED_FLAG_FRACTION \
+            and "inferred" not in said:
+        words.append(f"wrist inferred in {_percent(q.wrist_inferred_fraction)} of frames")
+    if q.wrist_travel_mm is not None and q.wrist_travel_mm > max_travel_mm and "mov" not in said:
+        words.append(f"limb not stationary: the wrist moved {q.wrist_travel_mm / 10.0:.0f} cm "
+                     f"(limit {max_travel_mm / 10.0:.0f} cm)")
+    if q.snr_db is not None and q.snr_db < WEAK_SNR_DB and "snr" not in said:
+        words.append(f"weak tremor peak (SNR {q.snr_db:.1f} dB)")
+    if not window.usable and not words:
+        words.append("not usable")
+    return words
+
+
+def _method_flags(name: str, result: MethodResult, max_travel_mm: float) -> list[str]:
+    label = METHOD_SHORT[name]
+    n_total = len(result.windows)
+    n_usable = sum(1 for w in result.windows if w.usable)
+    words: list[str] = []
+    if n_total == 0:
+        return [f"{label}: no analysis window"]
+    if n_usable == 0:
+        words.append(f"{label}: no usable window (0 of {n_total})")
+    elif n_usable < n_total:
+        words.append(f"{label}: {n_usable} of {n_total} windows usable")
+    travels = [w.quality.wrist_travel_mm for w in result.windows if w.quality.wrist_travel_mm is not None]
+    if travels and all(t > max_travel_mm for t in travels):
+        words.append(f"{label}: no stationary window (the wrist moved more than "
+                     f"{max_travel_mm / 10.0:.0f} cm in every window)")
+    inferred = [w.quality.wrist_inferred_fraction for w in result.windows
+                if w.quality.wrist_inferred_fraction is not None]
+    if inferred and (share := sum(inferred) / len(inferred)) >= INFERRED_FLAG_FRACTION:
+        words.append(f"{label}: wrist inferred in {_percent(share)} of frames")
+    reasons = Counter(r for w in result.windows for r in w.quality.reasons)
+    for reason, count in reasons.most_common():
+        words.append(f"{label}: {reason} ({count} of {n_total} windows)")
+    return words
+
+
+def quality_flags_in_words(report: Report) -> list[str]:
+    """Session-level quality flags, most important first; empty when nothing is wrong.
+
+    Report warnings (e.g. heavy video compression) come first, then per method the
+    share of usable windows, missing stationarity, Inferred wrist frames, the windows'
+    reasons with their counts, and finally a weak clock alignment.
+    """
+    words = list(report.warnings)
+    max_travel_mm = report.parameters.max_travel_mm
+    for name in METHODS:
+        result = getattr(report.methods, name)
+        if result is not None:
+            words.extend(_method_flags(name, result, max_travel_mm))
+    poff_snr = [w.quality.snr_db for w in report.methods.poff.windows if w.usable and w.quality.snr_db is not None]
+    if poff_snr and median(poff_snr) < WEAK_SNR_DB:
+        words.append(f"POFF: weak tremor peak (median SNR {median(poff_snr):.1f} dB)")
+    if report.alignment is not None and report.alignment.ncc_peak < WEAK_NCC:
+        words.append(f"weak clock alignment to the accelerometer (NCC peak {report.alignment.ncc_peak:.2f}): "
+                     "compare with the ground truth with caution")
+    return list(dict.fromkeys(words))
+
+
+def status_in_words(status: str, stage: str | None = None, progress_pct: float | None = None,
+                    error: str | None = None) -> str:
+    """One sentence for a session's processing status."""
+    if status == "queued":
+        return "New: waiting to be analysed"
+    if status == "processing":
+        doing = STAGE_WORDS.get(stage or "", stage or "starting")
+        pct = "" if progress_pct is None else f" ({progress_pct:.0f} %)"
+        return f"Analysing: {doing}{pct}"
+    if status == "done":
+        return "Analysed"
+    if status == "failed":
+        return failure_in_words(error)
+    return status
+
+
+def failure_in_words(error: str | None) -> str:
+    """The failure sentence shown on a failed session (the pipeline stores a readable reason)."""
+    reason = (error or "").strip()
+    if not reason:
+        return "Analysis failed (no reason was recorded)"
+    return f"Analysis failed: {reason}"

@@ -1,0 +1,57 @@
+import { saveToken, clearToken } from "./api.js";
+
+const form = document.getElementById("login-form");
+const message = document.getElementById("login-message");
+const params = new URLSearchParams(location.search);
+const reasons = {
+  expired: "Your session has expired: please sign in again.",
+  "signed-out": "You are signed out.",
+};
+if (reasons[params.get("reason")]) message.textContent = reasons[params.get("reason")];
+
+// Only a path on this site may follow the login (no open redirect).
+function nextPath() {
+  const next = params.get("next") || "/patients";
+  return next.startsWith("/") && !next.startsWith("//") ? next : "/patients";
+}
+
+form.addEventListener("submit", async (event) => {
+  event.preventDefault();
+  clearToken();
+  const username = form.username.value.trim();
+  const password = form.password.value;
+  if (!username || !password) {
+    message.textContent = "Enter your email and password.";
+    message.className = "error";
+    return;
+  }
+  const button = document.getElementById("sign-in");
+  button.disabled = true;
+  message.className = "notice";
+  message.textContent = "Signing in…";
+  try {
+    const response = await fetch("/api/v1/auth/token", {
+      method: "POST",
+      headers: { "Content-Type": "application/x-www-form-urlencoded", Accept: "application/json" },
+      body: new URLSearchParams({ username, password, grant_type: "password" }),
+      credentials: "omit",
+    });
+    if (!response.ok) {
+      message.className = "error";
+      message.textContent = response.status === 401 || response.status === 400
+        ? "Wrong email or password."
+        : `Sign-in failed (${response.status}).`;
+      form.password.value = "";
+      form.password.focus();
+      return;
+    }
+    const body = await response.json();
+    saveToken(body.access_token, username);
+    location.assign(nextPath());
+  } catch (e) {
+    message.className = "error";
+    message.textContent = "The service cannot be reached.";
+  } finally {
+    button.disabled = false;
+  }
+});

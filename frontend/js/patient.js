@@ -1,0 +1,75 @@
+import { api, el, fmt, fmtDate, requireLogin, showError, statusBadge } from "./api.js";
+import { drawFigure } from "./plots.js";
+
+const patientId = location.pathname.split("/").filter(Boolean)[1];
+const title = document.getElementById("patient-title");
+const status = document.getElementById("patient-status");
+const trends = document.getElementById("trends");
+const tbody = document.querySelector("#sessions tbody");
+
+function sessionRow(s) {
+  return el("tr", { "data-session": s.id, "data-status": s.status },
+    el("td", {}, fmtDate(s.acquired_at)),
+    el("td", {}, s.limb_label),
+    el("td", {}, [s.pose, s.clothing].filter(Boolean).join(" · ")),
+    el("td", {}, statusBadge(s.status, s.status_words, s.is_new), " ",
+      el("span", { class: "status-words" }, s.status === "done" ? "" : s.status_words)),
+    el("td", { class: "num" }, fmt(s.poff_frequency_hz, 2)),
+    el("td", { class: "num" }, fmt(s.poff_amplitude_pp_mm, 1)),
+    el("td", { class: "num" }, s.n_windows_total ? `${s.n_windows} of ${s.n_windows_total}` : "–"),
+    el("td", {}, el("a", { href: `/sessions/${s.id}` }, s.status === "done" ? "Open report" : "Open")));
+}
+
+async function loadTrends() {
+  const body = await api(`/api/v1/figures/patients/${patientId}/trends`);
+  if (!body.limbs.length) {
+    trends.replaceChildren(el("p", { class: "muted" }, "No analysed session yet: the trends appear after the first analysis."));
+    return;
+  }
+  trends.replaceChildren();
+  for (const limb of body.limbs) {
+    const freq = el("div", { class: "plot loading", id: `trend-frequency-${limb.limb}`, role: "img",
+      "aria-label": `Dominant frequency over time, ${limb.label}` });
+    const amp = el("div", { class: "plot loading", id: `trend-amplitude-${limb.limb}`, role: "img",
+      "aria-label": `Amplitude over time, ${limb.label}` });
+    const section = el("section", { class: "limb-trends", "data-limb": limb.limb },
+      el("h2", {}, limb.label),
+      el("div", { class: "plot-grid two" },
+        el("figure", { class: "plot-card" }, freq),
+        el("figure", { class: "plot-card" }, amp)));
+    trends.append(section);
+    await drawFigure(freq, limb.frequency);
+    await drawFigure(amp, limb.amplitude);
+    for (const node of [freq, amp]) {
+      node.on("plotly_click", (event) => {
+        const point = event.points && event.points[0];
+        if (point && point.customdata) location.assign(`/sessions/${point.customdata[0]}`);
+      });
+    }
+  }
+}
+
+async function load() {
+  try {
+    const patient = await api(`/api/v1/dashboard/patients/${patientId}`);
+    title.textContent = `Patient ${patient.external_id}`;
+    document.title = `${patient.external_id} · Tremor clinic`;
+    tbody.replaceChildren(...patient.sessions.map(sessionRow));
+    const n = patient.sessions.length;
+    status.textContent = `${n} session${n === 1 ? "" : "s"}.`;
+    await loadTrends();
+  } catch (e) {
+    if (e.status === 404) {
+      title.textContent = "Patient not found";
+      status.textContent = "There is no such patient at your site.";
+      trends.replaceChildren();
+    } else {
+      showError(status, e);
+    }
+  }
+}
+
+if (requireLogin()) {
+  if (window.Plotly) load();
+  else window.addEventListener("load", load);
+}

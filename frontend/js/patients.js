@@ -1,0 +1,70 @@
+import { api, el, fmt, fmtDate, requireLogin, showError } from "./api.js";
+
+const form = document.getElementById("search-form");
+const input = document.getElementById("search");
+const status = document.getElementById("patients-status");
+const tbody = document.querySelector("#patients tbody");
+
+function marks(m) {
+  const out = el("span", { class: "marks" });
+  const items = [
+    ["new", m.new, "new"],
+    ["processing", m.processing + m.queued, "processing"],
+    ["failed", m.failed, "failed"],
+  ];
+  for (const [kind, n, label] of items) {
+    if (n > 0) out.append(el("span", { class: `badge badge-${kind === "new" ? "new" : kind}` }, `${n} ${label}`));
+  }
+  if (!out.childElementCount) out.append(el("span", { class: "muted" }, "–"));
+  return out;
+}
+
+function latest(rows) {
+  if (!rows.length) return el("span", { class: "muted" }, "no analysed session");
+  const list = el("ul", { class: "plain" });
+  for (const r of rows) {
+    list.append(el("li", {},
+      el("span", { class: "limb" }, r.limb_label + ": "),
+      `${fmt(r.frequency_hz, 2, "Hz")} · ${fmt(r.amplitude_pp_mm, 1, "mm")}`,
+      el("span", { class: "muted" }, ` (${fmtDate(r.acquired_at, false)})`)));
+  }
+  return list;
+}
+
+async function load(query) {
+  status.textContent = "Loading…";
+  const url = "/api/v1/dashboard/patients" + (query ? "?q=" + encodeURIComponent(query) : "");
+  try {
+    const body = await api(url);
+    tbody.replaceChildren(...body.patients.map((p) => el("tr", { "data-patient": p.id },
+      el("th", { scope: "row" }, el("a", { href: `/patients/${p.id}` }, p.external_id)),
+      el("td", {}, fmtDate(p.last_session_at)),
+      el("td", {}, latest(p.latest)),
+      el("td", { class: "num" }, String(p.n_sessions)),
+      el("td", {}, marks(p.marks)))));
+    const n = body.patients.length;
+    status.textContent = query
+      ? `${n} patient${n === 1 ? "" : "s"} matching “${query}”.`
+      : `${n} patient${n === 1 ? "" : "s"}.`;
+  } catch (e) {
+    showError(status, e);
+  }
+}
+
+if (requireLogin()) {
+  const initial = new URLSearchParams(location.search).get("q") || "";
+  input.value = initial;
+  form.addEventListener("submit", (event) => {
+    event.preventDefault();
+    const q = input.value.trim();
+    history.replaceState(null, "", q ? "?q=" + encodeURIComponent(q) : location.pathname);
+    load(q);
+  });
+  document.getElementById("clear-search").addEventListener("click", () => {
+    input.value = "";
+    history.replaceState(null, "", location.pathname);
+    load("");
+    input.focus();
+  });
+  load(initial);
+}

@@ -1,0 +1,130 @@
+import { api, el, fmt, fmtDate, requireLogin, showError } from "./api.js";
+import { drawFigure } from "./plots.js";
+
+const sessionId = location.pathname.split("/").filter(Boolean)[1];
+const POLL_MS = 2000;
+const state = document.getElementById("state");
+const report = document.getElementById("report");
+let shownMethod = "poff";
+let windowsByMethod = {};
+
+function facts(s) {
+  const dl = document.getElementById("facts");
+  const rows = [
+    ["Patient", s.external_id],
+    ["Recorded", fmtDate(s.acquired_at)],
+    ["Limb", s.limb_label],
+    ["Pose", s.pose],
+    ["Clothing", s.clothing || "–"],
+  ];
+  if (s.report) {
+    const f = s.report.facts;
+    rows.push(["Duration", fmt(f.duration_s, 1, "s")],
+      ["Video", `${f.video_width}×${f.video_height} ${f.video_codec}, ${fmt(f.fps, 1, "fps")}`],
+      ["Wrist distance", fmt(f.wrist_depth_m, 2, "m")],
+      ["Accelerometer", f.accelerometer_device ? `${f.accelerometer_device} (${fmt(f.accelerometer_rate_hz, 0, "Hz")})` : "none"],
+      ["Algorithm", s.report.algorithm_version]);
+  }
+  dl.replaceChildren(...rows.flatMap(([k, v]) => [el("dt", {}, k), el("dd", {}, v)]));
+}
+
+function showState(s) {
+  if (s.status === "queued" || s.status === "processing") {
+    const pct = s.status === "processing" && s.progress_pct != null ? Math.round(s.progress_pct) : null;
+    const bar = el("progress", { id: "progress", max: "100", "aria-label": "Analysis progress" });
+    if (pct !== null) bar.value = pct;
+    state.replaceChildren(el("div", { class: "panel processing", "data-status": s.status },
+      el("p", { id: "status-words" }, s.status_words), bar,
+      el("p", { class: "muted" }, "This page updates by itself.")));
+    return;
+  }
+  if (s.status === "failed") {
+    state.replaceChildren(el("div", { class: "panel failed", role: "alert", "data-status": "failed" },
+      el("h2", {}, "Analysis failed"),
+      el("p", { id: "failure-reason" }, s.failure_words)));
+    return;
+  }
+  state.replaceChildren();
+}
+
+function summaryTable(rows) {
+  document.querySelector("#summary tbody").replaceChildren(...rows.map((r) => el("tr", { "data-method": r.method },
+    el("th", { scope: "row" }, r.label),
+    el("td", { class: "num" }, fmt(r.frequency_hz, 2), r.frequency_iqr_hz != null ? el("span", { class: "muted" }, ` (${fmt(r.frequency_iqr_hz, 2)})`) : ""),
+    el("td", { class: "num" }, fmt(r.amplitude_pp_mm, 1), r.amplitude_pp_iqr_mm != null ? el("span", { class: "muted" }, ` (${fmt(r.amplitude_pp_iqr_mm, 1)})`) : ""),
+    el("td", { class: "num" }, fmt(r.rms_mm, 2)),
+    el("td", { class: "num" }, `${r.n_windows} of ${r.n_windows_total}`))));
+}
+
+function qualityList(words) {
+  const ul = document.getElementById("quality");
+  ul.replaceChildren(...(words.length ? words.map((w) => el("li", {}, w))
+    : [el("li", { class: "ok" }, "No quality problem found.")]));
+}
+
+function windowTable() {
+  const rows = windowsByMethod[shownMethod] || [];
+  document.querySelector("#windows tbody").replaceChildren(...rows.map((w) => el("tr", { class: w.usable ? "" : "unusable" },
+    el("td", { class: "num" }, fmt(w.start_s, 1)),
+    el("td", { class: "num" }, fmt(w.duration_s, 1)),
+    el("td", { class: "num" }, fmt(w.dominant_frequency_hz, 2)),
+    el("td", { class: "num" }, fmt(w.burg_frequency_hz, 2)),
+    el("td", { class: "num" }, fmt(w.lsq_frequency_hz, 2)),
+    el("td", { class: "num" }, fmt(w.amplitude_mm, 2)),
+    el("td", { class: "num" }, fmt(w.rms_mm, 2)),
+    el("td", { class: "num" }, fmt(w.peak_to_peak_mm, 2)),
+    el("td", { class: "num" }, fmt(w.snr_db, 1)),
+    el("td", {}, w.usable ? "yes" : "no"),
+    el("td", {}, w.flags.join("; ")))));
+  for (const b of document.querySelectorAll("#window-method button")) {
+    b.setAttribute("aria-pressed", String(b.dataset.method === shownMethod));
+  }
+}
+
+async function showReport(s) {
+  const r = s.report;
+  report.hidden = false;
+  summaryTable(r.summary);
+  qualityList(r.quality_words);
+  windowsByMethod = r.windows;
+  const group = document.getElementById("window-method");
+  group.replaceChildren(...r.summary.map((m) => {
+    const b = el("button", { type: "button", class: "tab", "data-method": m.method, "aria-pressed": "false" }, m.label);
+    b.addEventListener("click", () => { shownMethod = m.method; windowTable(); });
+    return b;
+  }));
+  windowTable();
+  const kinds = ["psd", "displacement", "alignment"];
+  const figures = await Promise.all(kinds.map((k) => api(`/api/v1/figures/sessions/${sessionId}/${k}`)));
+  for (let i = 0; i < kinds.length; i++) await drawFigure(document.getElementById(kinds[i]), figures[i]);
+}
+
+async function load() {
+  try {
+    const s = await api(`/api/v1/dashboard/sessions/${sessionId}`);
+    document.getElementById("session-title").textContent = `Session of ${fmtDate(s.acquired_at)} · ${s.limb_label}`;
+    document.title = `${s.external_id} ${fmtDate(s.acquired_at, false)} · Tremor clinic`;
+    const link = document.getElementById("patient-link");
+    link.href = `/patients/${s.patient_id}`;
+    link.textContent = s.external_id;
+    facts(s);
+    showState(s);
+    if (s.status === "queued" || s.status === "processing") {
+      setTimeout(load, POLL_MS);
+    } else if (s.report) {
+      await showReport(s);
+    }
+  } catch (e) {
+    if (e.status === 404) {
+      document.getElementById("session-title").textContent = "Session not found";
+      state.replaceChildren(el("p", { class: "panel", role: "alert" }, "There is no such session at your site."));
+    } else {
+      showError(state, e);
+    }
+  }
+}
+
+if (requireLogin()) {
+  if (window.Plotly) load();
+  else window.addEventListener("load", load);
+}

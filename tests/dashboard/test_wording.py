@@ -1,0 +1,48 @@
+"""Quality flags, status and failure reasons in words."""
+from __future__ import annotations
+
+from app.dashboard import wording
+from tests.dashboard.synthetic import synthetic_report
+
+
+def test_session_flags_in_words():
+    words = wording.quality_flags_in_words(synthetic_report())
+    assert words[0].startswith("video compressed")
+    assert "POFF: 5 of 6 windows usable" in words
+    assert "Kinect: wrist inferred in 30 % of frames" in words
+    assert "POFF: wrist moved 18 cm (limit 10 cm) (1 of 6 windows)" in words
+    assert not any("alignment" in w for w in words)
+
+
+def test_no_stationary_window_is_said():
+    report = synthetic_report()
+    for w in report.methods.poff.windows:
+        w.quality.wrist_travel_mm = 250.0
+        w.usable = False
+    words = wording.quality_flags_in_words(report)
+    assert "POFF: no usable window (0 of 6)" in words
+    assert any(w.startswith("POFF: no stationary window") for w in words)
+
+
+def test_weak_alignment_is_said():
+    report = synthetic_report()
+    report.alignment.ncc_peak = 0.31
+    assert any("weak clock alignment" in w and "0.31" in w for w in wording.quality_flags_in_words(report))
+
+
+def test_window_flags_word_numbers_the_analysis_did_not_explain():
+    window = synthetic_report().methods.kinect.windows[0]
+    window.quality.snr_db = 3.2
+    flags = wording.window_flags_in_words(window)
+    assert flags == ["wrist inferred in 30 % of frames", "weak tremor peak (SNR 3.2 dB)"]
+    unusable = synthetic_report().methods.poff.windows[5]
+    assert wording.window_flags_in_words(unusable) == ["wrist moved 18 cm (limit 10 cm)"]
+
+
+def test_status_in_words():
+    assert wording.status_in_words("queued") == "New: waiting to be analysed"
+    assert wording.status_in_words("processing", "flow", 42.4) == "Analysing: computing the optical flow (42 %)"
+    assert wording.status_in_words("done") == "Analysed"
+    assert wording.status_in_words("failed", error="The recording could not be analysed: no wrist") == \
+        "Analysis failed: The recording could not be analysed: no wrist"
+    assert wording.status_in_words("failed") == "Analysis failed (no reason was recorded)"
