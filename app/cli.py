@@ -11,6 +11,7 @@ import sys
 
 COMMAND_MODULES: list[str] = [
     "workers.cli",
+    "app.client.cli",
 ]
 
 

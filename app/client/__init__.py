@@ -1,0 +1,1 @@
+"""The acquisition PC's side: ``tremor upload`` (resumable tus upload of a bundle)."""
