@@ -89,3 +89,88 @@ def test_summary_is_over_usable_windows_only():
     assert s.psd.power == pytest.approx([5.2, 5.2, 5.2])
     empty = summarize([_window(9.0, 40.0, False)])
     assert empty.n_windows == 0 and empty.dominant_frequency_hz is None and empty.psd is None
+
+
+# --------------------------------------------------------------------------- clear errors
+# These recordings are built in memory: each error is raised before any frame is decoded.
+from pathlib import Path  # noqa: E402
+
+from app.analysis import analyze_session  # noqa: E402
+from app.analysis.errors import InvalidRecording, NothingToAnalyse  # noqa: E402
+from app.analysis.io.manifest import Manifest  # noqa: E402
+from app.analysis.recording import (AccelRecording, Calibration, CameraIntrinsics,  # noqa: E402
+                                    ColorVideo, JointTrack, SessionRecording, Skeleton)
+
+_FX = 540.0
+_INTR = CameraIntrinsics(width=960, height=540, fx=_FX, fy=_FX, cx=479.5, cy=269.5)
+
+
+def _manifest() -> Manifest:
+    return Manifest.model_validate({
+        "format": "tremor-session", "format_version": 1, "patient": {"external_id": "T-1"},
+        "acquired_at": "2026-12-01T10:00:00Z", "station_id": "s1", "limb": "right_forearm",
+        "kinect": {"video": "kinect/color.mp4", "frames": "kinect/frames.csv",
+                   "body": "kinect/body.csv", "calibration": "kinect/calibration.json"},
+        "files": {}})
+
+
+def _track(name: str, times_s: np.ndarray, xyz: np.ndarray) -> JointTrack:
+    px = np.column_stack([_INTR.cx + _FX * xyz[:, 0] / xyz[:, 2],
+                          _INTR.cy - _FX * xyz[:, 1] / xyz[:, 2]])
+    return JointTrack(name, times_s, xyz, px, np.full(times_s.size, 2, np.int8))
+
+
+def _recording(seconds=10.0, body_shift_s=0.0, wrist_motion_m=None, joints=("ElbowRight", "WristRight"),
+               accel_rate_hz=None) -> SessionRecording:
+    t = np.arange(int(seconds * 30)) / 30.0
+    tb = t + body_shift_s
+    elbow = np.tile([0.0, 0.0, 3.0], (t.size, 1))
+    wrist = np.tile([-0.26, 0.0, 3.0], (t.size, 1))
+    if wrist_motion_m is not None:
+        wrist = wrist + wrist_motion_m(t)
+    tracks = {"ElbowRight": _track("ElbowRight", tb, elbow), "WristRight": _track("WristRight", tb, wrist)}
+    accel = None
+    if accel_rate_hz:
+        ta = np.arange(int(seconds * accel_rate_hz)) / accel_rate_hz
+        accel = AccelRecording(ta, np.tile([0, 0, 9.81], (ta.size, 1)), "csv")
+    return SessionRecording(
+        root=Path("/nonexistent"), manifest=_manifest(),
+        video=ColorVideo(Path("/nonexistent/color.mp4"), t, (t * 1e6).astype(np.int64), 960, 540, "avc1"),
+        calibration=Calibration(_INTR), skeleton=Skeleton("1", {j: tracks[j] for j in joints}),
+        accelerometer=accel)
+
+
+def test_error_no_wrist_joint():
+    with pytest.raises(InvalidRecording, match="no WristRight joint"):
+        analyze_session(_recording(joints=("ElbowRight",)))
+
+
+def test_error_nan_joint_positions():
+    def nan_at_3s(t):
+        m = np.zeros((t.size, 3))
+        m[90] = np.nan
+        return m
+    with pytest.raises(InvalidRecording, match="WristRight has NaN positions in 1 of 300 body frames"):
+        analyze_session(_recording(wrist_motion_m=nan_at_3s))
+
+
+def test_error_video_and_skeleton_do_not_overlap():
+    with pytest.raises(InvalidRecording, match="do not overlap in time"):
+        analyze_session(_recording(body_shift_s=20.0))
+
+
+def test_error_nothing_stationary():
+    def reaching(t):  # 20 cm/s back and forth: never still for 4 s
+        return np.column_stack([0.2 * np.sin(2 * np.pi * 0.25 * t), np.zeros_like(t), np.zeros_like(t)])
+    with pytest.raises(NothingToAnalyse, match="no stationary window"):
+        analyze_session(_recording(wrist_motion_m=reaching))
+
+
+def test_error_accelerometer_below_50_hz():
+    with pytest.raises(InvalidRecording, match="below the minimum of 50 Hz"):
+        analyze_session(_recording(accel_rate_hz=40.0))
+
+
+def test_error_recording_shorter_than_a_window():
+    with pytest.raises(NothingToAnalyse, match="shorter than one 4 s window"):
+        analyze_session(_recording(seconds=3.0))

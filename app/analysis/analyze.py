@@ -1,0 +1,503 @@
+"""One session in, one report out: POFF, the Kinect baseline and the accelerometer.
+
+Steps (thesis chapter 3; see each module):
+
+1. windows of ``window_s`` every ``hop_s`` (:mod:`~app.analysis.windows`), analysed when
+   the wrist travels less than ``max_travel_mm``;
+2. POFF: one pass over the video (each frame decoded once, even where windows overlap);
+   dense flow between consecutive frames, on the union of the active windows' forearm
+   ROIs (``roi`` mode) or on the whole frame (``full`` mode); forearm points advanced
+   by it and the rigid-limb fit read at the wrist (:mod:`~app.analysis.tracking`);
+   pixels to mm by the wrist depth over ``fx``;
+3. the Kinect baseline: the skeleton's wrist perpendicular to the forearm
+   (:mod:`~app.analysis.kinect`);
+4. both resampled to uniform time at the video's median frame rate and passed through
+   :func:`~app.analysis.window_metrics.analyse_window`;
+5. the accelerometer, when the bundle has one: its clock aligned on the Kinect wrist
+   track, then windowed on the same starts as POFF;
+6. quality and summaries (:mod:`~app.analysis.quality`).
+"""
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from app.analysis.errors import AnalysisError, InvalidRecording, NothingToAnalyse, Problem
+from app.analysis.flow import DenseFlow
+from app.analysis.io.body import interpolate_joint, limb_joints
+from app.analysis.io.calibration import camera_to_color_px
+from app.analysis.io.video import iter_gray_frames
+from app.analysis.kinect import wrist_perpendicular_mm
+from app.analysis.quality import MIN_SNR_DB, compression_warning, summarize, window_quality
+from app.analysis.recording import TRACKED, SessionRecording
+from app.analysis.report import (AnalysisParameters, Alignment, MethodResult, Methods, Psd,
+                                 Report, SessionFacts, Trace, WindowQuality, WindowResult)
+from app.analysis.tracking import (PointTracker, RigidFit, fit_rigid_limb,
+                                   place_forearm_points, resample_uniform)
+from app.analysis.window_metrics import WindowMetrics, analyse_window
+from app.analysis.windows import Roi, WindowSpan, forearm_roi, plan_windows, wrist_travel_mm
+
+ALGORITHM_VERSION = "poff-1.0.0"
+
+#: Below this normalised cross-correlation peak the accelerometer clock is not trusted.
+MIN_ALIGNMENT_NCC = 0.5
+
+Progress = Callable[[str, float], None]
+
+#: Frequencies kept in the report's PSDs (the band of interest and some context).
+PSD_MAX_HZ = 20.0
+#: Forearm points: along elbow→wrist, and lines across.
+N_ALONG, N_ACROSS = 15, 3
+#: Extra room around the forearm's joints in the ROI: this share of the forearm length,
+#: and at least this many pixels (tremor, joint noise, DIS patch borders).
+ROI_MARGIN_FRACTION, ROI_MIN_MARGIN_PX = 0.2, 24.0
+#: Where a hand joint is missing the hand is taken to reach this far past the wrist
+#: (share of the forearm length).
+HAND_EXTENT_FRACTION = 0.6
+
+
+@dataclass(frozen=True)
+class LimbAtFrames:
+    """The analysed limb's joints resampled at the color frame times."""
+
+    times_s: np.ndarray
+    wrist_m: np.ndarray
+    wrist_px: np.ndarray
+    wrist_state: np.ndarray
+    elbow_m: np.ndarray
+    elbow_px: np.ndarray
+    elbow_state: np.ndarray
+    hand_px: np.ndarray
+
+
+def _noop(stage: str, fraction: float) -> None:
+    return None
+
+
+# --------------------------------------------------------------------------- checks
+def _joint_at_frames(rec: SessionRecording, name: str, times_s: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    track = rec.skeleton.joint(name)
+    bad = ~np.isfinite(track.position_m).all(axis=1)
+    if bad.any():
+        raise InvalidRecording(Problem(rec.manifest.kinect.body,
+                                       f"{name} has NaN positions in {int(bad.sum())} of "
+                                       f"{bad.size} body frames (first at {track.times_s[bad][0]:.3f} s)"))
+    pos, px, state = interpolate_joint(track, times_s)
+    missing = ~np.isfinite(px).all(axis=1) & np.isfinite(pos).all(axis=1)
+    if missing.any():  # unmappable or no color coordinates: project with the calibration
+        px[missing] = camera_to_color_px(pos[missing], rec.calibration.color)
+    return pos, px, state
+
+
+def limb_at_frames(rec: SessionRecording) -> LimbAtFrames:
+    """Elbow, wrist (and hand) of the manifest's limb at the color frame times.
+
+    Raises :class:`InvalidRecording` when a joint is missing or holds NaN positions, and
+    when the skeleton and the video do not overlap in time.
+    """
+    side = rec.side
+    _, elbow_name, wrist_name = limb_joints(side)
+    times = rec.video.frame_times_s
+    wrist_track = rec.skeleton.joint(wrist_name)
+    rec.skeleton.joint(elbow_name)
+    if times.size < 2:
+        raise InvalidRecording(Problem(rec.manifest.kinect.video,
+                                       f"the video has {times.size} frame(s); at least 2 are needed"))
+    overlap_s = min(times[-1], wrist_track.times_s[-1]) - max(times[0], wrist_track.times_s[0])
+    if overlap_s <= 0:
+        raise InvalidRecording(Problem(rec.manifest.kinect.body,
+                                       f"skeleton ({wrist_track.times_s[0]:.2f} to "
+                                       f"{wrist_track.times_s[-1]:.2f} s) and video ({times[0]:.2f} "
+                                       f"to {times[-1]:.2f} s) do not overlap in time"))
+    wrist_m, wrist_px, wrist_state = _joint_at_frames(rec, wrist_name, times)
+    elbow_m, elbow_px, elbow_state = _joint_at_frames(rec, elbow_name, times)
+    hand_name = f"Hand{side}"
+    if hand_name in rec.skeleton.joints:
+        _, hand_px, _ = _joint_at_frames(rec, hand_name, times)
+    else:
+        hand_px = wrist_px + HAND_EXTENT_FRACTION * (wrist_px - elbow_px)
+    return LimbAtFrames(times, wrist_m, wrist_px, wrist_state, elbow_m, elbow_px, elbow_state,
+                        hand_px)
+
+
+# --------------------------------------------------------------------------- POFF
+@dataclass
+class _PoffWindow:
+    span: WindowSpan
+    roi: Roi
+    tracker: PointTracker
+
+
+def _window_roi(limb: LimbAtFrames, span: WindowSpan, width: int, height: int) -> Roi:
+    sl = slice(span.i0, span.i1)
+    length = np.nanmedian(np.hypot(*(limb.wrist_px[sl] - limb.elbow_px[sl]).T))
+    margin = max(ROI_MIN_MARGIN_PX, ROI_MARGIN_FRACTION * float(length))
+    pts = np.concatenate([limb.elbow_px[sl], limb.wrist_px[sl], limb.hand_px[sl]])
+    return forearm_roi(pts, width, height, margin)
+
+
+def _start_points(limb: LimbAtFrames, span: WindowSpan):
+    """Points on the forearm from the Kinect's elbow and wrist at the window's first frame.
+
+    The joints are smoothed by the median of the window's first 5 frames, which keeps a
+    single noisy skeleton frame from misplacing the whole point set.
+    """
+    k = slice(span.i0, min(span.i0 + 5, span.i1))
+    elbow = np.nanmedian(limb.elbow_px[k], axis=0)
+    wrist = np.nanmedian(limb.wrist_px[k], axis=0)
+    return place_forearm_points(elbow, wrist, n_along=N_ALONG, n_across=N_ACROSS)
+
+
+def track_forearm(rec: SessionRecording, limb: LimbAtFrames, spans: list[WindowSpan],
+                  mode: str = "roi", flow_method: str = "dis",
+                  progress: Progress = _noop) -> dict[int, RigidFit]:
+    """POFF steps 2-4 for the given windows in one pass over the video.
+
+    Returns the rigid-limb fit (wrist displacement in pixels per frame) per window index.
+    """
+    if mode not in ("roi", "full"):
+        raise ValueError(f"mode must be 'roi' or 'full', got {mode!r}")
+    if not spans:
+        return {}
+    video = rec.video
+    windows = [_PoffWindow(s, _window_roi(limb, s, video.width, video.height),
+                           PointTracker(_start_points(limb, s))) for s in spans]
+    flow = DenseFlow(flow_method)
+    lo = 0 if mode == "full" else min(s.i0 for s in spans)
+    hi = video.n_frames if mode == "full" else max(s.i1 for s in spans)
+    n_pairs = max(hi - lo - 1, 1)
+    prev = None
+    report_every = max(1, n_pairs // 50)
+    for i, gray in enumerate(iter_gray_frames(video.path, lo, hi, name=rec.manifest.kinect.video),
+                             start=lo):
+        if prev is not None:
+            active = [w for w in windows if w.span.i0 <= i - 1 and i < w.span.i1]
+            if mode == "full":
+                field = flow(prev, gray)
+                for w in active:
+                    w.tracker.advance(field)
+            elif active:
+                roi = active[0].roi
+                for w in active[1:]:
+                    roi = roi.union(w.roi)
+                field = flow(roi.crop(prev), roi.crop(gray))
+                for w in active:
+                    w.tracker.advance(field, roi.origin_px)
+            if (i - lo) % report_every == 0:
+                progress("flow", (i - lo) / n_pairs)
+        prev = gray
+    progress("flow", 1.0)
+    fits = {}
+    for w in windows:
+        try:
+            fits[w.span.index] = fit_rigid_limb(w.tracker.perpendicular_px(), w.tracker.points.along)
+        except ValueError:
+            continue
+    return fits
+
+
+# --------------------------------------------------------------------------- windows
+def _psd(m: WindowMetrics) -> Psd:
+    keep = m.psd_frequency_hz <= PSD_MAX_HZ
+    return Psd(frequency_hz=m.psd_frequency_hz[keep].tolist(), power=m.psd_power[keep].tolist(),
+               estimator="burg", ar_order=m.burg_order)
+
+
+def _metrics(x_mm: np.ndarray, times_s: np.ndarray, fs_hz: float, params: AnalysisParameters
+             ) -> tuple[WindowMetrics, float]:
+    """Resample to uniform time and run the spectral chain; returns metrics and the
+    time of the first trimmed sample."""
+    grid, x = resample_uniform(times_s, x_mm, fs_hz)
+    m = analyse_window(x, fs_hz, band_hz=params.band_hz, trim_s=params.trim_s,
+                       burg_order=params.burg_order, nfft=params.nfft,
+                       default_estimator=params.default_estimator)
+    return m, float(grid[0] + m.trimmed_time_offset_s)
+
+
+def _window_result(span: WindowSpan, m: WindowMetrics | None, quality) -> WindowResult:
+    return WindowResult(
+        start_s=span.start_s, duration_s=span.duration_s,
+        dominant_frequency_hz=None if m is None else m.dominant_frequency_hz,
+        burg_frequency_hz=None if m is None else m.burg_frequency_hz,
+        lsq_frequency_hz=None if m is None else m.lsq_frequency_hz,
+        amplitude_mm=None if m is None else m.amplitude_mm,
+        rms_mm=None if m is None else m.rms_mm,
+        peak_to_peak_mm=None if m is None else m.peak_to_peak_mm,
+        usable=not quality.reasons and m is not None,
+        quality=quality,
+        psd=None if m is None else _psd(m),
+    )
+
+
+def _stitch(pieces: list[tuple[float, np.ndarray, float]]) -> Trace | None:
+    """One trace from windows' band-passed segments ``(t0, values, fs)``, each sample
+    taken from the first window that covers its time."""
+    times: list[float] = []
+    values: list[float] = []
+    for t0, x, fs in sorted(pieces, key=lambda p: p[0]):
+        t = t0 + np.arange(x.size) / fs
+        keep = t > (times[-1] + 0.5 / fs) if times else np.ones(t.size, bool)
+        times.extend(np.round(t[keep], 6).tolist())
+        values.extend(x[keep].tolist())
+    return Trace(time_s=times, displacement_mm=values) if times else None
+
+
+@dataclass(frozen=True)
+class _SpanFacts:
+    span: WindowSpan
+    travel_mm: float
+    stationary: bool
+
+
+def _analyse_method(facts: list[_SpanFacts], limb: LimbAtFrames, fs_hz: float,
+                    params: AnalysisParameters, signal_of) -> MethodResult:
+    """Windows of one Kinect-clock method; ``signal_of(span)`` gives ``(x_mm, times_s,
+    r2, n_points)`` or raises ``ValueError`` with the reason."""
+    results, pieces = [], []
+    for f in facts:
+        sl = slice(f.span.i0, f.span.i1)
+        m = failure = None
+        r2 = n_points = None
+        if f.stationary:
+            try:
+                x_mm, t_s, r2, n_points = signal_of(f.span)
+                m, t_first = _metrics(x_mm, t_s, fs_hz, params)
+                pieces.append((t_first, m.filtered, fs_hz))
+            except (ValueError, AnalysisError) as exc:
+                failure = f"not analysed: {exc}"
+        q = window_quality(limb.wrist_state[sl], limb.elbow_state[sl], f.travel_mm,
+                           params.max_travel_mm, snr_db=None if m is None else m.snr_db,
+                           flow_r2=r2, n_points=n_points, failure=failure)
+        results.append(_window_result(f.span, m, q))
+    return MethodResult(windows=results, summary=summarize(results), trace=_stitch(pieces))
+
+
+# --------------------------------------------------------------------------- accelerometer
+def _accel_method(metrics: list[WindowMetrics | None], spans: list[WindowSpan],
+                  travel_mm: list[float] | None, params: AnalysisParameters,
+                  to_report_time_s=lambda t: t) -> MethodResult:
+    """Accelerometer windows as a :class:`MethodResult` (the twins of POFF's windows).
+
+    A window is usable when the record covers it, the peak stands out (SNR) and, where
+    the Kinect says so (``travel_mm``), the limb was still.
+    """
+    results, pieces = [], []
+    for k, (span, m) in enumerate(zip(spans, metrics)):
+        reasons = []
+        travel = None if travel_mm is None else travel_mm[k]
+        if travel is not None and np.isfinite(travel) and travel >= params.max_travel_mm:
+            reasons.append(f"wrist moved {travel / 10:.0f} cm: not stationary "
+                           f"(limit {params.max_travel_mm / 10:.0f} cm)")
+        if m is None:
+            reasons.append("the accelerometer record does not cover this window")
+        elif m.snr_db < MIN_SNR_DB:
+            reasons.append(f"peak SNR {m.snr_db:.1f} dB below {MIN_SNR_DB:.0f} dB")
+        if m is not None:
+            pieces.append((to_report_time_s(span.start_s) + m.trimmed_time_offset_s, m.filtered,
+                           m.fs_hz))
+        q = WindowQuality(wrist_travel_mm=None if travel is None or not np.isfinite(travel)
+                          else float(travel),
+                          snr_db=None if m is None else float(np.clip(m.snr_db, -200, 200)),
+                          reasons=reasons)
+        results.append(_window_result(span, m, q))
+    return MethodResult(windows=results, summary=summarize(results), trace=_stitch(pieces))
+
+
+def _accel_kwargs(params: AnalysisParameters) -> dict:
+    return dict(band_hz=params.band_hz, trim_s=params.trim_s, nfft=params.nfft,
+                default_estimator=params.default_estimator)
+
+
+def _accelerometer(rec: SessionRecording, limb: LimbAtFrames, facts: list[_SpanFacts],
+                   params: AnalysisParameters, warnings: list[str], progress: Progress
+                   ) -> tuple[MethodResult | None, Alignment | None]:
+    """Align the accelerometer's clock on the Kinect wrist track, then analyse its
+    windows on the same starts as POFF (Kinect time base)."""
+    from app.analysis.accelerometer import accelerometer_displacement_mm, accelerometer_windows
+    from app.analysis.alignment import align_clocks
+
+    acc = rec.accelerometer
+    if acc is None:
+        return None, None
+    progress("accelerometer", 0.0)
+    disp = accelerometer_displacement_mm(acc, band_hz=params.band_hz, trim_s=params.trim_s)
+    progress("accelerometer", 0.5)
+    progress("alignment", 0.0)
+    alignment = align_clocks(limb.times_s, limb.wrist_m, disp)
+    progress("alignment", 1.0)
+    if alignment.ncc_peak < MIN_ALIGNMENT_NCC:
+        warnings.append(f"the accelerometer could not be aligned to the Kinect clock (NCC peak "
+                        f"{alignment.ncc_peak:.2f} below {MIN_ALIGNMENT_NCC:.2f}; was the wrist "
+                        "shaken at the start?): accelerometer results omitted")
+        return None, alignment
+    spans = [f.span for f in facts]
+    metrics = accelerometer_windows(disp, [s.start_s for s in spans], params.window_s,
+                                    offset_s=alignment.offset_s, drift_ppm=alignment.drift_ppm,
+                                    **_accel_kwargs(params))
+    progress("accelerometer", 1.0)
+    return _accel_method(metrics, spans, [f.travel_mm for f in facts], params), alignment
+
+
+def analyze_accelerometer_file(path: Path | str, format: str, units: str | None = None,
+                               time_unit: str | None = None, channel: int | None = None,
+                               params: AnalysisParameters | None = None,
+                               progress: Progress | None = None) -> MethodResult:
+    """The accelerometer method alone on one file, windows on the file's own clock.
+
+    Windows of ``params.window_s`` every ``params.hop_s`` start ``trim_s`` after the
+    file's first sample (the displacement's own trim). ``start_s`` values are seconds
+    on the file's clock.
+
+    Raises :class:`InvalidRecording` for an unreadable file, a rate below 50 Hz, or a
+    record too short for one window.
+    """
+    from app.analysis.accelerometer import accelerometer_displacement_mm, accelerometer_windows
+    from app.analysis.io.accel import read_accel
+
+    params = params or AnalysisParameters()
+    progress = progress or _noop
+    progress("decode", 0.0)
+    acc = read_accel(Path(path), format, channel=channel, units=units, time_unit=time_unit)
+    progress("decode", 1.0)
+    progress("accelerometer", 0.0)
+    disp = accelerometer_displacement_mm(acc, band_hz=params.band_hz, trim_s=params.trim_s)
+    t0, t1 = float(disp.time_s[0]), float(disp.time_s[-1])
+    spans = []
+    while t0 + len(spans) * params.hop_s + params.window_s <= t1 + 1e-9:
+        start = t0 + len(spans) * params.hop_s
+        spans.append(WindowSpan(len(spans), start, params.window_s, 0, 0))
+    if not spans:
+        raise NothingToAnalyse(f"the accelerometer record covers {t1 - t0:.1f} s after trimming, "
+                               f"shorter than one {params.window_s:g} s window")
+    progress("spectra", 0.0)
+    metrics = accelerometer_windows(disp, [s.start_s for s in spans], params.window_s,
+                                    **_accel_kwargs(params))
+    progress("spectra", 1.0)
+    progress("accelerometer", 1.0)
+    return _accel_method(metrics, spans, None, params)
+
+
+# --------------------------------------------------------------------------- session
+def _session_facts(rec: SessionRecording, limb: LimbAtFrames) -> SessionFacts:
+    m, v = rec.manifest, rec.video
+    z = limb.wrist_m[:, 2]
+    acc = rec.accelerometer
+    return SessionFacts(
+        acquired_at=m.acquired_at, station_id=m.station_id, limb=m.limb, pose=m.pose,
+        clothing=m.clothing,
+        duration_s=float(v.frame_times_s[-1] - v.frame_times_s[0] + 1.0 / v.fps),
+        n_frames=v.n_frames, fps=float(v.fps), video_width=v.width, video_height=v.height,
+        video_codec=v.codec, body_id=str(rec.skeleton.body_id),
+        wrist_depth_m=float(np.nanmedian(z)) if np.isfinite(z).any() else None,
+        accelerometer_device=None if m.accelerometer is None else m.accelerometer.device,
+        accelerometer_rate_hz=None if acc is None else float(acc.rate_hz),
+    )
+
+
+def analyze_session(rec: SessionRecording, params: AnalysisParameters | None = None,
+                    progress: Progress | None = None) -> Report:
+    """Analyse one read session: POFF, the Kinect baseline and (if present) the
+    accelerometer, per window and summarised.
+
+    Raises
+    ------
+    InvalidRecording
+        No wrist or elbow joint for the limb, NaN joint positions, video and skeleton
+        that do not overlap in time, an accelerometer below 50 Hz.
+    NothingToAnalyse
+        No window in which the wrist stays within ``max_travel_mm``.
+    """
+    params = params or AnalysisParameters()
+    progress = progress or _noop
+    timings: dict[str, float] = {}
+    warnings: list[str] = list(rec.notes)
+    if rec.accelerometer is not None and rec.accelerometer.rate_hz < 50.0:
+        raise InvalidRecording(Problem(rec.manifest.accelerometer.file if rec.manifest.accelerometer
+                                       else "accelerometer",
+                                       f"sample rate {rec.accelerometer.rate_hz:.1f} Hz is below "
+                                       "the minimum of 50 Hz"))
+    limb = limb_at_frames(rec)
+    spans = plan_windows(limb.times_s, params.window_s, params.hop_s)
+    if not spans:
+        raise NothingToAnalyse(f"the video lasts {limb.times_s[-1] - limb.times_s[0]:.1f} s, "
+                               f"shorter than one {params.window_s:g} s window")
+    facts = []
+    for s in spans:
+        sl = slice(s.i0, s.i1)
+        travel = wrist_travel_mm(limb.wrist_m[sl])
+        ok = (np.isfinite(travel) and travel < params.max_travel_mm
+              and np.isfinite(limb.wrist_px[s.i0:s.i0 + 5]).all()
+              and np.isfinite(limb.elbow_px[s.i0:s.i0 + 5]).all())
+        facts.append(_SpanFacts(s, travel, bool(ok)))
+    still = [f.span for f in facts if f.stationary]
+    if not still:
+        least = np.nanmin([f.travel_mm for f in facts]) if any(np.isfinite(f.travel_mm) for f in facts) else float("nan")
+        raise NothingToAnalyse(f"no stationary window: the wrist moved at least {least / 10:.1f} cm "
+                               f"in every {params.window_s:g} s window (limit "
+                               f"{params.max_travel_mm / 10:.0f} cm)")
+    fs_hz = float(rec.video.fps)
+    fx = rec.calibration.color.fx
+
+    t0 = time.perf_counter()
+    progress("decode", 0.0)
+    fits = track_forearm(rec, limb, still, params.mode, params.flow, progress)
+    progress("decode", 1.0)
+    timings["flow"] = time.perf_counter() - t0
+
+    def poff_signal(span: WindowSpan):
+        fit = fits.get(span.index)
+        if fit is None:
+            raise ValueError("too few forearm points could be tracked")
+        depth_mm = float(np.nanmedian(limb.wrist_m[span.i0:span.i1, 2])) * 1000.0
+        if not depth_mm > 0:
+            raise ValueError("wrist depth unknown")
+        return (fit.wrist_px * depth_mm / fx, limb.times_s[span.i0:span.i1], fit.r2, fit.n_kept)
+
+    def kinect_signal(span: WindowSpan):
+        sl = slice(span.i0, span.i1)
+        return wrist_perpendicular_mm(limb.elbow_m[sl], limb.wrist_m[sl]), limb.times_s[sl], None, None
+
+    t0 = time.perf_counter()
+    progress("spectra", 0.0)
+    poff = _analyse_method(facts, limb, fs_hz, params, poff_signal)
+    kinect = _analyse_method(facts, limb, fs_hz, params, kinect_signal)
+    progress("spectra", 1.0)
+    timings["spectra"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    accel, alignment = _accelerometer(rec, limb, facts, params, warnings, progress)
+    timings["accelerometer"] = time.perf_counter() - t0
+
+    warning = compression_warning(rec.video)
+    if warning:
+        warnings.append(warning)
+    if poff.summary.n_windows == 0:
+        warnings.append("no usable POFF window: see each window's reasons")
+    wrist_tracked = float(np.mean(limb.wrist_state == TRACKED))
+    if wrist_tracked < 0.5:
+        warnings.append(f"the wrist is tracked in only {100 * wrist_tracked:.0f} % of frames")
+    return Report(algorithm_version=ALGORITHM_VERSION, session=_session_facts(rec, limb),
+                  parameters=params, methods=Methods(poff=poff, kinect=kinect, accelerometer=accel),
+                  alignment=alignment, warnings=warnings,
+                  timings_s={k: round(v, 3) for k, v in timings.items()})
+
+
+def analyze_bundle(path: Path | str, params: AnalysisParameters | None = None,
+                   progress: Progress | None = None) -> Report:
+    """Open a bundle (directory or archive) and analyse it (see :func:`analyze_session`)."""
+    from app.analysis.io.bundle import open_bundle
+
+    progress = progress or _noop
+    t0 = time.perf_counter()
+    progress("decode", 0.0)
+    with open_bundle(path) as rec:
+        read_s = time.perf_counter() - t0
+        report = analyze_session(rec, params, progress)
+    report.timings_s["read"] = round(read_s, 3)
+    return report
