@@ -33,4 +33,15 @@ def request_processing(session_id: uuid.UUID) -> None:
         raise ValueError(f"session_id must be a uuid.UUID, got {session_id!r}")
     with _lock:
         REQUESTED.append(session_id)
-    logger.info("processing requested for session %s", session_id)
+    # Issue 4: the embedded executor if this process runs one, else a Celery message
+    # (TREMOR_BROKER_URL); a send that fails is logged, and the workers' recovery
+    # sweep re-sends the session (it stays ``queued`` in the database).
+    from app.pipeline.dispatch import hand_off
+
+    try:
+        via = hand_off(session_id)
+    except Exception:
+        logger.exception("session %s: hand-off failed; the recovery sweep will send it",
+                         session_id)
+        return
+    logger.info("processing requested for session %s (%s)", session_id, via)

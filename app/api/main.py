@@ -19,7 +19,7 @@ api_router.include_router(audit_router)
 api_router.include_router(patients_router)
 
 #: Routers of domains built in parallel; included when their module exists.
-_OPTIONAL_ROUTERS = ["app.ingest.endpoints"]
+_OPTIONAL_ROUTERS = ["app.ingest.endpoints", "app.pipeline.endpoints"]
 for _name in _OPTIONAL_ROUTERS:
     try:
         _module = importlib.import_module(_name)

@@ -1,0 +1,135 @@
+"""The embedded executor: the same pipeline code in a thread pool, no broker.
+
+Used when ``TREMOR_BROKER_URL`` is not set (the embedded default ``tremor serve``
+with SQLite). It keeps the guarantees of the Celery path that do not depend on a
+broker: the claim and lease (a second process on the same database cannot analyse the
+same session at once), one transaction per stored run, retries with backoff and
+jitter for transient errors, and a sweep at start and every ``sweep_every_s`` that
+finds what a stopped process left queued (messages live only in memory here, so the
+sweep is what survives a restart).
+"""
+from __future__ import annotations
+
+import logging
+import random
+import threading
+import time
+import uuid
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+
+from sqlalchemy.orm import Session, sessionmaker
+
+from app.pipeline.config import PipelineSettings
+from app.pipeline.dispatch import run_delivery, sweep
+from app.pipeline.service import Outcome, OutcomeKind, Transient, attempt_owner, is_transient
+
+log = logging.getLogger(__name__)
+
+
+def backoff_s(retries: int, settings: PipelineSettings) -> float:
+    """Exponential backoff with full jitter: uniform in [0, min(cap, base * 2**retries)]."""
+    return random.uniform(0.0, min(settings.retry_backoff_max_s,
+                                   settings.retry_backoff_s * (2 ** retries)))
+
+
+class EmbeddedExecutor:
+    """Runs deliveries in ``settings.embedded_threads`` threads of this process."""
+
+    def __init__(self, factory: sessionmaker[Session], data_dir: Path,
+                 settings: PipelineSettings):
+        self.factory, self.data_dir, self.settings = factory, Path(data_dir), settings
+        self._pool = ThreadPoolExecutor(max_workers=settings.embedded_threads,
+                                        thread_name_prefix="tremor-pipeline")
+        self._stop = threading.Event()
+        self._sweeper: threading.Thread | None = None
+
+    # -- sending ------------------------------------------------------------------
+    def send(self, session_id: uuid.UUID, request_id: uuid.UUID | None = None) -> Future:
+        """Queue one delivery (the embedded counterpart of a Celery message)."""
+        return self._pool.submit(self._deliver, session_id, request_id)
+
+    def _deliver(self, session_id: uuid.UUID, request_id: uuid.UUID | None) -> Outcome | None:
+        reclaim: str | None = None
+        retries = 0
+        while not self._stop.is_set():
+            owner = attempt_owner(f"embedded-{retries}")
+            try:
+                outcome = run_delivery(self.factory, session_id, request_id,
+                                       data_dir=self.data_dir, settings=self.settings,
+                                       owner=owner, reclaim_owner=reclaim)
+            except Exception as exc:
+                if not is_transient(exc) or retries >= self.settings.max_retries:
+                    log.exception("session %s: giving up after %d retries", session_id, retries)
+                    return None
+                reclaim = exc.owner if isinstance(exc, Transient) else None
+                delay = backoff_s(retries, self.settings)
+                retries += 1
+                log.warning("session %s: transient error (%s); retry %d in %.1f s",
+                            session_id, exc, retries, delay)
+                self._stop.wait(delay)
+                continue
+            if outcome is not None and outcome.kind is OutcomeKind.busy:
+                self._stop.wait(max(outcome.retry_after_s, 0.5))
+                request_id = outcome.request_id
+                continue
+            return outcome
+        return None
+
+    # -- sweeping -----------------------------------------------------------------
+    def sweep_once(self) -> int:
+        return sweep(self.factory, lambda s, r: self.send(s, r), self.settings)
+
+    def start(self) -> "EmbeddedExecutor":
+        """Sweep now, then every ``sweep_every_s`` in a daemon thread."""
+        self._safe_sweep()
+        if self.settings.sweep_every_s > 0:
+            self._sweeper = threading.Thread(target=self._sweep_loop, daemon=True,
+                                             name="tremor-sweep")
+            self._sweeper.start()
+        return self
+
+    def _safe_sweep(self) -> None:
+        try:
+            self.sweep_once()
+        except Exception:
+            log.warning("sweep failed", exc_info=True)
+
+    def _sweep_loop(self) -> None:
+        while not self._stop.wait(self.settings.sweep_every_s):
+            self._safe_sweep()
+
+    def shutdown(self, wait: bool = True) -> None:
+        self._stop.set()
+        self._pool.shutdown(wait=wait, cancel_futures=True)
+        if self._sweeper is not None:
+            self._sweeper.join(timeout=5)
+
+
+_installed: EmbeddedExecutor | None = None
+_lock = threading.Lock()
+
+
+def install(executor: EmbeddedExecutor | None) -> EmbeddedExecutor | None:
+    """Make ``executor`` the one :func:`app.processing.request_processing` uses
+    (``None`` uninstalls); returns the previous one."""
+    global _installed
+    with _lock:
+        previous, _installed = _installed, executor
+    return previous
+
+
+def installed() -> EmbeddedExecutor | None:
+    return _installed
+
+
+def start_embedded(database_url: str, data_dir: Path,
+                   settings: PipelineSettings | None = None) -> EmbeddedExecutor:
+    """Build, start and install the executor for ``tremor serve`` without a broker."""
+    from app.core.db import make_engine, make_sessionmaker
+    from app.pipeline.config import get_pipeline_settings
+
+    factory = make_sessionmaker(make_engine(database_url))
+    executor = EmbeddedExecutor(factory, data_dir, settings or get_pipeline_settings())
+    install(executor)
+    return executor.start()

@@ -1,0 +1,100 @@
+"""API schemas of the pipeline routes (reprocess, runs, patient history)."""
+from __future__ import annotations
+
+import uuid
+from datetime import date, datetime
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from app.analysis.report import AnalysisParameters
+from app.models import SessionStatus
+from app.models.analysis import RequestReason, RequestState
+
+
+class ReprocessIn(BaseModel):
+    """Optional body of ``POST /sessions/{id}/reprocess``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    parameters: AnalysisParameters | None = Field(
+        None, description="analysis parameters for the new run (default: the defaults)")
+
+
+class ReprocessAccepted(BaseModel):
+    session_id: uuid.UUID
+    request_id: uuid.UUID
+    status: SessionStatus
+    #: False when a reprocess of this session was already waiting (returned instead).
+    created: bool
+
+
+class RunOut(BaseModel):
+    """One stored analysis run. Researchers get dates only."""
+
+    id: uuid.UUID
+    run_number: int
+    request_id: uuid.UUID
+    reason: RequestReason
+    algorithm_version: str
+    bundle_sha256: str
+    parameters: dict[str, Any]
+    timings_s: dict[str, Any]
+    finished_at: datetime | None = None  # clinicians
+    finished_on: date
+
+
+class RequestOut(BaseModel):
+    """A processing request not (yet) stored as a run: waiting, running or failed."""
+
+    id: uuid.UUID
+    reason: RequestReason
+    state: RequestState
+    error: str | None = None
+    claims: int
+    interruptions: int
+
+
+class RunsOut(BaseModel):
+    session_id: uuid.UUID
+    status: SessionStatus
+    runs: list[RunOut]
+    #: Requests without a run (pending, running, failed), newest first.
+    requests: list[RequestOut]
+
+
+class GroundTruth(BaseModel):
+    """The session's accelerometer summary, beside a contactless method's point."""
+
+    dominant_frequency_hz: float | None
+    amplitude_mm: float | None
+    n_windows: int
+
+
+class HistoryPoint(BaseModel):
+    session_id: uuid.UUID
+    acquired_at: datetime | None = None  # clinicians
+    acquired_on: date
+    dominant_frequency_hz: float | None
+    amplitude_mm: float | None
+    n_windows: int = Field(description="usable windows")
+    n_windows_total: int
+    frequency_iqr_hz: float | None
+    amplitude_iqr_mm: float | None
+    ground_truth: GroundTruth | None = Field(
+        None, description="accelerometer summary of the same session (poff and kinect points)")
+
+
+class LimbHistory(BaseModel):
+    poff: list[HistoryPoint] = []
+    kinect: list[HistoryPoint] = []
+    accelerometer: list[HistoryPoint] = []
+
+
+class PatientHistory(BaseModel):
+    """Per limb and per method, the time series of session summaries (oldest first)."""
+
+    patient_id: uuid.UUID
+    pseudonym: str
+    external_id: str | None = None  # clinicians
+    limbs: dict[str, LimbHistory]

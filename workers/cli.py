@@ -1,0 +1,49 @@
+"""``tremor worker``: start a Celery worker on the analysis and control queues."""
+from __future__ import annotations
+
+import argparse
+import os
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "worker", help="run a processing worker (Celery on TREMOR_BROKER_URL)",
+        description="Analyse queued sessions. Needs TREMOR_BROKER_URL (Redis) and "
+                    "TREMOR_DATABASE_URL; add workers on more machines with the same two.")
+    p.add_argument("--concurrency", "-c", type=int, default=None,
+                   help="worker processes (default: number of CPUs)")
+    p.add_argument("--pool", choices=["prefork", "solo", "threads"], default="prefork",
+                   help="execution pool (time limits need prefork)")
+    p.add_argument("--queues", "-Q", default=None,
+                   help="comma-separated queues (default: the analysis and control queues)")
+    p.add_argument("--sweep-every", type=float, default=None, metavar="S",
+                   help="seconds between recovery sweeps (default TREMOR_PIPELINE_SWEEP_EVERY_S; "
+                        "0: only at start)")
+    p.add_argument("--hostname", "-n", default=None, help="worker node name")
+    p.add_argument("--loglevel", "-l", default="INFO")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from app.core.config import get_settings
+
+    if not get_settings().broker_url:
+        raise SystemExit("tremor worker: TREMOR_BROKER_URL is not set (without a broker, "
+                         "`tremor serve` analyses sessions in-process)")
+    if args.sweep_every is not None:
+        if args.sweep_every < 0:
+            raise SystemExit("--sweep-every must be >= 0 seconds")
+        os.environ["TREMOR_PIPELINE_SWEEP_EVERY_S"] = str(args.sweep_every)
+    from app.pipeline.config import get_pipeline_settings
+    from workers.celery_app import celery_app
+
+    pipeline = get_pipeline_settings()
+    queues = args.queues or f"{pipeline.analysis_queue},{pipeline.control_queue}"
+    argv = ["worker", f"--loglevel={args.loglevel}", f"--pool={args.pool}", f"--queues={queues}",
+            "--without-gossip", "--without-mingle", "--without-heartbeat"]
+    if args.concurrency:
+        argv.append(f"--concurrency={args.concurrency}")
+    if args.hostname:
+        argv.append(f"--hostname={args.hostname}")
+    celery_app.worker_main(argv=argv)
+    return 0

@@ -1,0 +1,111 @@
+"""Per-process state of a worker: database engine, settings, the recovery sweeper.
+
+The engine is created lazily in the process that uses it (a prefork child must not
+reuse connections opened by its parent). The sweeper thread runs in the worker's main
+process from ``worker_ready`` on: a sweep at start, then every
+``TREMOR_PIPELINE_SWEEP_EVERY_S`` (no celery beat needed: every worker sweeps, and
+the compare-and-set on ``enqueued_at`` makes concurrent sweeps send each request once).
+"""
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import uuid
+
+from sqlalchemy import update
+from sqlalchemy.orm import Session, sessionmaker
+
+from app.core.config import Settings, get_settings
+from app.core.db import make_engine, make_sessionmaker, session_scope
+from app.models import RecordingSession, SessionStatus, utcnow
+from app.models.analysis import ProcessingRequest, RequestReason, RequestState
+from app.pipeline.config import PipelineSettings, get_pipeline_settings
+from app.pipeline.dispatch import run_delivery, send_celery, sweep
+from app.pipeline.service import Outcome
+
+log = logging.getLogger(__name__)
+
+
+class WorkerRuntime:
+    def __init__(self, core: Settings | None = None, settings: PipelineSettings | None = None):
+        self.core = core or get_settings()
+        self.settings = settings or get_pipeline_settings()
+        self._factory: sessionmaker[Session] | None = None
+        self._pid = -1
+        self._stop = threading.Event()
+        self._sweeper: threading.Thread | None = None
+
+    @property
+    def factory(self) -> sessionmaker[Session]:
+        if self._factory is None or self._pid != os.getpid():
+            self._factory = make_sessionmaker(make_engine(self.core.database_url))
+            self._pid = os.getpid()
+        return self._factory
+
+    def deliver(self, session_id: uuid.UUID, request_id: uuid.UUID | None, *, owner: str,
+                reclaim_owner: str | None) -> Outcome | None:
+        return run_delivery(self.factory, session_id, request_id, data_dir=self.core.data_dir,
+                            settings=self.settings, owner=owner, reclaim_owner=reclaim_owner)
+
+    def give_up(self, session_id: uuid.UUID, request_id: uuid.UUID | None,
+                exc: BaseException) -> None:
+        """Transient errors outlasted the retries: fail the request, if the database lets us."""
+        reason = ("The service could not reach its database or message broker while "
+                  f"analysing ({type(exc).__name__}); ask an administrator, then reprocess.")
+        try:
+            with session_scope(self.factory) as db:
+                cond = (ProcessingRequest.id == request_id) if request_id else (
+                    (ProcessingRequest.session_id == session_id)
+                    & (ProcessingRequest.reason == RequestReason.upload))
+                n = db.execute(
+                    update(ProcessingRequest)
+                    .where(cond, ProcessingRequest.state.in_((RequestState.pending,
+                                                              RequestState.running)))
+                    .values(state=RequestState.failed, error=reason, finished_at=utcnow(),
+                            lease_owner=None, lease_expires_at=None)
+                    .execution_options(synchronize_session=False)).rowcount
+                if n:
+                    db.execute(update(RecordingSession).where(RecordingSession.id == session_id)
+                               .values(status=SessionStatus.failed, error=reason, stage=None,
+                                       progress_pct=None)
+                               .execution_options(synchronize_session=False))
+        except Exception:  # still away: the sweep re-sends once the lease has expired
+            log.warning("session %s: could not record the failure", session_id, exc_info=True)
+
+    # -- recovery sweep -------------------------------------------------------------
+    def sweep_once(self) -> int:
+        return sweep(self.factory, send_celery, self.settings)
+
+    def _safe_sweep(self) -> None:
+        try:
+            self.sweep_once()
+        except Exception:
+            log.warning("recovery sweep failed", exc_info=True)
+
+    def start_sweeper(self, every_s: float | None = None) -> None:
+        every = self.settings.sweep_every_s if every_s is None else every_s
+        self._safe_sweep()
+        if every > 0 and self._sweeper is None:
+            self._sweeper = threading.Thread(target=self._loop, args=(every,), daemon=True,
+                                             name="tremor-sweep")
+            self._sweeper.start()
+
+    def _loop(self, every: float) -> None:
+        while not self._stop.wait(every):
+            self._safe_sweep()
+
+    def stop_sweeper(self) -> None:
+        self._stop.set()
+
+
+_runtime: WorkerRuntime | None = None
+_lock = threading.Lock()
+
+
+def runtime() -> WorkerRuntime:
+    global _runtime
+    with _lock:
+        if _runtime is None:
+            _runtime = WorkerRuntime()
+        return _runtime

@@ -1,0 +1,61 @@
+"""Thin Celery tasks: ids in, the pipeline service does the work.
+
+``process_session(session_id, request_id=None)``: one delivery of a processing
+request (the session's upload request when ``request_id`` is absent). Retries:
+transient errors (database or broker connection) with exponential backoff and full
+jitter, capped at ``TREMOR_PIPELINE_MAX_RETRIES`` (``transient_retries`` counts them
+in the message); a session whose other request is running, when that lease can end.
+Invalid data (``AnalysisError``) is never retried: the service marks the session
+failed with the reason. Redeliveries are capped in the database
+(``processing_requests.interruptions``), so that cap holds across workers.
+"""
+from __future__ import annotations
+
+import logging
+import uuid
+
+from celery.utils.time import get_exponential_backoff_interval
+
+from app.pipeline.service import OutcomeKind, Transient, attempt_owner, is_transient
+from workers.celery_app import TASK_PROCESS_SESSION, celery_app
+from workers.runtime import runtime
+
+log = logging.getLogger(__name__)
+
+
+@celery_app.task(bind=True, name=TASK_PROCESS_SESSION, max_retries=None)
+def process_session(self, session_id: str, request_id: str | None = None,
+                    reclaim_owner: str | None = None, transient_retries: int = 0) -> str:
+    """Analyse session ``session_id`` for request ``request_id`` (see the module docstring)."""
+    rt = runtime()
+    sid = uuid.UUID(session_id)
+    rid = uuid.UUID(request_id) if request_id else None
+    owner = attempt_owner(f"{self.request.id}-{self.request.retries}")
+    try:
+        outcome = rt.deliver(sid, rid, owner=owner, reclaim_owner=reclaim_owner)
+    except Exception as exc:
+        if not is_transient(exc):
+            raise
+        if transient_retries >= rt.settings.max_retries:
+            log.error("session %s: transient errors persisted after %d retries: %s",
+                      session_id, transient_retries, exc)
+            rt.give_up(sid, rid, exc)
+            return "gave_up"
+        countdown = get_exponential_backoff_interval(
+            factor=rt.settings.retry_backoff_s, retries=transient_retries,
+            maximum=rt.settings.retry_backoff_max_s, full_jitter=True)
+        log.warning("session %s: transient error (%s); retry %d in %.1f s",
+                    session_id, exc, transient_retries + 1, countdown)
+        raise self.retry(
+            countdown=countdown,
+            kwargs={"request_id": request_id,
+                    "reclaim_owner": exc.owner if isinstance(exc, Transient) else None,
+                    "transient_retries": transient_retries + 1},
+        ) from exc
+    if outcome is None:
+        return "gone"
+    if outcome.kind is OutcomeKind.busy:
+        raise self.retry(countdown=max(outcome.retry_after_s, 1.0),
+                         kwargs={"request_id": str(outcome.request_id),
+                                 "transient_retries": transient_retries})
+    return outcome.kind.value
