@@ -20,7 +20,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import optimize
-from statsmodels.tsa.stattools import levinson_durbin_pacf, pacf_burg
 
 from app.analysis.errors import InvalidSignal
 from app.analysis.filters import DEFAULT_BAND_HZ, validate_band, validate_fs
@@ -65,7 +64,8 @@ def burg_psd(
 
     The AR coefficients ``a`` (``A(z) = 1 + a1 z^-1 + ... + ap z^-p``) and the
     prediction-error variance ``sigma2`` come from Burg's method *without* removing
-    the mean first (statsmodels ``burg(x, order, demean=False)``, as ``arburg``).
+    the mean first, as MATLAB's ``arburg`` (:func:`burg_ar`; equal to statsmodels
+    ``burg(x, order, demean=False)`` where that is numerically sound).
     Then ``S(f) = sigma2 / (fs |A(e^{j2πf/fs})|²)``, evaluated on ``nfft`` points of
     the unit circle and folded to one side: doubled except at DC and (even
     ``nfft``) Nyquist, so that the PSD integrates over 0..fs/2 to the AR model's
@@ -112,22 +112,39 @@ def burg_psd(
 
 
 def burg_ar(x: np.ndarray, order: int) -> tuple[np.ndarray, float]:
-    """Burg AR fit without demeaning, with MATLAB ``arburg``'s noise variance.
+    """Burg AR fit without demeaning, as MATLAB ``arburg(x, order)``.
 
     Returns ``(phi, sigma2)`` with ``x_t = sum_i phi_i x_{t-i} + e_t`` (so MATLAB's
     ``a = [1, -phi]``) and ``sigma2 = mean(x²) · prod(1 - k_i²)`` over the reflection
-    coefficients ``k_i`` — MATLAB's and Marple's definition. The coefficients are
-    those of statsmodels ``burg(x, order, demean=False)`` (the same two statsmodels
-    steps, :func:`pacf_burg` then :func:`levinson_durbin_pacf`); statsmodels' own
-    ``sigma2`` divides each stage's error energy by ``N - k`` instead, which differs
-    from MATLAB by a few per cent on short windows.
+    coefficients ``k_i`` (MATLAB's and Marple's noise variance).
+
+    Each reflection coefficient is computed from the forward and backward
+    prediction errors directly (``k = -2 <eb, ef> / (|ef|² + |eb|²)``, so
+    ``|k| <= 1`` by Cauchy-Schwarz), as MATLAB and Marple do. This gives the same
+    coefficients as statsmodels ``burg(x, order, demean=False)`` on ordinary
+    windows, but statsmodels updates the denominator recursively, which loses
+    precision on oversampled, nearly deterministic signals (a clean tremor at
+    200 Hz) until ``|k| > 1`` and the PSD turns negative or infinite; and its
+    ``sigma2`` divides each stage's error energy by ``N - k`` instead of MATLAB's
+    recursion.
     """
-    x = _as_signal(x, int(order) + 2)
-    result = pacf_burg(x, int(order), demean=False)
-    reflection = np.asarray(result.pacf[1:], dtype=float)
-    phi = np.asarray(levinson_durbin_pacf(result.pacf).arcoefs, dtype=float)
-    sigma2 = float(np.mean(x**2) * np.prod(1.0 - reflection**2))
-    return phi, sigma2
+    if isinstance(order, bool) or int(order) != order or order < 1:
+        raise InvalidSignal(f"Burg order must be an integer >= 1, got {order!r}")
+    order = int(order)
+    x = _as_signal(x, order + 2)
+    ef = x.copy()
+    eb = x.copy()
+    a = np.array([1.0])
+    sigma2 = float(np.dot(x, x) / x.size)
+    for _ in range(order):
+        efp, ebp = ef[1:], eb[:-1]
+        den = float(np.dot(efp, efp) + np.dot(ebp, ebp))
+        k = 0.0 if den <= 0 else -2.0 * float(np.dot(ebp, efp)) / den
+        ef, eb = efp + k * ebp, ebp + k * efp
+        a_ext = np.concatenate((a, [0.0]))
+        a = a_ext + k * a_ext[::-1]
+        sigma2 *= 1.0 - k * k
+    return -a[1:], sigma2
 
 
 def _band_indices(frequency_hz: np.ndarray, band_hz: tuple[float, float]) -> np.ndarray:

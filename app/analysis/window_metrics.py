@@ -79,6 +79,7 @@ def analyse_window(
     burg_order: int = DEFAULT_BURG_ORDER,
     nfft: int = DEFAULT_NFFT,
     default_estimator: Estimator = DEFAULT_ESTIMATOR,
+    prefiltered: bool = False,
 ) -> WindowMetrics:
     """Frequency and amplitude of the tremor in one window of raw displacement.
 
@@ -103,6 +104,12 @@ def analyse_window(
     default_estimator : "lsq" or "burg"
         Which frequency becomes ``dominant_frequency_hz`` (and drives the amplitude
         and the SNR).
+    prefiltered : bool
+        True when ``x_mm`` was cut out of a longer record already band-passed by
+        :func:`~app.analysis.filters.bandpass` with the same ``band_hz`` and ``order``
+        (the accelerometer chain does this to keep filter transients out of its
+        windows): the band-pass is then not applied again, but the amplitude is still
+        corrected for its gain, and ``trim_s`` still applies (pass 0 to keep all).
 
     Raises
     ------
@@ -133,7 +140,7 @@ def analyse_window(
             f"at least {n_needed} are needed (Burg order {burg_order})"
         )
 
-    filtered = trim_edges(bandpass(x, fs, band, order), fs, trim_s)
+    filtered = trim_edges(x if prefiltered else bandpass(x, fs, band, order), fs, trim_s)
     scale = float(np.max(np.abs(filtered)))
     if not scale > 1e-12 * max(float(np.max(np.abs(x))), 1e-300):
         raise InvalidSignal("window shows no motion in the band: the band-passed signal is zero")

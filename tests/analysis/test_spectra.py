@@ -38,6 +38,29 @@ def test_burg_matches_spectrum_arburg_without_demeaning(order):
     assert np.max(np.abs(-phi - np.real(a_dm))) > 1e-3
 
 
+def test_burg_equals_statsmodels_on_ordinary_windows():
+    from statsmodels.regression.linear_model import burg as sm_burg
+
+    x = _window(6.1, 10, np.random.default_rng(7), offset=-0.3)
+    phi, _ = burg_ar(x, 12)
+    np.testing.assert_allclose(phi, sm_burg(x, 12, demean=False)[0], atol=1e-8)
+
+
+def test_burg_stays_stable_on_an_oversampled_clean_tone():
+    # 5 Hz at 200 Hz, 30 dB: statsmodels' recursive denominator gives |k| > 1 here
+    fs = 200.0
+    t = np.arange(400) / fs
+    x = np.sin(2 * np.pi * 5.0 * t) + 0.02 * np.random.default_rng(1).standard_normal(t.size)
+    for order in (8, 20, 40):
+        f, p = burg_psd(x, fs, order)
+        assert np.all(np.isfinite(p)) and np.all(p > 0)
+        assert peak_frequency_hz(f, p) == pytest.approx(5.0, abs=0.1)
+    a_ref, rho_ref, _ = spectrum.arburg(x, 20)
+    phi, sigma2 = burg_ar(x, 20)
+    np.testing.assert_allclose(-phi, np.real(a_ref), atol=1e-6)
+    assert sigma2 == pytest.approx(rho_ref, rel=1e-6)
+
+
 def test_burg_psd_grid_scaling_and_area():
     rng = np.random.default_rng(3)
     x = _window(4.0, 10, rng)
