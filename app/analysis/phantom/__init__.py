@@ -1,0 +1,14 @@
+"""Synthetic session bundles with known truth (``tremor simulate``).
+
+A textured forearm and hand rotate about the elbow with a known tremor; the phantom
+writes a complete bundle (video, frames, skeleton, calibration, accelerometer) and a
+``truth.json`` beside it, so every method can be scored against the truth::
+
+    from app.analysis.phantom import SimulationParams, simulate_bundle
+    result = simulate_bundle(tmp_path, SimulationParams(freq_hz=5.0, amplitude_mm=2.0))
+    result.bundle_dir / "manifest.json", result.truth["frames"]["wrist_perp_mm"]
+"""
+from app.analysis.phantom._params import SimulationParams
+from app.analysis.phantom._simulate import SimulationResult, simulate_bundle
+
+__all__ = ["SimulationParams", "SimulationResult", "simulate_bundle"]

@@ -1,0 +1,158 @@
+"""The wrist's true motion: analytic displacement perpendicular to the forearm.
+
+``d(t)`` (metres) is the wrist's displacement perpendicular to the rest direction of
+the forearm, in the image plane; the forearm rotates about the elbow by
+``theta = arcsin(d / L)`` so the wrist is exactly ``d`` off its rest line. Every
+term is a sum of sinusoids times a smooth envelope, so velocity and acceleration are
+analytic (the accelerometer is simulated from them, never from finite differences).
+
+Times are seconds on the Kinect time base (from the first color frame).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+_TWO_PI = 2.0 * np.pi
+
+
+@dataclass(frozen=True)
+class Sines:
+    """``sum_k a_k sin(2 pi f_k t + phi_k)`` and its derivatives (amplitudes in metres)."""
+
+    amplitude_m: np.ndarray
+    freq_hz: np.ndarray
+    phase_rad: np.ndarray
+
+    def eval(self, t_s: np.ndarray, order: int = 0) -> np.ndarray:
+        t = np.asarray(t_s, dtype=np.float64)
+        if self.amplitude_m.size == 0:
+            return np.zeros_like(t)
+        w = _TWO_PI * self.freq_hz
+        arg = np.multiply.outer(t, w) + self.phase_rad
+        if order == 0:
+            basis = np.sin(arg)
+        elif order == 1:
+            basis = w * np.cos(arg)
+        elif order == 2:
+            basis = -(w ** 2) * np.sin(arg)
+        else:  # pragma: no cover - internal
+            raise ValueError("order must be 0, 1 or 2")
+        return basis @ self.amplitude_m
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """Raised-cosine on/off envelope: 0 before ``start_s``, ramps to 1 over ``ramp_s``,
+    stays 1 until ``end_s - ramp_s`` and ramps back to 0 at ``end_s`` (``end_s=inf``:
+    stays on). ``start_s=-inf``: always on."""
+
+    start_s: float = -np.inf
+    end_s: float = np.inf
+    ramp_s: float = 0.3
+
+    def eval(self, t_s: np.ndarray, order: int = 0) -> np.ndarray:
+        t = np.asarray(t_s, dtype=np.float64)
+        out = np.zeros_like(t)
+        if order == 0:
+            out[(t >= self.start_s) & (t <= self.end_s)] = 1.0
+        k = np.pi / self.ramp_s
+        for edge, sign in ((self.start_s, 1.0), (self.end_s, -1.0)):
+            if not np.isfinite(edge):
+                continue
+            # up-ramp over [start, start+ramp]; down-ramp over [end-ramp, end]
+            lo = edge if sign > 0 else edge - self.ramp_s
+            m = (t >= lo) & (t <= lo + self.ramp_s)
+            x = k * (t[m] - lo)  # 0..pi
+            if order == 0:
+                val = 0.5 * (1.0 - np.cos(x)) if sign > 0 else 0.5 * (1.0 + np.cos(x))
+            elif order == 1:
+                val = sign * 0.5 * k * np.sin(x)
+            else:
+                val = sign * 0.5 * k * k * np.cos(x)
+            out[m] = val
+        return out
+
+
+@dataclass(frozen=True)
+class Term:
+    """One motion component: sinusoids under an envelope."""
+
+    name: str
+    sines: Sines
+    envelope: Envelope = field(default_factory=Envelope)
+
+    def eval(self, t_s: np.ndarray, order: int = 0) -> np.ndarray:
+        s = [self.sines.eval(t_s, k) for k in range(order + 1)]
+        e = [self.envelope.eval(t_s, k) for k in range(order + 1)]
+        if order == 0:
+            return e[0] * s[0]
+        if order == 1:
+            return e[1] * s[0] + e[0] * s[1]
+        return e[2] * s[0] + 2.0 * e[1] * s[1] + e[0] * s[2]
+
+
+@dataclass(frozen=True)
+class WristMotion:
+    """The sum of the motion terms, and the forearm angle it implies."""
+
+    terms: tuple[Term, ...]
+    forearm_length_m: float
+
+    def displacement_m(self, t_s: np.ndarray, order: int = 0, only: str | None = None) -> np.ndarray:
+        t = np.asarray(t_s, dtype=np.float64)
+        total = np.zeros_like(t)
+        for term in self.terms:
+            if only is None or term.name == only:
+                total = total + term.eval(t, order)
+        return total
+
+    def angle_rad(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Forearm angle about the elbow and its first two time derivatives.
+
+        ``theta = arcsin(d / L)``: ``theta' = d' / sqrt(L^2 - d^2)``,
+        ``theta'' = d'' / sqrt(L^2 - d^2) + d d'^2 / (L^2 - d^2)^(3/2)``.
+        """
+        L = self.forearm_length_m
+        d, d1, d2 = (self.displacement_m(t_s, k) for k in range(3))
+        q = L * L - d * d
+        if np.any(q <= 0):
+            raise ValueError("wrist displacement reached the forearm length")
+        rq = np.sqrt(q)
+        return np.arcsin(d / L), d1 / rq, d2 / rq + d * d1 * d1 / (q * rq)
+
+
+def tremor_term(freq_hz: float, amplitude_m: float, harmonic_ratio: float,
+                onset_s: float | None, rng: np.random.Generator) -> Term:
+    """The tremor: fundamental plus an optional 2nd harmonic, from ``onset_s`` on."""
+    phases = rng.uniform(0, _TWO_PI, 2)
+    amps = np.array([amplitude_m, harmonic_ratio * amplitude_m])
+    freqs = np.array([freq_hz, 2.0 * freq_hz])
+    env = Envelope() if onset_s is None else Envelope(start_s=onset_s, ramp_s=0.5)
+    return Term("tremor", Sines(amps, freqs, phases), env)
+
+
+def drift_term(drift_m: float, rng: np.random.Generator) -> Term:
+    """Slow postural drift (well below the 1-10 Hz analysis band)."""
+    freqs = rng.uniform(0.05, 0.2, 2)
+    amps = np.array([0.7, 0.3]) * drift_m
+    return Term("drift", Sines(amps, freqs, rng.uniform(0, _TWO_PI, 2)))
+
+
+def shake_term(start_s: float, duration_s: float, peak_to_peak_m: float,
+               rng: np.random.Generator, n_components: int = 16) -> Term | None:
+    """Voluntary broadband (2-8 Hz) shake, scaled so the wrist's peak-to-peak travel
+    over the shake is exactly ``peak_to_peak_m``; amplitudes fall as 1/f (a hand shakes
+    with larger excursions at lower frequencies)."""
+    if duration_s <= 0 or peak_to_peak_m <= 0:
+        return None
+    freqs = np.sort(rng.uniform(2.0, 8.0, n_components))
+    amps = (1.0 / freqs) * rng.uniform(0.6, 1.4, n_components)
+    phases = rng.uniform(0, _TWO_PI, n_components)
+    env = Envelope(start_s=start_s, end_s=start_s + duration_s, ramp_s=min(0.3, duration_s / 4))
+    unit = Term("shake", Sines(amps, freqs, phases), env)
+    t = np.linspace(start_s, start_s + duration_s, int(duration_s * 2000) + 2)
+    d = unit.eval(t)
+    scale = peak_to_peak_m / float(d.max() - d.min())
+    return Term("shake", Sines(amps * scale, freqs, phases), env)

@@ -1,0 +1,266 @@
+"""Write one phantom session: a complete bundle and its ``truth.json``."""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from app.analysis.io.bundle_writer import ArchiveFormat, pack_bundle, write_manifest_hashes
+from app.analysis.io.calibration import camera_to_color_px
+from app.analysis.phantom._accel import (SENSOR_ALONG_M, SENSOR_OFF_M, simulate_accel,
+                                         write_accel_csv)
+from app.analysis.phantom._geometry import body_joints_m, make_arm, scaled_intrinsics
+from app.analysis.phantom._motion import WristMotion, drift_term, shake_term, tremor_term
+from app.analysis.phantom._params import (FOREARM_LENGTH_M, HAND_LENGTH_M, REF_FX_PX,
+                                          SimulationParams)
+from app.analysis.phantom._render import ArmRenderer
+from app.analysis.phantom._skeleton import (body_frame_times_us, simulate_skeleton,
+                                            write_body_long, write_body_wide)
+from app.analysis.phantom._video import H264_CRF, H264_PRESET, MJPEG_QUALITY, VideoSink
+
+Progress = Callable[[str, float], None]
+
+BUNDLE_DIR = "bundle"
+TRUTH_FILE = "truth.json"
+VIDEO_PATH = "kinect/color"
+FRAMES_PATH = "kinect/frames.csv"
+BODY_PATH = "kinect/body.csv"
+CALIBRATION_PATH = "kinect/calibration.json"
+ACCEL_PATH = "accel/recording.csv"
+
+# Depth intrinsics of RECORDING_FORMAT.md's example (not used by the phantom's images).
+_DEPTH_INTRINSICS = {"width": 512, "height": 424, "fx": 365.46, "fy": 365.46, "cx": 257.0,
+                     "cy": 207.0, "distortion": [0.09, -0.27, 0, 0, 0.10]}
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """Where the phantom went, and how fast it was made."""
+
+    out_dir: Path
+    bundle_dir: Path
+    truth_path: Path
+    manifest: dict
+    truth: dict
+    n_frames: int
+    render_fps: float = field(metadata={"unit": "frames per second of rendering alone"})
+    total_fps: float = field(metadata={"unit": "frames per second including encoding and files"})
+    archive_path: Path | None = None
+
+    @property
+    def video_path(self) -> Path:
+        return self.bundle_dir / self.manifest["kinect"]["video"]
+
+
+def _streams(seed: int) -> dict[str, np.random.Generator]:
+    """Independent random streams per component (adding one never shifts the others)."""
+    names = ("geometry", "motion", "frames", "render", "noise", "skeleton", "accel")
+    seqs = np.random.SeedSequence(seed).spawn(len(names))
+    return {n: np.random.default_rng(s) for n, s in zip(names, seqs)}
+
+
+def build_motion(params: SimulationParams, rng: np.random.Generator) -> WristMotion:
+    terms = [tremor_term(params.freq_hz, params.amplitude_mm * 1e-3, params.harmonic_ratio,
+                         params.tremor_onset_s, rng)]
+    if params.drift_mm > 0:
+        terms.append(drift_term(params.drift_mm * 1e-3, rng))
+    shake = shake_term(params.shake_start_s, params.shake_s, params.shake_peak_to_peak_mm * 1e-3, rng)
+    if shake is not None:
+        terms.append(shake)
+    return WristMotion(tuple(terms), FOREARM_LENGTH_M)
+
+
+def color_timestamps_us(params: SimulationParams, rng: np.random.Generator) -> np.ndarray:
+    """Device RelativeTime of each color frame: nominal rate, 40 us jitter, random origin."""
+    n = int(round(params.seconds * params.fps))
+    t0 = int(rng.integers(50_000_000, 900_000_000))
+    jitter = rng.normal(0.0, 40.0, n)
+    jitter[0] = 0.0
+    ts = t0 + np.round(np.arange(n) * 1e6 / params.fps + jitter).astype(np.int64)
+    if np.any(np.diff(ts) <= 0):  # pragma: no cover - jitter is far below a frame
+        raise RuntimeError("non-increasing frame timestamps")
+    return ts
+
+
+def _manifest(params: SimulationParams, video_rel: str) -> dict:
+    m = {
+        "format": "tremor-session",
+        "format_version": 1,
+        "patient": {"external_id": params.patient_external_id},
+        "acquired_at": params.acquired_at.isoformat().replace("+00:00", "Z"),
+        "station_id": params.station_id,
+        "limb": params.limb,
+        "pose": "outstretched",
+        "clothing": params.clothing,
+        "kinect": {"video": video_rel, "frames": FRAMES_PATH, "body": BODY_PATH,
+                   "body_format": params.body_format, "body_id": None,
+                   "calibration": CALIBRATION_PATH, "depth": None},
+        "accelerometer": None,
+        "files": {},
+    }
+    if params.accelerometer:
+        m["accelerometer"] = {"file": ACCEL_PATH, "format": "csv", "channel": None, "units": "g",
+                              "time_unit": "s", "device": "phantom (simulated Slam Stick X)",
+                              "placement": "dorsal forearm near wrist"}
+    return m
+
+
+def _round_list(a: np.ndarray, digits: int) -> list:
+    return [round(float(v), digits) for v in np.asarray(a).ravel()]
+
+
+def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
+                    progress: Progress | None = None, *,
+                    archive: ArchiveFormat | None = None) -> SimulationResult:
+    """Simulate one session: ``out_dir/bundle/`` (a valid bundle) and ``out_dir/truth.json``.
+
+    Parameters
+    ----------
+    out_dir : created if needed; ``out_dir/bundle`` must not exist or be empty.
+    params : the phantom; default :class:`SimulationParams` ().
+    progress : ``progress("render", fraction)`` while frames are rendered.
+    archive : also pack the bundle as ``out_dir/bundle.<fmt>``.
+
+    Returns
+    -------
+    :class:`SimulationResult` with the manifest, the truth document and the speeds.
+    """
+    params = params or SimulationParams()
+    out_dir = Path(out_dir)
+    bundle = out_dir / BUNDLE_DIR
+    if bundle.exists() and any(bundle.iterdir()):
+        raise FileExistsError(f"{bundle} already holds files; choose an empty output folder")
+    (bundle / "kinect").mkdir(parents=True, exist_ok=True)
+    rng = _streams(params.seed)
+    t_start = time.perf_counter()
+
+    intr = scaled_intrinsics(params.width, params.height)
+    arm = make_arm(params, rng["geometry"])
+    motion = build_motion(params, rng["motion"])
+    ts_us = color_timestamps_us(params, rng["frames"])
+    t_s = (ts_us - ts_us[0]) * 1e-6
+    n = ts_us.size
+
+    # --- calibration and frames
+    calib = {"color": {"width": intr.width, "height": intr.height, "fx": round(intr.fx, 6),
+                       "fy": round(intr.fy, 6), "cx": round(intr.cx, 6), "cy": round(intr.cy, 6),
+                       "distortion": [0, 0, 0, 0, 0]},
+             "depth": _DEPTH_INTRINSICS}
+    (bundle / CALIBRATION_PATH).write_text(json.dumps(calib, indent=2) + "\n", encoding="utf-8")
+    (bundle / FRAMES_PATH).write_text(
+        "frame,timestamp_us\n" + "".join(f"{i},{t}\n" for i, t in enumerate(ts_us)), encoding="utf-8")
+
+    # --- video
+    video_rel = VIDEO_PATH + params.video_suffix
+    renderer = ArmRenderer(params, intr, arm, rng["render"])
+    noise_rng = rng["noise"]
+    k_sub = params.blur_subframes
+    offsets = (np.linspace(-0.5, 0.5, k_sub) * params.exposure_s) if k_sub > 1 else np.zeros(1)
+    render_s = 0.0
+    step = max(1, n // 100)
+    with VideoSink(bundle / video_rel, params.codec, intr.width, intr.height, params.fps) as sink:
+        for i in range(n):
+            r0 = time.perf_counter()
+            theta = motion.angle_rad(t_s[i] + offsets)[0]
+            frame = renderer.frame(theta, noise_rng)
+            render_s += time.perf_counter() - r0
+            sink.write(frame)
+            if progress is not None and (i % step == 0 or i == n - 1):
+                progress("render", (i + 1) / n)
+
+    # --- skeleton
+    body_us = body_frame_times_us(int(ts_us[0]), params.seconds, rng["skeleton"])
+    body_t_s = (body_us - ts_us[0]) * 1e-6
+    body_theta = motion.angle_rad(body_t_s)[0]
+    truth_joints = body_joints_m(arm, params.side, body_theta)
+    sk = simulate_skeleton(body_us, truth_joints, params.side, params.joint_noise_mm,
+                           params.joint_noise_tau_s, params.inferred_fraction, rng["skeleton"])
+    if params.body_format == "long":
+        write_body_long(bundle / BODY_PATH, sk, intr)
+    else:
+        write_body_wide(bundle / BODY_PATH, sk)
+
+    # --- accelerometer
+    accel_truth = None
+    if params.accelerometer:
+        (bundle / "accel").mkdir(exist_ok=True)
+        acc = simulate_accel(motion, arm, duration_s=params.seconds, rate_hz=params.accel_rate_hz,
+                             offset_s=params.accel_offset_s, drift_ppm=params.accel_drift_ppm,
+                             bias_g=params.accel_bias_g, noise_g=params.accel_noise_g,
+                             rng=rng["accel"])
+        write_accel_csv(bundle / ACCEL_PATH, acc)
+        accel_truth = {
+            "offset_s": params.accel_offset_s, "drift_ppm": params.accel_drift_ppm,
+            "rate_hz": params.accel_rate_hz, "n_samples": int(acc.times_s.size),
+            "first_sample_s": float(acc.times_s[0]),
+            "clock": "t_acc = offset_s + t_kinect * (1 + drift_ppm * 1e-6)",
+            "bias_g": _round_list(acc.bias_g, 6), "noise_g": params.accel_noise_g,
+            "orientation_in_forearm_frame": [_round_list(row, 9) for row in acc.orientation],
+            "position_along_forearm_m": SENSOR_ALONG_M, "position_off_axis_m": SENSOR_OFF_M,
+        }
+
+    manifest = write_manifest_hashes(bundle, _manifest(params, video_rel))
+
+    # --- truth
+    wrist_m = arm.point_m(motion.angle_rad(t_s)[0], FOREARM_LENGTH_M)
+    wrist_px = camera_to_color_px(wrist_m, intr)
+    d_mm = motion.displacement_m(t_s) * 1e3
+    shake = None
+    if params.shake_s > 0 and params.shake_peak_to_peak_mm > 0:
+        shake = {"start_s": params.shake_start_s, "end_s": params.shake_start_s + params.shake_s,
+                 "peak_to_peak_mm": params.shake_peak_to_peak_mm, "band_hz": [2.0, 8.0]}
+    truth = {
+        "kind": "tremor-phantom",
+        "frequency_hz": params.freq_hz,
+        "amplitude_mm": params.amplitude_mm,
+        "amplitude_definition": "peak amplitude of the fundamental of the wrist displacement "
+                                "perpendicular to the forearm (in the image plane)",
+        "harmonic_ratio": params.harmonic_ratio,
+        "drift_mm": params.drift_mm,
+        "tremor_onset_s": params.tremor_onset_s,
+        "distance_m": float(arm.elbow_m[2]),
+        "side": params.side,
+        "clothing": params.clothing,
+        "codec": params.codec,
+        "video_encoder": ({"h264": f"libx264 crf {H264_CRF} preset {H264_PRESET} yuv420p",
+                           "ffv1": "ffv1 lossless", "mjpg": f"OpenCV MJPEG quality {MJPEG_QUALITY}",
+                           "mp4v": "OpenCV mp4v default quality"}[params.codec]),
+        "exposure_s": params.exposure_s,
+        "intrinsics": calib["color"],
+        "px_per_mm_at_elbow": intr.fx / (arm.elbow_m[2] * 1e3),
+        "forearm": {"length_m": FOREARM_LENGTH_M, "hand_length_m": HAND_LENGTH_M,
+                    "tilt_deg": arm.tilt_deg, "elbow_m": _round_list(arm.elbow_m, 6),
+                    "direction": _round_list(arm.direction, 9),
+                    "perpendicular": _round_list(arm.perpendicular, 9),
+                    "elbow_px": _round_list(camera_to_color_px(arm.elbow_m[None], intr)[0], 4)},
+        "shake": shake,
+        "accelerometer": accel_truth,
+        "skeleton": {"body_id": str(sk.body_id), "noise_mm": params.joint_noise_mm,
+                     "noise_tau_s": params.joint_noise_tau_s,
+                     "inferred_fraction": sk.inferred_fraction[f"Wrist{params.joint_side}"],
+                     "first_body_frame_s": float(body_t_s[0]), "n_body_frames": int(body_us.size)},
+        "frames": {
+            "n": int(n),
+            "time_s": _round_list(t_s, 6),
+            "wrist_perp_mm": _round_list(d_mm, 5),
+            "tremor_mm": _round_list(motion.displacement_m(t_s, only="tremor") * 1e3, 5),
+            "wrist_px": [_round_list(p, 4) for p in wrist_px],
+        },
+        "params": json.loads(params.model_dump_json()),
+        "reference_fx_px": REF_FX_PX,
+    }
+    truth_path = out_dir / TRUTH_FILE
+    truth_path.write_text(json.dumps(truth, indent=1) + "\n", encoding="utf-8")
+
+    archive_path = None
+    if archive is not None:
+        archive_path = pack_bundle(bundle, out_dir / f"{BUNDLE_DIR}.{archive}", archive)
+    total_s = time.perf_counter() - t_start
+    return SimulationResult(out_dir=out_dir, bundle_dir=bundle, truth_path=truth_path,
+                            manifest=manifest, truth=truth, n_frames=int(n),
+                            render_fps=n / render_s if render_s > 0 else float("inf"),
+                            total_fps=n / total_s, archive_path=archive_path)

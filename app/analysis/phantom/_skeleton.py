@@ -1,0 +1,132 @@
+"""Kinect-like skeleton: body frames off the color clock, correlated joint noise, Inferred runs.
+
+The Kinect v2 body stream comes from the depth camera at ~30 Hz, not locked to color
+frames. Its joint error is several millimetres and temporally correlated (the SDK
+filters it), larger along z and on the hand; when a joint is Inferred its error grows
+to centimetres. Here: AR(1) noise per joint and axis with correlation time
+``joint_noise_tau_s``; runs of Inferred frames on the analysed wrist and hand (a few %
+of frames) with an extra, slowly varying error of ~2.5 cm; feet and ankles always
+Inferred, as in real recordings.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from app.analysis.io.calibration import camera_to_color_px
+from app.analysis.phantom._geometry import JOINT_NAMES
+from app.analysis.recording import INFERRED, TRACKED, CameraIntrinsics
+
+STATE_NAMES = {0: "NotTracked", 1: "Inferred", 2: "Tracked"}
+# Joint noise scale relative to joint_noise_mm (hands are noisier than the trunk).
+_NOISE_SCALE = {"Wrist": 1.0, "Hand": 1.3, "HandTip": 1.6, "Thumb": 1.6, "Elbow": 0.85,
+                "Shoulder": 0.7}
+_Z_NOISE_FACTOR = 1.5
+_INFERRED_ERROR_M = 0.025
+
+
+def body_frame_times_us(t0_us: int, duration_s: float, rng: np.random.Generator) -> np.ndarray:
+    """Body frame timestamps: 30 Hz from a random offset to the color frames, 0.3 ms
+    jitter, spanning a little more than the color frames on both sides."""
+    offset_us = rng.uniform(-30000.0, -3000.0)
+    n = int(np.ceil((duration_s + 0.1) * 30.0)) + 2
+    t = t0_us + offset_us + np.arange(n) * (1e6 / 30.0) + rng.normal(0.0, 300.0, n)
+    return np.round(np.sort(t)).astype(np.int64)
+
+
+def _ar1(n: int, dt_s: float, tau_s: float, sigma: float, rng: np.random.Generator,
+         dims: int = 3) -> np.ndarray:
+    rho = float(np.exp(-dt_s / tau_s))
+    innov = rng.standard_normal((n, dims)) * sigma * np.sqrt(1.0 - rho * rho)
+    out = np.empty((n, dims))
+    out[0] = rng.standard_normal(dims) * sigma
+    for k in range(1, n):
+        out[k] = rho * out[k - 1] + innov[k]
+    return out
+
+
+def _inferred_runs(n: int, fraction: float, rng: np.random.Generator) -> np.ndarray:
+    """Boolean mask of Inferred frames in runs of 2-12 frames, about ``fraction`` of all."""
+    mask = np.zeros(n, bool)
+    if fraction <= 0:
+        return mask
+    target = int(round(fraction * n))
+    guard = 0
+    while mask.sum() < target and guard < 10 * n:
+        start = int(rng.integers(0, n))
+        length = int(rng.integers(2, 13))
+        mask[start:start + length] = True
+        guard += 1
+    return mask
+
+
+@dataclass(frozen=True)
+class SimulatedSkeleton:
+    times_us: np.ndarray                 # (N,)
+    positions_m: dict[str, np.ndarray]   # joint -> (N, 3) measured (noisy)
+    states: dict[str, np.ndarray]        # joint -> (N,) 0/1/2
+    body_id: int
+
+    @property
+    def inferred_fraction(self) -> dict[str, float]:
+        return {k: float(np.mean(v == INFERRED)) for k, v in self.states.items()}
+
+
+def simulate_skeleton(times_us: np.ndarray, truth_m: dict[str, np.ndarray], side: str,
+                      noise_mm: float, tau_s: float, inferred_fraction: float,
+                      rng: np.random.Generator) -> SimulatedSkeleton:
+    """Measured joints = truth + correlated noise (+ Inferred error on the analysed hand)."""
+    n = times_us.size
+    dt = float(np.median(np.diff(times_us))) * 1e-6 if n > 1 else 1 / 30
+    me = "Right" if side == "right" else "Left"
+    inferred = _inferred_runs(n, inferred_fraction, rng)
+    positions, states = {}, {}
+    for name in JOINT_NAMES:
+        kind = next((k for k in _NOISE_SCALE if name.startswith(k)), None)
+        scale = _NOISE_SCALE.get(kind, 0.6)
+        sigma = noise_mm * 1e-3 * scale
+        noise = _ar1(n, dt, tau_s, sigma, rng)
+        noise[:, 2] *= _Z_NOISE_FACTOR
+        state = np.full(n, TRACKED, np.int8)
+        if name.startswith(("Ankle", "Foot")):
+            state[:] = INFERRED
+            noise += _ar1(n, dt, 1.0, 0.03, rng)
+        if name in (f"Wrist{me}", f"Hand{me}", f"HandTip{me}", f"Thumb{me}"):
+            state[inferred] = INFERRED
+            extra = _ar1(n, dt, 0.5, _INFERRED_ERROR_M, rng)
+            noise[inferred] += extra[inferred]
+        positions[name] = truth_m[name] + noise
+        states[name] = state
+    body_id = int(72057594037927936 + rng.integers(1, 100000))
+    return SimulatedSkeleton(times_us=np.asarray(times_us, np.int64), positions_m=positions,
+                             states=states, body_id=body_id)
+
+
+def write_body_long(path: Path, sk: SimulatedSkeleton, intr: CameraIntrinsics) -> None:
+    """``body.csv`` in the long layout; color pixels from the noisy joint's projection."""
+    px = {name: camera_to_color_px(sk.positions_m[name], intr) for name in JOINT_NAMES}
+    lines = ["timestamp_us,body_id,joint,state,x_m,y_m,z_m,color_u,color_v"]
+    for k, t in enumerate(sk.times_us):
+        for name in JOINT_NAMES:
+            x, y, z = sk.positions_m[name][k]
+            u, v = px[name][k]
+            uv = ("", "") if not (np.isfinite(u) and np.isfinite(v)) else (f"{u:.2f}", f"{v:.2f}")
+            lines.append(f"{t},{sk.body_id},{name},{STATE_NAMES[int(sk.states[name][k])]},"
+                         f"{x:.5f},{y:.5f},{z:.5f},{uv[0]},{uv[1]}")
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def write_body_wide(path: Path, sk: SimulatedSkeleton) -> None:
+    """``labanotation_wide``: no header, ``Timestamp`` in 100 ns ticks, then 25 x
+    ``X,Y,Z,TrackingState`` in JointType order, each line ending with a comma (as the
+    KinectReader tool writes it)."""
+    lines = []
+    for k, t in enumerate(sk.times_us):
+        fields = [str(int(t) * 10)]
+        for name in JOINT_NAMES:
+            x, y, z = sk.positions_m[name][k]
+            fields += [f"{x:.6f}", f"{y:.6f}", f"{z:.6f}", str(int(sk.states[name][k]))]
+        lines.append(",".join(fields) + ",")
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")

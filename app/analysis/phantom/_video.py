@@ -1,0 +1,107 @@
+"""Video writers for the phantom's codecs.
+
+* ``h264``: libx264, CRF 18, ``yuv420p``, preset ``veryfast``, through the FFmpeg binary
+  of the ``imageio-ffmpeg`` package; raw BGR frames are piped to its stdin, so encoding
+  runs in a second process beside the renderer.
+* ``ffv1``: lossless FFV1 in Matroska, same pipe.
+* ``mjpg``: OpenCV's own MJPEG encoder (AVI), quality 95.
+* ``mp4v``: OpenCV/FFmpeg MPEG-4 part 2, its default quality (a deliberately lossy case).
+"""
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+MJPEG_QUALITY = 95
+H264_CRF = 18
+H264_PRESET = "veryfast"
+
+
+def ffmpeg_exe() -> str:
+    import imageio_ffmpeg
+
+    return imageio_ffmpeg.get_ffmpeg_exe()
+
+
+class VideoSink:
+    """Write uint8 BGR frames of a fixed size with one of the phantom's codecs."""
+
+    def __init__(self, path: Path, codec: str, width: int, height: int, fps: float):
+        self.path, self.codec, self.size = Path(path), codec, (width, height)
+        self._proc: subprocess.Popen | None = None
+        self._writer: cv2.VideoWriter | None = None
+        self.n_frames = 0
+        if codec in ("h264", "ffv1"):
+            out_args = (["-c:v", "libx264", "-preset", H264_PRESET, "-crf", str(H264_CRF),
+                         "-pix_fmt", "yuv420p"] if codec == "h264"
+                        else ["-c:v", "ffv1", "-level", "3", "-pix_fmt", "bgr0"])
+            cmd = [ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-y",
+                   "-f", "rawvideo", "-pix_fmt", "bgr24", "-s", f"{width}x{height}",
+                   "-framerate", f"{fps:.6f}", "-i", "-", "-an", *out_args,
+                   "-fflags", "+bitexact", "-map_metadata", "-1", str(self.path)]
+            self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
+        elif codec in ("mjpg", "mp4v"):
+            if codec == "mjpg":
+                self._writer = cv2.VideoWriter(str(self.path), cv2.CAP_OPENCV_MJPEG,
+                                               cv2.VideoWriter_fourcc(*"MJPG"), fps, (width, height))
+            else:
+                self._writer = cv2.VideoWriter(str(self.path), cv2.CAP_FFMPEG,
+                                               cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
+            if not self._writer.isOpened():
+                raise RuntimeError(f"OpenCV cannot open a {codec} writer for {self.path}")
+            if codec == "mjpg":
+                self._writer.set(cv2.VIDEOWRITER_PROP_QUALITY, MJPEG_QUALITY)
+        else:
+            raise ValueError(f"codec must be mjpg, mp4v, ffv1 or h264, got {codec!r}")
+
+    def write(self, frame: np.ndarray) -> None:
+        if frame.shape != (self.size[1], self.size[0], 3) or frame.dtype != np.uint8:
+            raise ValueError(f"frame must be uint8 {self.size[1]}x{self.size[0]}x3, got "
+                             f"{frame.dtype} {frame.shape}")
+        if self._proc is not None:
+            try:
+                self._proc.stdin.write(np.ascontiguousarray(frame).data)
+            except BrokenPipeError:
+                raise RuntimeError(f"ffmpeg stopped: {self._stderr()}") from None
+        else:
+            self._writer.write(frame)
+        self.n_frames += 1
+
+    def _stderr(self) -> str:
+        if self._proc is None or self._proc.stderr is None:
+            return ""
+        return self._proc.stderr.read().decode(errors="replace").strip()
+
+    def close(self) -> None:
+        if self._proc is not None:
+            self._proc.stdin.close()
+            rc = self._proc.wait()
+            err = self._stderr()
+            self._proc.stderr.close()
+            self._proc = None
+            if rc != 0:
+                raise RuntimeError(f"ffmpeg failed ({rc}) writing {self.path}: {err}")
+        if self._writer is not None:
+            self._writer.release()
+            self._writer = None
+
+    def abort(self) -> None:
+        if self._proc is not None:
+            self._proc.kill()
+            self._proc.wait()
+            self._proc = None
+        if self._writer is not None:
+            self._writer.release()
+            self._writer = None
+
+    def __enter__(self) -> "VideoSink":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
