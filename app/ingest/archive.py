@@ -369,7 +369,7 @@ def _extract_tar(path: Path, ex: _Extractor, compressed: bool) -> None:
                     tf.members.clear()  # random-access mode keeps every header: don't
                 ex.count_entry()
                 if compressed:  # the stream so far, headers and skipped data included
-                    ex.check_stream_ratio(member.name, tf.offset, counter.bytes_read)
+                    ex.check_stream_ratio(member.name, member.offset, counter.bytes_read)
                 if normalise_entry_name(member.name) == "" and member.isdir():
                     continue  # the "./" root entry
                 special = _special_kind_tar(member)

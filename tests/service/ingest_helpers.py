@@ -1,0 +1,173 @@
+"""Helpers for the ingest tests: an app with tight upload limits, hostile archives,
+a real uvicorn server on a random loopback port, and a TCP proxy that cuts a
+connection once after a given number of bytes."""
+from __future__ import annotations
+
+import io
+import socket
+import tarfile
+import threading
+import time
+import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import uvicorn
+from fastapi import FastAPI
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from app.main import create_app
+from app.models import Patient, RecordingSession, StoredFile
+from tests.service.conftest import make_test_settings
+
+#: Limits of the ingest test app: small enough to cross cheaply in tests.
+LIMITS = dict(max_bundle_bytes=8 << 20, max_upload_bytes=64 << 20, max_entries=300,
+              max_uncompressed_bytes=32 << 20, max_ratio=100.0)
+
+
+def make_ingest_app(database_url: str, data_dir: Path, **overrides) -> FastAPI:
+    return create_app(make_test_settings(database_url, data_dir, **(LIMITS | overrides)))
+
+
+def row_counts(session: Session) -> dict[str, int]:
+    """Rows of the tables an upload writes (audit events are append-only by design)."""
+    return {model.__tablename__: session.scalar(select(func.count()).select_from(model))
+            for model in (Patient, RecordingSession, StoredFile)}
+
+
+def data_files(data_dir: Path, *, include_uploads: bool = False) -> list[str]:
+    """Every regular file under the data folder (tus sidecars excluded unless asked)."""
+    out = []
+    for p in sorted(data_dir.rglob("*")):
+        if p.is_file() and (include_uploads or "uploads" not in p.relative_to(data_dir).parts):
+            out.append(p.relative_to(data_dir).as_posix())
+    return out
+
+
+# --------------------------------------------------------------------------- archives
+
+def zip_bytes(entries: list[tuple[zipfile.ZipInfo | str, bytes]],
+              compression: int = zipfile.ZIP_DEFLATED) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression) as zf:
+        for info, data in entries:
+            zf.writestr(info, data)
+    return buf.getvalue()
+
+
+def zip_symlink(name: str, target: str) -> tuple[zipfile.ZipInfo, bytes]:
+    info = zipfile.ZipInfo(name)
+    info.create_system = 3
+    info.external_attr = 0o120777 << 16
+    return info, target.encode()
+
+
+def tar_bytes(members: list[tuple[tarfile.TarInfo, bytes | None]], gz: bool = False) -> bytes:
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w:gz" if gz else "w") as tf:
+        for info, data in members:
+            if data is not None:
+                info.size = len(data)
+                tf.addfile(info, io.BytesIO(data))
+            else:
+                tf.addfile(info)
+    return buf.getvalue()
+
+
+def tar_special(name: str, kind: bytes, linkname: str = "") -> tuple[tarfile.TarInfo, None]:
+    info = tarfile.TarInfo(name)
+    info.type = kind
+    info.linkname = linkname
+    return info, None
+
+
+def add_to_zip(archive: bytes, entries: list[tuple[zipfile.ZipInfo | str, bytes]]) -> bytes:
+    """A copy of a zip archive with extra entries appended."""
+    buf = io.BytesIO(archive)
+    with zipfile.ZipFile(buf, "a") as zf:
+        for info, data in entries:
+            zf.writestr(info, data)
+    return buf.getvalue()
+
+
+# --------------------------------------------------------------------------- live server
+
+@contextmanager
+def live_server(app: FastAPI) -> Iterator[str]:
+    """Serve ``app`` with uvicorn on 127.0.0.1:<random port> in a thread; yields the base URL."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    config = uvicorn.Config(app, log_level="warning", lifespan="on", timeout_keep_alive=5)
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 20
+    while not server.started:
+        if time.monotonic() > deadline or not thread.is_alive():
+            raise RuntimeError("uvicorn did not start")
+        time.sleep(0.02)
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=20)
+        sock.close()
+
+
+class CuttingProxy:
+    """Forward 127.0.0.1:<port> to ``target``; the first connection whose client has sent
+    more than ``cut_after_bytes`` is reset, every other one is forwarded untouched."""
+
+    def __init__(self, target_port: int, cut_after_bytes: int):
+        self.target_port = target_port
+        self.cut_after_bytes = cut_after_bytes
+        self.cuts = 0
+        self._listener = socket.create_server(("127.0.0.1", 0))
+        self.port = self._listener.getsockname()[1]
+        self._stop = False
+        self._thread = threading.Thread(target=self._accept, daemon=True)
+        self._thread.start()
+
+    def _accept(self) -> None:
+        self._listener.settimeout(0.2)
+        while not self._stop:
+            try:
+                client, _ = self._listener.accept()
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            upstream = socket.create_connection(("127.0.0.1", self.target_port))
+            threading.Thread(target=self._pipe, args=(client, upstream, True), daemon=True).start()
+            threading.Thread(target=self._pipe, args=(upstream, client, False), daemon=True).start()
+
+    def _pipe(self, src: socket.socket, dst: socket.socket, upstream: bool) -> None:
+        sent = 0
+        try:
+            while data := src.recv(1 << 16):
+                if upstream and self.cuts == 0 and sent + len(data) > self.cut_after_bytes:
+                    self.cuts += 1
+                    dst.sendall(data[: self.cut_after_bytes - sent])
+                    for s in (src, dst):
+                        s.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, b"\x01\0\0\0\0\0\0\0")
+                        s.close()
+                    return
+                dst.sendall(data)
+                sent += len(data)
+        except OSError:
+            pass
+        finally:
+            for s in (src, dst):
+                try:
+                    s.shutdown(socket.SHUT_RDWR)
+                except OSError:
+                    pass
+
+    def close(self) -> None:
+        self._stop = True
+        self._listener.close()
+        self._thread.join(timeout=5)

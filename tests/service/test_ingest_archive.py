@@ -1,0 +1,136 @@
+"""Archive safety and extraction, and the content-addressed store (no database)."""
+from __future__ import annotations
+
+import hashlib
+import os
+import tarfile
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from app.ingest.archive import ArchiveLimits, detect_format, extract_archive
+from app.ingest.storage import CreatedObjects, HashingWriter, ObjectStore, TooLarge
+from tests.service.ingest_helpers import tar_bytes, tar_special, zip_bytes, zip_symlink
+
+
+def _extract(tmp_path: Path, data: bytes, limits: ArchiveLimits | None = None, name="a"):
+    archive = tmp_path / f"{name}.bin"
+    archive.write_bytes(data)
+    dest = tmp_path / f"{name}.out"
+    dest.mkdir()
+    return extract_archive(archive, dest, limits), dest
+
+
+def _messages(result) -> dict[str, str]:
+    return {p.path: p.message for p in result.problems}
+
+
+PAYLOAD = os.urandom(3 << 20)  # incompressible, above the copy-in-kernel threshold
+
+
+@pytest.mark.parametrize("fmt", ["zip", "tar", "tar.gz"])
+def test_good_archive_extracts_every_file_byte_for_byte(tmp_path: Path, fmt: str) -> None:
+    files = {"manifest.json": b"{}", "kinect/frames.csv": b"frame,timestamp_us\n0,1\n",
+             "kinect/depth/0.png": PAYLOAD}
+    if fmt == "zip":
+        data = zip_bytes([(name, body) for name, body in files.items()],
+                         compression=zipfile.ZIP_STORED)
+    else:
+        data = tar_bytes([(tarfile.TarInfo("./" + n), b) for n, b in files.items()],
+                         gz=fmt == "tar.gz")
+    result, dest = _extract(tmp_path, data)
+    assert result.ok, result.problems
+    assert result.format == fmt
+    assert {f.path: f.size for f in result.files} == {n: len(b) for n, b in files.items()}
+    for name, body in files.items():
+        assert (dest / name).read_bytes() == body
+
+
+def test_every_hostile_zip_entry_is_named(tmp_path: Path) -> None:
+    data = zip_bytes([("manifest.json", b"{}"), ("/etc/passwd", b"x"), ("../up.txt", b"x"),
+                      ("kinect/../../x", b"x"), zip_symlink("kinect/link", "/etc/passwd"),
+                      ("kinect\\win.csv", b"x")])
+    result, dest = _extract(tmp_path, data)
+    msgs = _messages(result)
+    assert "absolute path" in msgs["/etc/passwd"]
+    assert "'..'" in msgs["../up.txt"] and "'..'" in msgs["kinect/../../x"]
+    assert "symbolic link" in msgs["kinect/link"]
+    assert "'/' separators" in msgs["kinect\\win.csv"]
+    assert list(dest.iterdir()) == []  # zip headers are all checked before any write
+    assert not (tmp_path / "up.txt").exists()
+
+
+def test_tar_links_devices_and_fifos_are_refused(tmp_path: Path) -> None:
+    data = tar_bytes([(tarfile.TarInfo("manifest.json"), b"{}"),
+                      tar_special("s", tarfile.SYMTYPE, "/etc/passwd"),
+                      tar_special("h", tarfile.LNKTYPE, "manifest.json"),
+                      tar_special("dev", tarfile.CHRTYPE), tar_special("blk", tarfile.BLKTYPE),
+                      tar_special("fifo", tarfile.FIFOTYPE)], gz=True)
+    msgs = _messages(_extract(tmp_path, data)[0])
+    assert "symbolic link" in msgs["s"] and "hard link" in msgs["h"]
+    assert "device entry" in msgs["dev"] and "device entry" in msgs["blk"]
+    assert "fifo entry" in msgs["fifo"]
+
+
+def test_limits_on_entries_total_size_and_ratio(tmp_path: Path) -> None:
+    many = zip_bytes([(f"f{i}.txt", b"x") for i in range(12)])
+    result, _ = _extract(tmp_path, many, ArchiveLimits(max_entries=10), "many")
+    assert "more than 10 entries" in result.problems[0].message \
+        or "above the limit of 10" in result.problems[0].message
+
+    big = zip_bytes([("manifest.json", b"{}"), ("big.bin", PAYLOAD)])
+    result, _ = _extract(tmp_path, big, ArchiveLimits(max_total_bytes=1 << 20), "big")
+    assert _messages(result)["big.bin"].startswith("total uncompressed size exceeds")
+
+    bomb = zip_bytes([("zeros.bin", bytes(50 << 20))])
+    result, dest = _extract(tmp_path, bomb, name="bomb")
+    assert "compression ratio" in _messages(result)["zeros.bin"]
+    assert not (dest / "zeros.bin").exists()
+
+
+def test_tar_gz_bomb_stops_while_decompressing(tmp_path: Path) -> None:
+    bomb = tar_bytes([(tarfile.TarInfo("zeros.bin"), bytes(40 << 20))], gz=True)
+    result, dest = _extract(tmp_path, bomb)
+    assert "decompression bomb" in _messages(result)["zeros.bin"]
+    written = (dest / "zeros.bin").stat().st_size if (dest / "zeros.bin").exists() else 0
+    assert written < 4 << 20  # stopped within a few chunks, not after 40 MB
+
+
+def test_duplicate_entries_and_not_an_archive(tmp_path: Path) -> None:
+    with pytest.warns(UserWarning):
+        dup = zip_bytes([("manifest.json", b"{}"), ("manifest.json", b"{}")])
+    assert "duplicate entry" in _messages(_extract(tmp_path, dup, name="d")[0])["manifest.json"]
+    result, _ = _extract(tmp_path, b"%PDF-1.7 not an archive", name="pdf")
+    assert result.format is None and "not a zip, tar or tar.gz" in result.problems[0].message
+    truncated = zip_bytes([("manifest.json", b"{}")])[:-30]
+    (tmp_path / "t.zip").write_bytes(truncated)
+    assert detect_format(tmp_path / "t.zip") == "zip"
+    assert not _extract(tmp_path, truncated, name="t")[0].ok
+
+
+def test_store_is_content_addressed_atomic_and_deduplicated(tmp_path: Path) -> None:
+    store = ObjectStore(tmp_path / "data")
+    body = b"calibration"
+    digest = hashlib.sha256(body).hexdigest()
+    created = CreatedObjects()
+    for _ in range(2):
+        src = store.scratch_file()
+        src.write_bytes(body)
+        store.put_file(src, digest, created)
+        assert not src.exists()
+    path = store.object_path(digest)
+    assert path == tmp_path / "data" / "objects" / digest[:2] / digest[2:]
+    assert path.read_bytes() == body
+    assert created.paths == [path]  # the second put found it: not "created" by this request
+    created.discard()
+    assert not path.exists() and list(store.tmp_dir.iterdir()) == []
+
+
+def test_hashing_writer_refuses_past_its_limit(tmp_path: Path) -> None:
+    writer = HashingWriter(tmp_path / "spool", max_bytes=10)
+    writer.write(b"12345")
+    with pytest.raises(TooLarge):
+        writer.write(b"678901")
+    writer.close()
+    assert writer.hexdigest() == hashlib.sha256(b"12345").hexdigest()
