@@ -15,6 +15,7 @@ from app.api.main import api_router
 from app.core.config import Settings, get_settings
 from app.core.db import make_engine, make_sessionmaker
 from app.core.errors import install_error_handlers
+from app.dashboard.endpoints import router as dashboard_router
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -40,4 +41,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.sessionmaker = make_sessionmaker(engine)
     install_error_handlers(app)
     app.include_router(api_router, prefix="/api/v1")
+    app.include_router(dashboard_router)  # pages, /static, /api/v1/dashboard and /api/v1/figures
     return app

@@ -1,0 +1,182 @@
+"""The clinician dashboard: pages, static files, and its JSON and figure endpoints.
+
+Pages (``/``, ``/patients``, ``/patients/{id}``, ``/sessions/{id}``) are static HTML
+from ``frontend/``; their data comes from the endpoints below with the bearer token
+the login page keeps in ``sessionStorage``. ``/static/vendor/plotly.min.js`` is the
+copy inside the installed ``plotly`` package: nothing is fetched from a CDN, and the
+pages' Content-Security-Policy allows this origin only.
+
+The JSON endpoints are for clinicians (hospital ids, exact times). Like every route
+touching patient data they append an audit event, allowed or refused, and answer an
+object outside the caller's site with 404.
+"""
+from __future__ import annotations
+
+import uuid
+from pathlib import Path
+from typing import Annotated
+
+import plotly
+from fastapi import APIRouter, Depends, Query, Request
+from fastapi.responses import FileResponse, Response
+
+from app.api.deps import Principal, SessionDep, allow
+from app.audit.service import record_event
+from app.core.errors import PROBLEM_RESPONSES, NotFound
+from app.dashboard import service
+from app.dashboard.figures import figure_json
+from app.dashboard.schemas import PatientList, PatientPage, SessionPage, TrendFigures
+from app.dashboard.service import SessionFigure
+from app.models import Outcome, Role
+
+#: The dashboard's static files (pages, scripts, styles).
+FRONTEND_DIR = Path(__file__).resolve().parents[2] / "frontend"
+#: plotly.js as shipped inside the installed Python package.
+PLOTLY_JS = Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
+
+#: Pages may load scripts, styles, images and data from this origin only. Plotly
+#: injects its own <style> elements and draws into data:/blob: images.
+CONTENT_SECURITY_POLICY = (
+    "default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; "
+    "img-src 'self' data: blob:; font-src 'self' data:; connect-src 'self'; "
+    "object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'"
+)
+_PAGE_HEADERS = {
+    "Content-Security-Policy": CONTENT_SECURITY_POLICY,
+    "X-Content-Type-Options": "nosniff",
+    "Referrer-Policy": "no-referrer",
+    "Cache-Control": "no-cache",
+}
+_STATIC_TYPES = {".js": "text/javascript", ".css": "text/css", ".html": "text/html", ".svg": "image/svg+xml",
+                 ".png": "image/png", ".ico": "image/x-icon"}
+
+router = APIRouter()
+api = APIRouter(prefix="/api/v1", tags=["dashboard"], responses=PROBLEM_RESPONSES)
+
+Clinician = Annotated[Principal, Depends(allow(Role.clinician, audit_action="dashboard.read"))]
+
+
+# --------------------------------------------------------------------------- pages and files
+
+def _page(name: str) -> FileResponse:
+    return FileResponse(FRONTEND_DIR / name, media_type="text/html", headers=_PAGE_HEADERS)
+
+
+@router.get("/", include_in_schema=False)
+def login_page() -> FileResponse:
+    return _page("login.html")
+
+
+@router.get("/patients", include_in_schema=False)
+def patients_page() -> FileResponse:
+    return _page("patients.html")
+
+
+@router.get("/patients/{patient_id}", include_in_schema=False)
+def patient_page(patient_id: uuid.UUID) -> FileResponse:
+    return _page("patient.html")
+
+
+@router.get("/sessions/{session_id}", include_in_schema=False)
+def session_page(session_id: uuid.UUID) -> FileResponse:
+    return _page("session.html")
+
+
+@router.get("/static/vendor/plotly.min.js", include_in_schema=False)
+def plotly_js() -> FileResponse:
+    """plotly.js from the installed ``plotly`` package (same version as the figures)."""
+    return FileResponse(PLOTLY_JS, media_type="text/javascript",
+                        headers={"Cache-Control": "public, max-age=86400",
+                                 "X-Content-Type-Options": "nosniff"})
+
+
+@router.get("/static/{path:path}", include_in_schema=False)
+def static_file(path: str) -> FileResponse:
+    """A file under ``frontend/``; nothing outside it (no ``..``, no absolute paths)."""
+    root = FRONTEND_DIR.resolve()
+    target = (root / path).resolve()
+    if not target.is_relative_to(root) or not target.is_file() or target.suffix not in _STATIC_TYPES:
+        raise NotFound(f"no static file {path!r}")
+    return FileResponse(target, media_type=_STATIC_TYPES[target.suffix],
+                        headers={"Cache-Control": "no-cache", "X-Content-Type-Options": "nosniff"})
+
+
+# --------------------------------------------------------------------------- JSON views
+
+def _not_found(db, request: Request, principal: Principal, action: str, *,
+               patient_id: uuid.UUID | None = None, session_id: uuid.UUID | None = None) -> NotFound:
+    record_event(db, request, principal, action, Outcome.not_found, patient_id=patient_id,
+                 session_id=session_id)
+    what = f"patient {patient_id}" if patient_id else f"session {session_id}"
+    return NotFound(f"no {what}")
+
+
+@api.get("/dashboard/patients", response_model=PatientList)
+def dashboard_patients(
+    request: Request, db: SessionDep, principal: Clinician,
+    q: Annotated[str | None, Query(max_length=128, description="search by hospital id (substring)")] = None,
+) -> PatientList:
+    """The site's patients: last session, latest POFF per limb, sessions needing a look."""
+    result = service.list_patients(db, principal, q.strip() if q else None)
+    record_event(db, request, principal, "dashboard.patients", Outcome.allowed,
+                 detail=f"{len(result.patients)} patients")
+    return result
+
+
+@api.get("/dashboard/patients/{patient_id}", response_model=PatientPage)
+def dashboard_patient(request: Request, patient_id: uuid.UUID, db: SessionDep,
+                      principal: Clinician) -> PatientPage:
+    """One patient's sessions with status in words and their POFF summary."""
+    page = service.patient_page(db, principal, patient_id)
+    if page is None:
+        raise _not_found(db, request, principal, "dashboard.patient", patient_id=patient_id)
+    record_event(db, request, principal, "dashboard.patient", Outcome.allowed, patient_id=page.id)
+    return page
+
+
+@api.get("/dashboard/sessions/{session_id}", response_model=SessionPage)
+def dashboard_session(request: Request, session_id: uuid.UUID, db: SessionDep,
+                      principal: Clinician) -> SessionPage:
+    """A session: progress while processing, the reason in words when failed, the report view."""
+    page = service.session_page(db, principal, session_id)
+    if page is None:
+        raise _not_found(db, request, principal, "dashboard.session", session_id=session_id)
+    record_event(db, request, principal, "dashboard.session", Outcome.allowed,
+                 patient_id=page.patient_id, session_id=page.id)
+    return page
+
+
+# --------------------------------------------------------------------------- figures
+
+@api.get("/figures/patients/{patient_id}/trends", response_model=TrendFigures)
+def trend_figures(request: Request, patient_id: uuid.UUID, db: SessionDep,
+                  principal: Clinician) -> TrendFigures:
+    """Per limb: dominant frequency and peak-to-peak amplitude over time (Plotly JSON)."""
+    result = service.patient_trends(db, principal, patient_id)
+    if result is None:
+        raise _not_found(db, request, principal, "figure.trends", patient_id=patient_id)
+    record_event(db, request, principal, "figure.trends", Outcome.allowed, patient_id=patient_id)
+    return result
+
+
+@api.get("/figures/sessions/{session_id}/{kind}", responses={200: {"description": "Plotly figure JSON"}})
+def session_figure(request: Request, session_id: uuid.UUID, kind: SessionFigure, db: SessionDep,
+                   principal: Clinician) -> Response:
+    """One figure of a session report: ``psd``, ``displacement`` or ``alignment`` (Plotly JSON).
+
+    404 when the session is out of scope or not analysed yet.
+    """
+    found = service.session_figure(db, principal, session_id, kind)
+    if found is None:
+        raise _not_found(db, request, principal, f"figure.{kind}", session_id=session_id)
+    session, figure = found
+    if figure is None:
+        record_event(db, request, principal, f"figure.{kind}", Outcome.not_found,
+                     patient_id=session.patient_id, session_id=session.id, detail="not analysed yet")
+        raise NotFound(f"session {session_id} has no report yet")
+    record_event(db, request, principal, f"figure.{kind}", Outcome.allowed,
+                 patient_id=session.patient_id, session_id=session.id)
+    return Response(figure_json(figure), media_type="application/json")
+
+
+router.include_router(api)

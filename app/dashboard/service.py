@@ -1,0 +1,213 @@
+"""Assemble the dashboard's views from scoped reads.
+
+Every function takes the caller's :class:`~app.api.deps.Principal` and starts from
+:mod:`app.patients.repository` (what the caller may read), so an object out of scope
+is ``None`` here and 404 at the endpoint. Nothing is written (the endpoints append
+the audit events).
+"""
+from __future__ import annotations
+
+import json
+import uuid
+from collections import defaultdict
+from typing import Literal
+
+from sqlalchemy.orm import Session
+
+from app.analysis.report import Report
+from app.api.deps import Principal
+from app.dashboard import figures, repository
+from app.dashboard.figures import TrendPoint, limb_label
+from app.dashboard.palette import METHOD_LABELS, METHODS
+from app.dashboard.schemas import (
+    LatestLimb,
+    LimbTrends,
+    MethodSummaryRow,
+    PatientList,
+    PatientPage,
+    PatientRow,
+    ReportView,
+    SessionPage,
+    SessionRow,
+    StatusMarks,
+    TrendFigures,
+    WindowRow,
+)
+from app.dashboard.wording import failure_in_words, quality_flags_in_words, status_in_words, window_flags_in_words
+from app.models import Patient, RecordingSession, SessionStatus
+from app.patients import repository as patients
+from app.pipeline import repository as pipeline
+
+SessionFigure = Literal["psd", "displacement", "alignment"]
+_SESSION_FIGURES = {"psd": figures.psd_figure, "displacement": figures.displacement_figure,
+                    "alignment": figures.alignment_figure}
+
+
+def _pp(amplitude_mm: float | None) -> float | None:
+    """Peak to peak (mm) of a sinusoid of amplitude ``amplitude_mm``."""
+    return None if amplitude_mm is None else 2.0 * amplitude_mm
+
+
+def list_patients(db: Session, principal: Principal, query: str | None = None,
+                  limit: int = 200) -> PatientList:
+    """The caller's patients with last session, latest POFF per limb and status marks."""
+    rows = patients.list_patients(db, principal, external_id=query or None, limit=limit)
+    ids = [p.id for p, _, _ in rows]
+    latest: dict[uuid.UUID, dict[str, LatestLimb]] = defaultdict(dict)
+    for s in repository.current_summaries(db, ids, methods=["poff"]):
+        if s.dominant_frequency_hz is None and s.amplitude_mm is None:
+            continue
+        # oldest first: the last one written for a limb is the latest
+        latest[s.patient_id][s.limb] = LatestLimb(
+            limb=s.limb, limb_label=limb_label(s.limb), session_id=s.session_id,
+            acquired_at=s.acquired_at, frequency_hz=s.dominant_frequency_hz,
+            amplitude_pp_mm=_pp(s.amplitude_mm))
+    counts = repository.status_counts(db, ids)
+    unopened = repository.unopened_done_counts(db, ids, principal.id)
+    out = []
+    for patient, n_sessions, last in rows:
+        c = counts[patient.id]
+        out.append(PatientRow(
+            id=patient.id, external_id=patient.external_id, n_sessions=n_sessions,
+            last_session_at=last,
+            latest=[latest[patient.id][limb] for limb in sorted(latest[patient.id])],
+            marks=StatusMarks(new=unopened.get(patient.id, 0), queued=c["queued"],
+                              processing=c["processing"], failed=c["failed"]),
+        ))
+    out.sort(key=lambda r: (r.last_session_at is None, -(r.last_session_at.timestamp() if r.last_session_at else 0)))
+    return PatientList(patients=out)
+
+
+def _session_words(s: RecordingSession) -> str:
+    return status_in_words(SessionStatus(s.status).value, s.stage, s.progress_pct, s.error)
+
+
+def patient_page(db: Session, principal: Principal, patient_id: uuid.UUID) -> PatientPage | None:
+    """One patient's sessions (newest first) with their POFF summary; ``None`` if out of scope."""
+    patient = patients.get_patient(db, principal, patient_id)
+    if patient is None:
+        return None
+    sessions = patients.patient_sessions(db, patient.id)
+    poff = {s.session_id: s for s in repository.current_summaries(db, [patient.id], methods=["poff"])}
+    unopened = repository.unopened_session_ids(db, [s.id for s in sessions], principal.id)
+    rows = []
+    for s in sessions:
+        summary = poff.get(s.id)
+        rows.append(SessionRow(
+            id=s.id, acquired_at=s.acquired_at, limb=s.limb, limb_label=limb_label(s.limb), pose=s.pose,
+            clothing=s.clothing, status=s.status, status_words=_session_words(s),
+            is_new=s.status == SessionStatus.done and s.id in unopened,
+            stage=s.stage, progress_pct=s.progress_pct, error=s.error,
+            poff_frequency_hz=summary.dominant_frequency_hz if summary else None,
+            poff_amplitude_pp_mm=_pp(summary.amplitude_mm) if summary else None,
+            n_windows=summary.n_windows if summary else 0,
+            n_windows_total=summary.n_windows_total if summary else 0,
+        ))
+    return PatientPage(id=patient.id, external_id=patient.external_id, sessions=rows)
+
+
+def trend_points(db: Session, patient: Patient) -> list[TrendPoint]:
+    """Every method's session summaries of ``patient`` (the pipeline's history rows),
+    POFF with the quartiles of its usable windows."""
+    history = pipeline.history_rows(db, patient.id)
+    poff_sessions = {r.session_id for methods in history.values() for r in methods.get("poff", [])}
+    quartiles = repository.window_quartiles(db, poff_sessions)
+    points = []
+    for limb, methods in history.items():
+        for method, rows in methods.items():
+            if method not in METHODS:
+                continue
+            for r in rows:
+                q = quartiles.get(r.session_id, {}) if method == "poff" else {}
+                fq, aq = q.get("frequency_hz"), q.get("amplitude_mm")
+                points.append(TrendPoint(
+                    session_id=str(r.session_id), acquired_at=r.acquired_at, limb=limb, method=method,
+                    frequency_hz=r.dominant_frequency_hz, amplitude_mm=r.amplitude_mm,
+                    frequency_q1_hz=fq[0] if fq else None, frequency_q3_hz=fq[1] if fq else None,
+                    amplitude_q1_mm=aq[0] if aq else None, amplitude_q3_mm=aq[1] if aq else None,
+                    n_windows=r.n_windows,
+                ))
+    return points
+
+
+def _figure_dict(fig) -> dict[str, object]:
+    return json.loads(figures.figure_json(fig))
+
+
+def patient_trends(db: Session, principal: Principal, patient_id: uuid.UUID) -> TrendFigures | None:
+    """Frequency and amplitude trend figures for each limb with data; ``None`` if out of scope."""
+    patient = patients.get_patient(db, principal, patient_id)
+    if patient is None:
+        return None
+    points = trend_points(db, patient)
+    limbs = sorted({p.limb for p in points}, key=lambda limb: (not limb.startswith("right"), limb))
+    return TrendFigures(limbs=[
+        LimbTrends(limb=limb, label=limb_label(limb),
+                   frequency=_figure_dict(figures.frequency_trend_figure(points, limb)),
+                   amplitude=_figure_dict(figures.amplitude_trend_figure(points, limb)))
+        for limb in limbs])
+
+
+def session_report(db: Session, principal: Principal, session_id: uuid.UUID
+                   ) -> tuple[RecordingSession, Report | None, int | None] | None:
+    """The session (scoped), its latest report (``None`` until analysed) and the run number."""
+    session = patients.get_session(db, principal, session_id)
+    if session is None:
+        return None
+    run = pipeline.run_report(db, session.id, None)
+    if run is None:
+        return session, None, None
+    return session, Report.model_validate(run.report), run.run_number
+
+
+def _report_view(report: Report, run_number: int) -> ReportView:
+    summary, windows = [], {}
+    max_travel_mm = report.parameters.max_travel_mm
+    for name in METHODS:
+        result = getattr(report.methods, name)
+        if result is None:
+            continue
+        s = result.summary
+        summary.append(MethodSummaryRow(
+            method=name, label=METHOD_LABELS[name], frequency_hz=s.dominant_frequency_hz,
+            frequency_iqr_hz=s.frequency_iqr_hz, amplitude_pp_mm=_pp(s.amplitude_mm),
+            amplitude_pp_iqr_mm=_pp(s.amplitude_iqr_mm), rms_mm=s.rms_mm, n_windows=s.n_windows,
+            n_windows_total=s.n_windows_total or len(result.windows)))
+        windows[name] = [WindowRow(
+            start_s=w.start_s, duration_s=w.duration_s, dominant_frequency_hz=w.dominant_frequency_hz,
+            burg_frequency_hz=w.burg_frequency_hz, lsq_frequency_hz=w.lsq_frequency_hz,
+            amplitude_mm=w.amplitude_mm, rms_mm=w.rms_mm, peak_to_peak_mm=w.peak_to_peak_mm,
+            snr_db=w.quality.snr_db, usable=w.usable,
+            flags=window_flags_in_words(w, max_travel_mm)) for w in result.windows]
+    facts = report.session.model_dump(mode="json", exclude={"station_id", "body_id"})
+    return ReportView(run_number=run_number, algorithm_version=report.algorithm_version, facts=facts,
+                      summary=summary, quality_words=quality_flags_in_words(report), windows=windows)
+
+
+def session_page(db: Session, principal: Principal, session_id: uuid.UUID) -> SessionPage | None:
+    """A session's status, progress, failure reason in words, and its report view."""
+    found = session_report(db, principal, session_id)
+    if found is None:
+        return None
+    session, report, run_number = found
+    patient = db.get(Patient, session.patient_id)
+    assert patient is not None
+    status = SessionStatus(session.status)
+    return SessionPage(
+        id=session.id, patient_id=patient.id, external_id=patient.external_id,
+        acquired_at=session.acquired_at, limb=session.limb, limb_label=limb_label(session.limb),
+        pose=session.pose, clothing=session.clothing, status=status, status_words=_session_words(session),
+        stage=session.stage, progress_pct=session.progress_pct, error=session.error,
+        failure_words=failure_in_words(session.error) if status is SessionStatus.failed else None,
+        report=_report_view(report, run_number or 0) if report is not None and status is SessionStatus.done else None,
+    )
+
+
+def session_figure(db: Session, principal: Principal, session_id: uuid.UUID, kind: SessionFigure):
+    """``(session, figure)`` for one session figure; the figure is ``None`` before analysis;
+    ``None`` altogether if the session is out of scope."""
+    found = session_report(db, principal, session_id)
+    if found is None:
+        return None
+    session, report, _ = found
+    return session, None if report is None else _SESSION_FIGURES[kind](report)
