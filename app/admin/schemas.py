@@ -8,7 +8,9 @@ from pydantic import BaseModel, ConfigDict, Field
 from app.models import Role
 
 MIN_PASSWORD_CHARS = 10
-_NAME = Field(min_length=1, max_length=128, pattern=r"^\S(.*\S)?$")
+_NAME_RULES: dict = {"min_length": 1, "max_length": 128, "pattern": r"^\S(.*\S)?$"}
+_NAME = Field(**_NAME_RULES)
+_OPTIONAL_NAME = Field(default=None, **_NAME_RULES)
 
 
 class _Out(BaseModel):
@@ -20,7 +22,7 @@ class SiteCreate(BaseModel):
 
 
 class SiteUpdate(BaseModel):
-    name: str | None = _NAME
+    name: str | None = _OPTIONAL_NAME
 
 
 class SiteOut(_Out):
@@ -64,7 +66,7 @@ class StationCreate(BaseModel):
 
 
 class StationUpdate(BaseModel):
-    name: str | None = _NAME
+    name: str | None = _OPTIONAL_NAME
     is_active: bool | None = None
 
 

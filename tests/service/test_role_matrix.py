@@ -1,0 +1,223 @@
+"""Every route x every kind of caller: the status each one gets, and the audit trail.
+
+The table :data:`ROUTES` is the one place to extend: add a :class:`Route` per new
+endpoint (ingest, pipeline, dashboard API) with the expected status for *every*
+name in ``ACTOR_NAMES`` (the test refuses an incomplete row), and ``audit`` set to
+the action name when the route touches patient data. Paths and bodies are built from
+the :class:`Ctx` of ids created for each test.
+
+Rules the table encodes: no or expired credentials → 401; a role that may not use
+the route → 403; an object outside the caller's scope → 404 (never 403).
+"""
+from __future__ import annotations
+
+import re
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import select
+
+from app.core.db import session_scope
+from app.models import AuditEvent, Outcome, Site, Station, User
+from tests.service.conftest import (
+    ACTOR_NAMES,
+    TEST_PASSWORD,
+    TEST_PASSWORD_HASH,
+    Actors,
+    PatientData,
+)
+from app.core.security import hash_station_key
+from app.models import Role
+
+
+@dataclass(frozen=True)
+class Ctx:
+    """Ids a route's path or body may name, fresh for every test."""
+
+    site_a: uuid.UUID
+    site_b: uuid.UUID
+    empty_site: uuid.UUID
+    patient_a: uuid.UUID
+    patient_b: uuid.UUID
+    session_a: uuid.UUID
+    session_b: uuid.UUID
+    clinician: uuid.UUID
+    spare_user: uuid.UUID
+    station: uuid.UUID
+    spare_station: uuid.UUID
+    missing: uuid.UUID = field(default_factory=uuid.uuid4)
+
+    def fill(self, template: str) -> str:
+        return template.format(**{k: str(v) for k, v in self.__dict__.items()})
+
+
+Kwargs = Callable[[Ctx], dict[str, Any]]
+
+# Expected statuses, by kind of route.
+PUBLIC = dict.fromkeys(ACTOR_NAMES, 200)
+ANY_PRINCIPAL = {**dict.fromkeys(ACTOR_NAMES, 200), "none": 401, "expired": 401}
+
+
+def admin_only(ok: int) -> dict[str, int]:
+    return {"admin": ok, "clinician": 403, "clinician_other_site": 403, "researcher": 403,
+            "station": 403, "none": 401, "expired": 401}
+
+
+@dataclass(frozen=True)
+class Route:
+    method: str
+    path: str
+    expected: dict[str, int]
+    #: httpx keyword arguments (json=, data=, files=, params=) built from the context.
+    kwargs: Kwargs | None = None
+    #: Audit action for patient-data routes: one event per call is asserted.
+    audit: str | None = None
+    #: The patient (Ctx attribute) the audit event must name, if any.
+    audit_patient: str | None = None
+    audit_session: str | None = None
+    #: Whether to send the caller's credentials (False: the route takes its own, e.g. login).
+    send_credentials: bool = True
+
+    @property
+    def id(self) -> str:
+        return f"{self.method} {self.path}"
+
+
+def _login(_: Ctx) -> dict[str, Any]:
+    return {"data": {"username": "clinician@a.example", "password": TEST_PASSWORD}}
+
+
+ROUTES: list[Route] = [
+    # --- health and auth ------------------------------------------------------------
+    Route("GET", "/api/v1/health", PUBLIC),
+    Route("POST", "/api/v1/auth/token", PUBLIC, kwargs=_login, send_credentials=False),
+    Route("GET", "/api/v1/auth/me", ANY_PRINCIPAL),
+    # --- admin: sites ---------------------------------------------------------------
+    Route("GET", "/api/v1/admin/sites", admin_only(200)),
+    Route("POST", "/api/v1/admin/sites", admin_only(201),
+          kwargs=lambda c: {"json": {"name": "Site C"}}),
+    Route("GET", "/api/v1/admin/sites/{site_a}", admin_only(200)),
+    Route("PATCH", "/api/v1/admin/sites/{site_b}", admin_only(200),
+          kwargs=lambda c: {"json": {"name": "Site B renamed"}}),
+    Route("DELETE", "/api/v1/admin/sites/{empty_site}", admin_only(204)),
+    Route("DELETE", "/api/v1/admin/sites/{site_a}", admin_only(409)),
+    # --- admin: users ---------------------------------------------------------------
+    Route("GET", "/api/v1/admin/users", admin_only(200)),
+    Route("POST", "/api/v1/admin/users", admin_only(201),
+          kwargs=lambda c: {"json": {"email": "new@a.example", "password": "long enough pw",
+                                     "role": "clinician", "site_id": str(c.site_a)}}),
+    Route("GET", "/api/v1/admin/users/{clinician}", admin_only(200)),
+    Route("PATCH", "/api/v1/admin/users/{spare_user}", admin_only(200),
+          kwargs=lambda c: {"json": {"role": "researcher"}}),
+    Route("DELETE", "/api/v1/admin/users/{spare_user}", admin_only(204)),
+    Route("GET", "/api/v1/admin/users/{missing}", admin_only(404)),
+    # --- admin: stations ------------------------------------------------------------
+    Route("GET", "/api/v1/admin/stations", admin_only(200)),
+    Route("POST", "/api/v1/admin/stations", admin_only(201),
+          kwargs=lambda c: {"json": {"name": "station-a-9", "site_id": str(c.site_a)}}),
+    Route("GET", "/api/v1/admin/stations/{station}", admin_only(200)),
+    Route("PATCH", "/api/v1/admin/stations/{spare_station}", admin_only(200),
+          kwargs=lambda c: {"json": {"is_active": False}}),
+    Route("POST", "/api/v1/admin/stations/{spare_station}/key", admin_only(200)),
+    Route("DELETE", "/api/v1/admin/stations/{spare_station}", admin_only(204)),
+    Route("DELETE", "/api/v1/admin/stations/{station}", admin_only(409)),
+    # --- audit log ------------------------------------------------------------------
+    Route("GET", "/api/v1/audit", admin_only(200)),
+    # --- patients (patient data: audited) -------------------------------------------
+    Route("GET", "/api/v1/patients",
+          {"admin": 403, "clinician": 200, "clinician_other_site": 200, "researcher": 200,
+           "station": 403, "none": 401, "expired": 401},
+          audit="patient.list"),
+    Route("GET", "/api/v1/patients/{patient_a}",
+          {"admin": 403, "clinician": 200, "clinician_other_site": 404, "researcher": 200,
+           "station": 403, "none": 401, "expired": 401},
+          audit="patient.read", audit_patient="patient_a"),
+    Route("GET", "/api/v1/patients/{patient_b}",
+          {"admin": 403, "clinician": 404, "clinician_other_site": 200, "researcher": 200,
+           "station": 403, "none": 401, "expired": 401},
+          audit="patient.read", audit_patient="patient_b"),
+    Route("GET", "/api/v1/patients/{missing}",
+          {"admin": 403, "clinician": 404, "clinician_other_site": 404, "researcher": 404,
+           "station": 403, "none": 401, "expired": 401},
+          audit="patient.read", audit_patient="missing"),
+    # --- EXTEND HERE: ingest (POST /api/v1/sessions, GET /api/v1/sessions/{session_a},
+    # tus /api/v1/uploads/...), pipeline (reprocess, runs, report, history) -------------
+]
+
+
+def _cases() -> list[Any]:
+    return [pytest.param(route, actor, id=f"{route.id} as {actor}")
+            for route in ROUTES for actor in ACTOR_NAMES]
+
+
+@pytest.fixture
+def ctx(app, actors: Actors, patient_data: PatientData) -> Ctx:
+    with session_scope(app.state.sessionmaker) as session:
+        empty_site = Site(name="Empty site")
+        spare_user = User(email="spare@a.example", password_hash=TEST_PASSWORD_HASH,
+                          role=Role.clinician, site_id=actors.site_a.id)
+        spare_station = Station(name="spare", station_id="spare", site_id=actors.site_a.id,
+                                key_hash=hash_station_key(f"tsk_spare{uuid.uuid4()}"),
+                                key_prefix="tsk_spare")
+        session.add_all([empty_site, spare_user, spare_station])
+    return Ctx(site_a=actors.site_a.id, site_b=actors.site_b.id, empty_site=empty_site.id,
+               patient_a=patient_data.patient_a.id, patient_b=patient_data.patient_b.id,
+               session_a=patient_data.session_a.id, session_b=patient_data.session_b.id,
+               clinician=actors.users["clinician"].id, spare_user=spare_user.id,
+               station=actors.station.id, spare_station=spare_station.id)
+
+
+def test_every_row_names_every_actor() -> None:
+    for route in ROUTES:
+        assert set(route.expected) == set(ACTOR_NAMES), f"{route.id}: incomplete row"
+    assert len({r.id for r in ROUTES}) == len(ROUTES), "duplicate rows"
+
+
+def test_table_covers_every_route(app) -> None:
+    """A route added to the app but not to the table fails here."""
+    served = {(m, _template(r.path)) for r in app.routes if getattr(r, "include_in_schema", False)
+              and r.path.startswith("/api/v1") for m in r.methods - {"HEAD"}}
+    tabled = {(r.method, _template(r.path)) for r in ROUTES}
+    missing = {f"{m} {p}" for m, p in served} - {f"{m} {p}" for m, p in tabled}
+    assert not missing, f"routes missing from ROUTES: {sorted(missing)}"
+
+
+def _template(path: str) -> str:
+    """``/x/{patient_a}`` and ``/x/{patient_id}`` both become ``/x/{}``: match by shape."""
+    return re.sub(r"\{[^}]+\}", "{}", path)
+
+
+@pytest.mark.parametrize(("route", "actor"), _cases())
+def test_route_as_actor(route: Route, actor: str, client: TestClient, actors: Actors,
+                        ctx: Ctx, db) -> None:
+    kwargs = route.kwargs(ctx) if route.kwargs else {}
+    headers = actors.headers(actor) if route.send_credentials else {}
+    response = client.request(route.method, ctx.fill(route.path), headers=headers, **kwargs)
+
+    expected = route.expected[actor]
+    assert response.status_code == expected, response.text
+    if expected >= 400:
+        assert response.headers["content-type"].startswith("application/problem+json")
+        assert response.json()["status"] == expected
+    if expected == 401:
+        assert response.headers.get("www-authenticate") == "Bearer"
+
+    if route.audit is None:
+        return
+    events = list(db.scalars(select(AuditEvent).where(AuditEvent.action == route.audit)))
+    assert len(events) == 1, f"expected one {route.audit!r} event, got {len(events)}"
+    event = events[0]
+    outcome = (Outcome.allowed if expected < 400 else
+               Outcome.not_found if expected == 404 else Outcome.denied)
+    assert event.outcome is outcome
+    expected_actor = actors.actor_id(actor) if actor not in ("none", "expired") else None
+    assert event.actor_id == expected_actor
+    if route.audit_patient is not None:
+        assert event.patient_id == getattr(ctx, route.audit_patient)
+    if route.audit_session is not None:
+        assert event.session_id == getattr(ctx, route.audit_session)
+    assert event.client_addr  # TestClient's address
