@@ -12,6 +12,7 @@ import sys
 COMMAND_MODULES: list[str] = [
     "workers.cli",
     "app.client.cli",
+    "app.analysis.phantom.cli",
 ]
 
 

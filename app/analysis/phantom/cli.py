@@ -1,0 +1,75 @@
+"""``tremor simulate OUT``: write a phantom session bundle and its truth.json."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from pydantic import ValidationError
+
+from app.analysis.phantom._params import SimulationParams
+from app.analysis.phantom._simulate import simulate_bundle
+
+
+def _progress_printer(stream=sys.stderr):
+    last = {"pct": -1}
+
+    def progress(stage: str, fraction: float) -> None:
+        pct = int(fraction * 100)
+        if pct != last["pct"]:
+            last["pct"] = pct
+            end = "\n" if pct >= 100 else ""
+            stream.write(f"\r{stage}: {pct:3d} %{end}")
+            stream.flush()
+
+    return progress
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "simulate", help="write a phantom session bundle (OUT/bundle) and OUT/truth.json",
+        description="Simulate a Kinect v2 session of a forearm with a known tremor: a complete "
+                    "bundle in OUT/bundle/ and the truth in OUT/truth.json (not in the bundle).")
+    d = SimulationParams()
+    p.add_argument("out", type=Path, metavar="OUT", help="output folder")
+    p.add_argument("--freq-hz", type=float, default=d.freq_hz, help="tremor frequency (Hz)")
+    p.add_argument("--amplitude-mm", type=float, default=d.amplitude_mm,
+                   help="peak wrist amplitude perpendicular to the forearm (mm)")
+    p.add_argument("--distance-m", type=float, default=d.distance_m, help="elbow depth, 2-4.5 m")
+    p.add_argument("--seconds", type=float, default=d.seconds, help="recording length (s)")
+    p.add_argument("--side", choices=["right", "left"], default=d.side)
+    p.add_argument("--clothing", choices=["t-shirt", "sleeve"], default=d.clothing)
+    p.add_argument("--codec", choices=["h264", "mjpg", "ffv1", "mp4v"], default=d.codec)
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--width", type=int, default=d.width)
+    p.add_argument("--height", type=int, default=d.height)
+    p.add_argument("--body-format", choices=["long", "labanotation_wide"], default=d.body_format)
+    p.add_argument("--no-accelerometer", action="store_true", help="a routine (contactless) session")
+    p.add_argument("--archive", choices=["zip", "tar", "tar.gz"], default=None,
+                   help="also pack the bundle as OUT/bundle.<fmt>")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    try:
+        params = SimulationParams(freq_hz=args.freq_hz, amplitude_mm=args.amplitude_mm,
+                                  distance_m=args.distance_m, seconds=args.seconds, side=args.side,
+                                  clothing=args.clothing, codec=args.codec, seed=args.seed,
+                                  width=args.width, height=args.height, body_format=args.body_format,
+                                  accelerometer=not args.no_accelerometer)
+    except ValidationError as exc:
+        for err in exc.errors():
+            loc = ".".join(str(x) for x in err["loc"]) or "parameters"
+            print(f"tremor simulate: {loc}: {err['msg']}", file=sys.stderr)
+        return 2
+    try:
+        result = simulate_bundle(args.out, params, _progress_printer(), archive=args.archive)
+    except FileExistsError as exc:
+        print(f"tremor simulate: {exc}", file=sys.stderr)
+        return 2
+    print(f"rendered {result.n_frames} frames at {result.render_fps:.1f} fps "
+          f"({result.total_fps:.1f} fps with encoding)", file=sys.stderr)
+    print(json.dumps({"bundle": str(result.bundle_dir), "truth": str(result.truth_path),
+                      "archive": None if result.archive_path is None else str(result.archive_path)}))
+    return 0
