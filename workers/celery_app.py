@@ -61,7 +61,6 @@ def make_celery() -> Celery:
                                    "interval_step": 0.5, "interval_max": 3.0},
         # Long CPU work: recycle children now and then (OpenCV/NumPy memory fragmentation).
         worker_max_tasks_per_child=50,
-        worker_hijack_root_logger=False,
     )
     return app
 

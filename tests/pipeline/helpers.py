@@ -1,0 +1,258 @@
+"""Helpers of the pipeline tests: stored sessions, worker subprocesses, polling.
+
+Sessions are stored the way ingest stores them (files in the content-addressed
+store, one ``stored_files`` row per bundle path) without going through HTTP, so each
+test controls exactly which sessions exist and when their messages are sent.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session, sessionmaker
+
+from app.analysis.io.bundle_writer import bundle_files, sha256_file
+from app.core.db import session_scope
+from app.ingest.storage import CreatedObjects, ObjectStore
+from app.models import (
+    Patient,
+    RecordingSession,
+    SessionStatus,
+    Site,
+    Station,
+    StoredFile,
+)
+from app.models.analysis import AnalysisRun, ProcessingRequest
+
+REPO_DIR = Path(__file__).resolve().parents[2]
+
+
+@dataclass(frozen=True)
+class Clinic:
+    site_id: uuid.UUID
+    station_id: uuid.UUID
+    patient_id: uuid.UUID
+
+
+def make_clinic(factory: sessionmaker[Session], name: str = "Test clinic") -> Clinic:
+    with session_scope(factory) as db:
+        site = Site(name=f"{name} {uuid.uuid4().hex[:6]}")
+        station = Station(name="station-1", station_id=f"st-{uuid.uuid4().hex[:8]}", site=site,
+                          key_hash=uuid.uuid4().hex + uuid.uuid4().hex, key_prefix="tsk_test")
+        db.add_all([site, station])
+        db.flush()
+        patient = Patient(site_id=site.id, external_id=f"MRN-{uuid.uuid4().hex[:6]}",
+                          pseudonym=f"P-{uuid.uuid4().hex[:10].upper()}")
+        db.add(patient)
+        db.flush()
+        return Clinic(site.id, station.id, patient.id)
+
+
+def store_session(factory: sessionmaker[Session], data_dir: Path, bundle_dir: Path,
+                  clinic: Clinic, *, acquired_at: datetime | None = None,
+                  limb: str = "right_forearm", created_ago_s: float = 0.0) -> uuid.UUID:
+    """Store ``bundle_dir`` as a new ``queued`` session of ``clinic``'s patient.
+
+    ``created_ago_s`` back-dates the row (a session whose message was lost long ago).
+    """
+    store = ObjectStore(data_dir)
+    rows = []
+    listing = hashlib.sha256()
+    for rel in bundle_files(bundle_dir):
+        sha = sha256_file(bundle_dir / rel)
+        tmp = store.scratch_file()
+        shutil.copyfile(bundle_dir / rel, tmp)
+        store.put_file(tmp, sha, CreatedObjects())
+        rows.append((rel, sha, (bundle_dir / rel).stat().st_size))
+        listing.update(f"{rel}:{sha}\n".encode())
+    listing.update(uuid.uuid4().bytes)  # each stored copy is its own upload
+    created = datetime.now(UTC) - timedelta(seconds=created_ago_s)
+    with session_scope(factory) as db:
+        session = RecordingSession(
+            patient_id=clinic.patient_id, station_id=clinic.station_id,
+            acquired_at=acquired_at or datetime(2026, 12, 1, 10, 0, tzinfo=UTC), limb=limb,
+            pose="outstretched", clothing="t-shirt", bundle_sha256=listing.hexdigest(),
+            bundle_size_bytes=sum(r[2] for r in rows), status=SessionStatus.queued,
+            created_at=created, updated_at=created,
+        )
+        db.add(session)
+        db.flush()
+        db.add_all(StoredFile(session_id=session.id, role=rel, sha256=sha, size_bytes=size)
+                   for rel, sha, size in rows)
+        return session.id
+
+
+def session_state(factory: sessionmaker[Session], session_id: uuid.UUID
+                  ) -> tuple[SessionStatus, str | None, str | None, float | None]:
+    with session_scope(factory) as db:
+        s = db.get(RecordingSession, session_id)
+        return s.status, s.error, s.stage, s.progress_pct
+
+
+def run_count(factory: sessionmaker[Session], session_id: uuid.UUID) -> int:
+    with session_scope(factory) as db:
+        return int(db.scalar(select(func.count()).select_from(AnalysisRun)
+                             .where(AnalysisRun.session_id == session_id)))
+
+
+def requests_of(factory: sessionmaker[Session], session_id: uuid.UUID) -> list[ProcessingRequest]:
+    with session_scope(factory) as db:
+        return list(db.scalars(select(ProcessingRequest)
+                               .where(ProcessingRequest.session_id == session_id)))
+
+
+def wait_for(predicate: Callable[[], bool], timeout_s: float, what: str,
+             on_timeout: Callable[[], str] | None = None) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.1)
+    extra = on_timeout() if on_timeout else ""
+    raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}\n{extra}")
+
+
+def wait_terminal(factory: sessionmaker[Session], session_ids: list[uuid.UUID],
+                  timeout_s: float, logs: Callable[[], str] | None = None) -> dict:
+    states: dict = {}
+
+    def done() -> bool:
+        for sid in session_ids:
+            states[sid] = session_state(factory, sid)
+        return all(s[0] in (SessionStatus.done, SessionStatus.failed) for s in states.values())
+
+    wait_for(done, timeout_s, f"sessions to finish: {states}", logs)
+    return states
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def tremor_executable() -> list[str]:
+    script = Path(sys.executable).parent / "tremor"
+    return [str(script)] if script.exists() else [sys.executable, "-m", "app.cli"]
+
+
+class WorkerProcess:
+    """A real ``tremor worker --pool solo`` subprocess with its own log file."""
+
+    def __init__(self, env: dict[str, str], log_path: Path, *, name: str,
+                 extra_args: tuple[str, ...] = ()):
+        self.log_path = log_path
+        self._log = open(log_path, "ab")
+        args = [*tremor_executable(), "worker", "--pool", "solo", "--loglevel", "INFO",
+                "--hostname", f"{name}@%h", *extra_args]
+        self.proc = subprocess.Popen(args, env=env, cwd=REPO_DIR, stdout=self._log,
+                                     stderr=subprocess.STDOUT)
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def kill9(self) -> None:
+        self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(timeout=10)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=5)
+        self._log.close()
+
+
+def worker_env(*, database_url: str, broker_url: str, data_dir: Path, queue: str,
+               pause_at: str | None = None, pause_dir: Path | None = None,
+               **pipeline: str) -> dict[str, str]:
+    """The environment of a test worker: short leases and sweeps so recovery takes seconds."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("TREMOR_")}
+    env.update({
+        "TREMOR_ENV": "development", "TREMOR_DATABASE_URL": database_url,
+        "TREMOR_BROKER_URL": broker_url, "TREMOR_DATA_DIR": str(data_dir),
+        "TREMOR_PIPELINE_ANALYSIS_QUEUE": queue,
+        "TREMOR_PIPELINE_CONTROL_QUEUE": queue + ".control",
+        "TREMOR_PIPELINE_LEASE_S": "3", "TREMOR_PIPELINE_REQUEUE_AFTER_S": "2",
+        "TREMOR_PIPELINE_SWEEP_EVERY_S": "1", "TREMOR_PIPELINE_RETRY_BACKOFF_S": "0.5",
+        "TREMOR_PIPELINE_PROGRESS_INTERVAL_S": "0.2", "OMP_NUM_THREADS": "1",
+        "PYTHONUNBUFFERED": "1",
+    })
+    env.update({f"TREMOR_PIPELINE_{k.upper()}": v for k, v in pipeline.items()})
+    if pause_at:
+        env["TREMOR_PIPELINE_TEST_PAUSE_AT"] = pause_at
+        env["TREMOR_PIPELINE_TEST_PAUSE_DIR"] = str(pause_dir)
+    return env
+
+
+def send(client, queue: str, session_id: uuid.UUID, request_id: uuid.UUID | None = None,
+         task_id: str | None = None) -> str:
+    """Publish one ``process_session`` message as the API does."""
+    kwargs = {"request_id": str(request_id)} if request_id else {}
+    result = client.send_task("tremor.process_session", args=[str(session_id)], kwargs=kwargs,
+                              queue=queue, task_id=task_id)
+    return result.id
+
+
+def bare_session(factory: sessionmaker[Session], clinic: Clinic, *,
+                 acquired_at: datetime | None = None, created_ago_s: float = 0.0,
+                 limb: str = "right_forearm") -> uuid.UUID:
+    """A ``queued`` session row without files (for the claim, store and sweep rules)."""
+    created = datetime.now(UTC) - timedelta(seconds=created_ago_s)
+    with session_scope(factory) as db:
+        s = RecordingSession(
+            patient_id=clinic.patient_id, station_id=clinic.station_id,
+            acquired_at=acquired_at or datetime(2026, 12, 1, 10, 0, tzinfo=UTC), limb=limb,
+            pose="outstretched", clothing=None, bundle_sha256=uuid.uuid4().hex * 2,
+            bundle_size_bytes=1, status=SessionStatus.queued, created_at=created,
+            updated_at=created)
+        db.add(s)
+        db.flush()
+        return s.id
+
+
+def small_report(freq_hz: float = 5.0, amplitude_mm: float = 3.0, *, accelerometer: bool = True,
+                 n_windows: int = 3):
+    """A schema-valid report document with ``n_windows`` windows per method."""
+    from app.analysis.report import (Alignment, AnalysisParameters, MethodResult, MethodSummary,
+                                     Methods, Psd, Report, SessionFacts, WindowQuality,
+                                     WindowResult)
+
+    def method(f: float, a: float) -> MethodResult:
+        windows = [WindowResult(start_s=2.0 * i, duration_s=4.0, dominant_frequency_hz=f,
+                                burg_frequency_hz=f, lsq_frequency_hz=f, amplitude_mm=a,
+                                rms_mm=a / 2 ** 0.5, peak_to_peak_mm=2 * a, usable=True,
+                                quality=WindowQuality(snr_db=20.0),
+                                psd=Psd(frequency_hz=[4.0, 5.0, 6.0], power=[0.1, 1.0, 0.1]))
+                   for i in range(n_windows)]
+        return MethodResult(windows=windows, summary=MethodSummary(
+            dominant_frequency_hz=f, amplitude_mm=a, n_windows=n_windows,
+            n_windows_total=n_windows, frequency_iqr_hz=0.01, amplitude_iqr_mm=0.1))
+
+    return Report(
+        algorithm_version="test-1", parameters=AnalysisParameters(),
+        session=SessionFacts(acquired_at=datetime(2026, 12, 1, 10, 0, tzinfo=UTC),
+                             station_id="st", limb="right_forearm", pose="outstretched",
+                             duration_s=8.0, n_frames=240, fps=30.0, video_width=320,
+                             video_height=180, video_codec="h264", body_id="1"),
+        methods=Methods(poff=method(freq_hz, amplitude_mm), kinect=method(freq_hz + 0.1, 5.0),
+                        accelerometer=method(freq_hz, amplitude_mm * 1.02) if accelerometer
+                        else None),
+        alignment=Alignment(offset_s=2.37, ncc_peak=0.9, drift_ppm=40.0, lag_s=[0.0],
+                            ncc=[0.9]) if accelerometer else None,
+    )
