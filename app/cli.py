@@ -10,6 +10,7 @@ import importlib
 import sys
 
 COMMAND_MODULES: list[str] = [
+    "app.commands",
     "workers.cli",
     "app.client.cli",
     "app.analysis.phantom.cli",

@@ -1,0 +1,181 @@
+"""Service commands: ``tremor serve``, ``migrate``, ``site add``, ``station add``, ``user add``."""
+from __future__ import annotations
+
+import argparse
+import getpass
+import sys
+from pathlib import Path
+
+from app.models import Role
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    serve = subparsers.add_parser(
+        "serve", help="run the API (embedded default when TREMOR_DATABASE_URL is unset)",
+        description="Without TREMOR_DATABASE_URL: SQLite under --var-dir, migrations run, "
+                    "demo site and principals created on first start (credentials printed "
+                    "once), sessions analysed in-process. With it: the configured service.")
+    serve.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
+    serve.add_argument("--port", type=int, default=8000, help="TCP port (default 8000)")
+    serve.add_argument("--var-dir", type=Path, default=Path("var"),
+                       help="embedded default's folder (default ./var)")
+    serve.add_argument("--proxy-headers", action="store_true",
+                       help="trust X-Forwarded-For from --forwarded-allow-ips (behind a proxy)")
+    serve.add_argument("--forwarded-allow-ips", default="127.0.0.1")
+    serve.set_defaults(func=cmd_serve)
+
+    migrate = subparsers.add_parser("migrate", help="bring the database to the latest schema")
+    migrate.set_defaults(func=cmd_migrate)
+
+    site = subparsers.add_parser("site", help="manage sites").add_subparsers(
+        dest="site_command", required=True, metavar="ACTION")
+    site_add = site.add_parser("add", help="create a site; prints its id")
+    site_add.add_argument("name")
+    site_add.set_defaults(func=cmd_site_add)
+
+    station = subparsers.add_parser("station", help="manage acquisition stations").add_subparsers(
+        dest="station_command", required=True, metavar="ACTION")
+    station_add = station.add_parser(
+        "add", help="register a station; prints only its API key (shown once)")
+    station_add.add_argument("name")
+    station_add.add_argument("--site", required=True, help="site name")
+    station_add.add_argument("--station-id", default=None,
+                             help="the manifests' station_id (default: NAME)")
+    station_add.set_defaults(func=cmd_station_add)
+
+    user = subparsers.add_parser("user", help="manage users").add_subparsers(
+        dest="user_command", required=True, metavar="ACTION")
+    user_add = user.add_parser("add", help="create a user; prints its id")
+    user_add.add_argument("email")
+    user_add.add_argument("--role", required=True, choices=[r.value for r in Role])
+    user_add.add_argument("--site", required=True, help="site name")
+    user_add.add_argument("--password", required=True,
+                          help="the password, or '-' to read it from stdin")
+    user_add.add_argument("--full-name", default=None)
+    user_add.set_defaults(func=cmd_user_add)
+
+
+def _fail(message: str) -> int:
+    print(f"tremor: {message}", file=sys.stderr)
+    return 2
+
+
+def _settings():
+    from app.core.config import get_settings
+
+    return get_settings()
+
+
+def _ensure_sqlite_dir(url: str) -> None:
+    from sqlalchemy import make_url
+
+    parsed = make_url(url)
+    if parsed.drivername.startswith("sqlite") and parsed.database not in (None, "", ":memory:"):
+        Path(parsed.database).parent.mkdir(parents=True, exist_ok=True)
+
+
+def cmd_migrate(_: argparse.Namespace) -> int:
+    from app.core.migrate import upgrade_head
+
+    settings = _settings()
+    _ensure_sqlite_dir(settings.database_url)
+    upgrade_head(settings.database_url)
+    print("database at the latest revision", file=sys.stderr)
+    return 0
+
+
+def _session():
+    from app.core.db import make_engine, make_sessionmaker, session_scope
+
+    settings = _settings()
+    return session_scope(make_sessionmaker(make_engine(settings.database_url)))
+
+
+def _site_id(db, name: str):
+    from app.admin import service
+
+    site = service.site_by_name(db, name)
+    if site is None:
+        raise LookupError(f"no site named {name!r} (create it with `tremor site add {name!r}`)")
+    return site.id
+
+
+def cmd_site_add(args: argparse.Namespace) -> int:
+    from app.admin import service
+    from app.core.errors import AppError
+
+    try:
+        with _session() as db:
+            site = service.create_site(db, args.name)
+    except AppError as exc:
+        return _fail(str(exc))
+    print(site.id)
+    return 0
+
+
+def cmd_station_add(args: argparse.Namespace) -> int:
+    from app.admin import service
+    from app.core.errors import AppError
+
+    try:
+        with _session() as db:
+            station, key = service.create_station(db, name=args.name,
+                                                  site_id=_site_id(db, args.site),
+                                                  station_id=args.station_id)
+            print(f"station {station.station_id!r} created in site {args.site!r}; "
+                  "its key is shown once", file=sys.stderr)
+    except (AppError, LookupError) as exc:
+        return _fail(str(exc))
+    print(key)
+    return 0
+
+
+def cmd_user_add(args: argparse.Namespace) -> int:
+    from app.admin import service
+    from app.admin.schemas import MIN_PASSWORD_CHARS
+    from app.core.errors import AppError
+
+    password = args.password
+    if password == "-":
+        password = sys.stdin.readline().rstrip("\n") if not sys.stdin.isatty() else getpass.getpass()
+    if len(password) < MIN_PASSWORD_CHARS:
+        return _fail(f"--password must have at least {MIN_PASSWORD_CHARS} characters")
+    try:
+        with _session() as db:
+            user = service.create_user(db, email=args.email, password=password,
+                                       role=Role(args.role), site_id=_site_id(db, args.site),
+                                       full_name=args.full_name)
+    except (AppError, LookupError) as exc:
+        return _fail(str(exc))
+    print(user.id)
+    return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from app.core.embedded import is_unconfigured, prepare_embedded
+    from app.main import create_app
+
+    if is_unconfigured():
+        setup = prepare_embedded(args.var_dir)
+        settings = setup.settings
+        if setup.credentials is not None:
+            print(setup.credentials.text(), end="")
+            print(f"(kept, readable only by you, in {setup.credentials_path})")
+        else:
+            print(f"Demo credentials: {setup.credentials_path}")
+        print(f"Embedded default: SQLite {settings.database_url}, data in {settings.data_dir}; "
+              f"open http://{args.host}:{args.port}/", flush=True)
+    else:
+        try:
+            settings = _settings()
+        except ValueError as exc:  # pydantic ValidationError: e.g. default secret in production
+            return _fail(f"refusing to start: {exc}")
+    if settings.broker_url is None:
+        from app.pipeline.embedded import start_embedded
+
+        start_embedded(settings.database_url, settings.data_dir)
+    uvicorn.run(create_app(settings), host=args.host, port=args.port,
+                proxy_headers=args.proxy_headers, forwarded_allow_ips=args.forwarded_allow_ips)
+    return 0
