@@ -171,3 +171,42 @@ class CuttingProxy:
         self._stop = True
         self._listener.close()
         self._thread.join(timeout=5)
+
+
+# --------------------------------------------------------------------------- valid bundles
+
+def phantom_bundle_dir(out_dir: Path, station_id: str = "station-a-1",
+                       external_id: str = "MRN-0042", seed: int = 0) -> Path:
+    """A small valid bundle directory from the phantom (2 s, 160x90, with accelerometer)."""
+    from app.analysis.phantom import SimulationParams, simulate_bundle
+
+    result = simulate_bundle(out_dir, SimulationParams(
+        seconds=2, width=160, height=90, blur_subframes=1, supersample=1, shake_s=0.5,
+        station_id=station_id, patient_external_id=external_id, seed=seed))
+    return result.bundle_dir
+
+
+def copy_bundle(src: Path, dst: Path) -> Path:
+    import shutil
+
+    shutil.copytree(src, dst)
+    return dst
+
+
+def rehash(bundle_dir: Path, **manifest_changes) -> None:
+    """Apply top-level manifest changes and recompute ``files`` (a consistent bundle)."""
+    import json
+
+    from app.analysis.io.bundle_writer import write_manifest_hashes
+
+    manifest = json.loads((bundle_dir / "manifest.json").read_text())
+    manifest.update(manifest_changes)
+    write_manifest_hashes(bundle_dir, manifest)
+
+
+def pack(bundle_dir: Path, fmt: str = "zip") -> bytes:
+    from app.analysis.io.bundle_writer import archive_suffix, pack_bundle
+
+    out = bundle_dir.parent / f"{bundle_dir.name}{archive_suffix(fmt)}"
+    pack_bundle(bundle_dir, out, fmt)  # type: ignore[arg-type]
+    return out.read_bytes()

@@ -1,0 +1,234 @@
+"""Ingest throughput and server memory: a multi-GB bundle over loopback.
+
+Builds one valid bundle (a tiny phantom session plus a large incompressible payload
+under ``kinect/depth/``, listed with its SHA-256 in the manifest's ``files``, packed
+as a tar: nothing is compressed, as with real video), then for each upload path
+starts a fresh ``uvicorn`` server subprocess (SQLite, its own data folder), uploads
+the bundle and samples the server's resident memory (psutil, every 20 ms):
+
+* ``POST /api/v1/sessions``: one multipart request streamed by ``http.client``;
+* ``tus``: ``tremor upload``'s client (tuspy, sha256 chunk checksums, 64 MiB chunks).
+
+The time runs from the first byte sent to the answer naming the session: it
+includes the server's whole validation (archive safety, every SHA-256, the video
+frame count, ...) and storage (fsync), not just the transfer. The client's own
+SHA-256 of the archive before a tus upload is timed apart.
+
+Usage::
+
+    .venv/bin/python bench/ingest.py              # 2 GiB
+    .venv/bin/python bench/ingest.py --size-mb 256 --keep
+"""
+from __future__ import annotations
+
+import argparse
+import http.client
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import psutil
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from app.analysis.io.bundle_writer import pack_bundle, write_manifest_hashes  # noqa: E402
+from app.analysis.phantom import SimulationParams, simulate_bundle  # noqa: E402
+
+MiB = 1 << 20
+STATION_ID = "bench-station"
+
+
+def build_bundle(work: Path, payload_bytes: int) -> Path:
+    """A valid tar bundle of about ``payload_bytes``: tiny phantom + big depth payload."""
+    sim = simulate_bundle(work / "sim", SimulationParams(
+        seconds=2, width=160, height=90, blur_subframes=1, supersample=1, shake_s=0.5,
+        station_id=STATION_ID, patient_external_id="BENCH-0001"))
+    root = sim.bundle_dir
+    depth = root / "kinect" / "depth"
+    depth.mkdir(parents=True, exist_ok=True)
+    block = os.urandom(16 * MiB)  # incompressible; distinct blocks are not needed
+    with open(depth / "payload.bin", "wb") as f:
+        written = 0
+        while written < payload_bytes:
+            n = min(len(block), payload_bytes - written)
+            f.write(block[:n])
+            written += n
+    manifest = json.loads((root / "manifest.json").read_text())
+    write_manifest_hashes(root, manifest)
+    return pack_bundle(root, work / "bundle.tar", "tar")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    """A uvicorn subprocess on a fresh SQLite database and data folder, with one station."""
+
+    def __init__(self, work: Path, max_bytes: int):
+        from app.core.db import make_engine, make_sessionmaker, session_scope
+        from app.core.migrate import upgrade_head
+        from app.core.security import hash_station_key
+        from app.models import Site, Station
+
+        self.dir = work / f"server-{uuid.uuid4().hex[:6]}"
+        self.dir.mkdir()
+        url = f"sqlite:///{self.dir / 'tremor.db'}"
+        upgrade_head(url)
+        self.key = f"tsk_bench{uuid.uuid4().hex}"
+        engine = make_engine(url)
+        with session_scope(make_sessionmaker(engine)) as s:
+            site = Site(name="Bench site")
+            s.add_all([site, Station(name="bench", station_id=STATION_ID, site=site,
+                                     key_hash=hash_station_key(self.key), key_prefix=self.key[:12])])
+        engine.dispose()
+        self.port = free_port()
+        env = os.environ | {"TREMOR_DATABASE_URL": url, "TREMOR_DATA_DIR": str(self.dir / "data"),
+                            "TREMOR_MAX_BUNDLE_BYTES": str(max_bytes),
+                            "TREMOR_MAX_UPLOAD_BYTES": str(max_bytes), "TREMOR_BROKER_URL": ""}
+        env.pop("TREMOR_BROKER_URL")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "uvicorn", "--factory", "app.main:create_app",
+             "--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning"],
+            cwd=REPO, env=env)
+        self.url = f"http://127.0.0.1:{self.port}"
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", self.port), timeout=0.2).close()
+                break
+            except OSError:
+                if time.monotonic() > deadline or self.proc.poll() is not None:
+                    raise RuntimeError("server did not start")
+                time.sleep(0.1)
+        self.ps = psutil.Process(self.proc.pid)
+        self.baseline_rss = self.ps.memory_info().rss
+        self.peak_rss = self.baseline_rss
+        self._stop = threading.Event()
+        self._sampler = threading.Thread(target=self._sample, daemon=True)
+        self._sampler.start()
+
+    def _sample(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.peak_rss = max(self.peak_rss, self.ps.memory_info().rss)
+            except psutil.Error:
+                return
+            time.sleep(0.02)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._sampler.join()
+        self.proc.terminate()
+        self.proc.wait(timeout=30)
+
+
+def post_multipart(url: str, key: str, archive: Path) -> tuple[int, dict]:
+    """Stream the archive as the multipart field ``bundle`` with http.client."""
+    boundary = uuid.uuid4().hex
+    head = (f"--{boundary}\r\nContent-Disposition: form-data; name=\"bundle\"; "
+            f"filename=\"{archive.name}\"\r\nContent-Type: application/x-tar\r\n\r\n").encode()
+    tail = f"\r\n--{boundary}--\r\n".encode()
+    size = archive.stat().st_size
+    host, port = url.removeprefix("http://").split(":")
+    conn = http.client.HTTPConnection(host, int(port), timeout=600, blocksize=MiB)
+    conn.putrequest("POST", "/api/v1/sessions")
+    conn.putheader("Authorization", f"Bearer {key}")
+    conn.putheader("Content-Type", f"multipart/form-data; boundary={boundary}")
+    conn.putheader("Content-Length", str(len(head) + size + len(tail)))
+    conn.endheaders()
+    conn.send(head)
+    with open(archive, "rb") as f:
+        conn.send(f)
+    conn.send(tail)
+    response = conn.getresponse()
+    body = json.loads(response.read() or b"{}")
+    conn.close()
+    return response.status, body
+
+
+def run_post(work: Path, archive: Path) -> dict:
+    server = Server(work, archive.stat().st_size + MiB)
+    try:
+        t0 = time.perf_counter()
+        status, body = post_multipart(server.url, server.key, archive)
+        elapsed = time.perf_counter() - t0
+    finally:
+        server.stop()
+    if status != 202:
+        raise RuntimeError(f"POST answered {status}: {body}")
+    return {"path": "POST /api/v1/sessions (multipart)", "seconds": elapsed,
+            "peak_rss": server.peak_rss, "baseline_rss": server.baseline_rss, "hash_s": 0.0}
+
+
+def run_tus(work: Path, archive: Path, chunk_mb: int) -> dict:
+    from app.client.upload import UploadStateFile, _Session, sha256_file
+
+    server = Server(work, archive.stat().st_size + MiB)
+    try:
+        t0 = time.perf_counter()
+        sha = sha256_file(archive)
+        t1 = time.perf_counter()
+        state = UploadStateFile.load(work / f"state-{uuid.uuid4().hex[:6]}.json")
+        result = _Session(archive, sha, server.url, server.key, chunk_mb * MiB, state,
+                          retries=3, backoff_s=0.5, progress=False).run()
+        t2 = time.perf_counter()
+    finally:
+        server.stop()
+    if result.duplicate or result.sha256 != sha:
+        raise RuntimeError(f"unexpected tus outcome {result}")
+    return {"path": f"tus /api/v1/uploads/ ({chunk_mb} MiB chunks, sha256 checksums)",
+            "seconds": t2 - t1, "peak_rss": server.peak_rss,
+            "baseline_rss": server.baseline_rss, "hash_s": t1 - t0}
+
+
+def table(rows: list[dict], size: int) -> str:
+    lines = [f"Bundle: {size / 2**30:.2f} GiB tar (phantom session + incompressible "
+             "`kinect/depth/` payload), loopback, 2 cores, SQLite.", "",
+             "| path | time to session (s) | MB/s | server peak RSS (MB) | server RSS at start (MB) |",
+             "|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['path']} | {r['seconds']:.1f} | {size / 1e6 / r['seconds']:.0f} | "
+                     f"{r['peak_rss'] / 1e6:.0f} | {r['baseline_rss'] / 1e6:.0f} |")
+    hashes = [r["hash_s"] for r in rows if r["hash_s"]]
+    if hashes:
+        lines += ["", f"The tus client first hashes the archive locally: {hashes[0]:.1f} s "
+                      "(not included above)."]
+    return "\n".join(lines)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size-mb", type=int, default=2048, help="payload size (default 2048)")
+    parser.add_argument("--chunk-mb", type=int, default=64)
+    parser.add_argument("--workdir", type=Path, default=None,
+                        help="scratch folder (default a temp dir; needs ~3x the size free)")
+    parser.add_argument("--keep", action="store_true", help="keep the scratch folder")
+    args = parser.parse_args()
+    work = Path(tempfile.mkdtemp(prefix="tremor-bench-ingest-", dir=args.workdir))
+    try:
+        t = time.perf_counter()
+        archive = build_bundle(work, args.size_mb * MiB)
+        print(f"built {archive} ({archive.stat().st_size / 2**30:.2f} GiB) in "
+              f"{time.perf_counter() - t:.0f} s", file=sys.stderr)
+        rows = [run_post(work, archive), run_tus(work, archive, args.chunk_mb)]
+        print(table(rows, archive.stat().st_size))
+    finally:
+        if not args.keep:
+            shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

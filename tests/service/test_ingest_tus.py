@@ -1,0 +1,282 @@
+"""The tus 1.0.0 server: protocol semantics (in-process) and real clients (tuspy and
+``tremor upload``) against a uvicorn server on a random loopback port."""
+from __future__ import annotations
+
+import base64
+import hashlib
+import socket
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from urllib.parse import urlsplit
+
+import pytest
+from fastapi import FastAPI
+from fastapi.testclient import TestClient
+from sqlalchemy import select
+from tusclient.client import TusClient
+from tusclient.exceptions import TusCommunicationError
+
+from app.client.upload import UploadStateFile, upload_bundle
+from app.models import RecordingSession
+from tests.service.ingest_helpers import (
+    CuttingProxy,
+    data_files,
+    live_server,
+    make_ingest_app,
+    pack,
+    phantom_bundle_dir,
+    row_counts,
+    zip_bytes,
+)
+
+TUS = {"Tus-Resumable": "1.0.0"}
+OCTETS = {"Content-Type": "application/offset+octet-stream"}
+
+
+@pytest.fixture(scope="module")
+def bundle_zip(tmp_path_factory: pytest.TempPathFactory) -> bytes:
+    """A valid phantom bundle of the test station ``station-a-1``, zipped."""
+    return pack(phantom_bundle_dir(tmp_path_factory.mktemp("tus-bundle")))
+
+
+@pytest.fixture
+def ingest_app(database_url: str, clean_db, tmp_path: Path) -> Iterator[FastAPI]:
+    app = make_ingest_app(database_url, tmp_path / "data")
+    yield app
+    app.state.engine.dispose()
+
+
+@pytest.fixture
+def tc(ingest_app: FastAPI) -> Iterator[TestClient]:
+    with TestClient(ingest_app) as client:
+        yield client
+
+
+def _b64sha(data: bytes, algorithm: str = "sha256") -> str:
+    return f"{algorithm} " + base64.b64encode(hashlib.new(algorithm, data).digest()).decode()
+
+
+def _create(tc: TestClient, headers: dict, length: int, **extra) -> str:
+    r = tc.post("/api/v1/uploads/", headers=headers | TUS | {"Upload-Length": str(length)} | extra)
+    assert r.status_code == 201, r.text
+    assert r.headers["Tus-Resumable"] == "1.0.0"
+    return r.headers["Location"]
+
+
+def test_options_advertise_the_server(tc: TestClient) -> None:
+    r = tc.options("/api/v1/uploads/")
+    assert r.status_code == 204
+    assert r.headers["Tus-Version"] == "1.0.0"
+    assert set(r.headers["Tus-Extension"].split(",")) == {"creation", "termination", "checksum"}
+    assert "sha256" in r.headers["Tus-Checksum-Algorithm"].split(",")
+    assert int(r.headers["Tus-Max-Size"]) == 64 << 20
+
+
+def test_core_creation_checksum_and_termination_semantics(tc: TestClient, actors) -> None:
+    st = actors.headers("station")
+    body = b"0123456789" * 100
+    # creation: Tus-Resumable required (412), Upload-Length required, bounded
+    r = tc.post("/api/v1/uploads/", headers=st | {"Upload-Length": "10"})
+    assert r.status_code == 412 and r.headers["Tus-Version"] == "1.0.0"
+    assert tc.post("/api/v1/uploads/", headers=st | TUS).status_code == 400
+    assert tc.post("/api/v1/uploads/", headers=st | TUS | {"Upload-Length": str(65 << 20)}
+                   ).status_code == 413
+    assert tc.post("/api/v1/uploads/", headers=st | TUS | {"Upload-Length": "5",
+                   "Upload-Metadata": "filename not-base64!"}).status_code == 400
+    loc = _create(tc, st, len(body), **{"Upload-Metadata": "filename YS56aXA=,empty"})
+    head = tc.head(loc, headers=st | TUS)
+    assert head.status_code == 200 and head.headers["Upload-Offset"] == "0"
+    assert head.headers["Upload-Length"] == str(len(body))
+    assert head.headers["Upload-Metadata"] == "filename YS56aXA=,empty"
+    assert head.headers["Cache-Control"] == "no-store"
+
+    def patch(offset: int, data: bytes, **extra):
+        return tc.patch(loc, content=data, headers=st | TUS | OCTETS |
+                        {"Upload-Offset": str(offset)} | extra)
+
+    assert tc.patch(loc, content=b"x", headers=st | TUS | {"Upload-Offset": "0",
+                    "Content-Type": "application/json"}).status_code == 415
+    r = patch(0, body[:300], **{"Upload-Checksum": _b64sha(body[:300])})
+    assert r.status_code == 204 and r.headers["Upload-Offset"] == "300"
+    r = patch(0, body[300:400])  # wrong offset
+    assert r.status_code == 409 and r.headers["Upload-Offset"] == "300"
+    r = patch(300, body[300:400], **{"Upload-Checksum": _b64sha(b"something else")})
+    assert r.status_code == 460
+    assert tc.head(loc, headers=st | TUS).headers["Upload-Offset"] == "300"  # chunk discarded
+    assert patch(300, body[300:400], **{"Upload-Checksum": "crc32 AAAA"}).status_code == 400
+    r = patch(300, body[300:400], **{"Upload-Checksum": _b64sha(body[300:400], "sha1")})
+    assert r.status_code == 204 and r.headers["Upload-Offset"] == "400"
+    assert patch(400, body[400:] + b"extra").status_code == 413  # past Upload-Length
+    assert tc.head(loc, headers=st | TUS).headers["Upload-Offset"] == "400"
+    # another station's upload does not exist for this one; unknown ids neither
+    other = actors.headers("other_station")
+    assert tc.head(loc, headers=other | TUS).status_code == 404
+    assert tc.patch(loc, content=b"", headers=other | TUS | OCTETS | {"Upload-Offset": "400"}
+                    ).status_code == 404
+    assert tc.head("/api/v1/uploads/" + "0" * 32, headers=st | TUS).status_code == 404
+    assert tc.head("/api/v1/uploads/../../etc", headers=st | TUS).status_code == 404
+    # users are not uploaders
+    assert tc.head(loc, headers=actors.headers("clinician") | TUS).status_code == 403
+    assert tc.head(loc, headers=TUS).status_code == 401
+    # termination
+    assert tc.delete(loc, headers=other | TUS).status_code == 404
+    assert tc.delete(loc, headers=st | TUS).status_code == 204
+    assert tc.head(loc, headers=st | TUS).status_code == 404
+
+
+def test_last_byte_of_a_bad_bundle_answers_422_with_every_problem(
+        ingest_app: FastAPI, tc: TestClient, actors) -> None:
+    st = actors.headers("station")
+    data = zip_bytes([("manifest.json", b"{}"), ("/abs", b"x"), ("../up", b"y")])
+    loc = _create(tc, st, len(data))
+    r = tc.patch(loc, content=data, headers=st | TUS | OCTETS | {"Upload-Offset": "0"})
+    assert r.status_code == 422 and r.headers["Tremor-Session-Status"] == "rejected"
+    assert {e["path"] for e in r.json()["errors"]} == {"/abs", "../up"}
+    status = tc.get(loc, headers=st | TUS).json()
+    assert status["complete"] and status["session_id"] is None
+    assert status["sha256"] == hashlib.sha256(data).hexdigest()
+    with ingest_app.state.sessionmaker() as s:
+        assert row_counts(s) == {"patients": 0, "sessions": 0, "stored_files": 0}
+    assert data_files(ingest_app.state.settings.data_dir) == []
+
+
+def _session_count(app: FastAPI) -> int:
+    with app.state.sessionmaker() as s:
+        return len(s.scalars(select(RecordingSession)).all())
+
+
+def test_tuspy_uploads_a_bundle_to_a_live_server(
+        ingest_app: FastAPI, actors, bundle_zip: bytes, tmp_path: Path) -> None:
+    archive = tmp_path / "bundle.zip"
+    archive.write_bytes(bundle_zip)
+    sha = hashlib.sha256(bundle_zip).hexdigest()
+    with live_server(ingest_app) as base:
+        client = TusClient(base + "/api/v1/uploads/", headers=actors.headers("station"))
+        uploader = client.uploader(str(archive), chunk_size=40_000, upload_checksum=True,
+                                   metadata={"filename": "bundle.zip"})
+        uploader.upload()
+        final = uploader.request.response_headers
+        assert final["tremor-session-status"] == "queued"
+        assert final["tremor-bundle-sha256"] == sha
+        session_id = final["tremor-session-id"]
+        import requests
+        head = requests.head(uploader.url, headers=actors.headers("station") | TUS, timeout=10)
+        assert head.headers["Tremor-Session-Id"] == session_id
+        got = requests.get(f"{base}/api/v1/sessions/{session_id}",
+                           headers=actors.headers("station"), timeout=10).json()
+        assert got["bundle_sha256"] == sha and got["status"] == "queued"
+    assert _session_count(ingest_app) == 1
+
+
+def _cut_patch(base: str, path: str, headers: dict, offset: int, data: bytes, send: int) -> None:
+    """A PATCH that announces ``len(data)`` bytes, sends ``send`` of them and drops."""
+    u = urlsplit(base)
+    sock = socket.create_connection((u.hostname, u.port))
+    head = [f"PATCH {path} HTTP/1.1", f"Host: {u.hostname}:{u.port}",
+            f"Content-Length: {len(data)}", f"Upload-Offset: {offset}",
+            "Content-Type: application/offset+octet-stream", "Tus-Resumable: 1.0.0"]
+    head += [f"{k}: {v}" for k, v in headers.items()]
+    sock.sendall(("\r\n".join(head) + "\r\n\r\n").encode() + data[:send])
+    time.sleep(0.3)
+    sock.close()
+
+
+def test_upload_cut_off_halfway_resumes_to_the_identical_bundle(
+        ingest_app: FastAPI, actors, bundle_zip: bytes, tmp_path: Path) -> None:
+    import requests
+
+    st = actors.headers("station")
+    sha = hashlib.sha256(bundle_zip).hexdigest()
+    with live_server(ingest_app) as base:
+        r = requests.post(base + "/api/v1/uploads/", timeout=10,
+                          headers=st | TUS | {"Upload-Length": str(len(bundle_zip))})
+        url = base + r.headers["Location"]
+        _cut_patch(base, r.headers["Location"], st, 0, bundle_zip, len(bundle_zip) // 2)
+        for _ in range(50):  # the server notices the drop and releases the upload
+            head = requests.head(url, headers=st | TUS, timeout=10)
+            if head.status_code == 200:
+                break
+            time.sleep(0.1)
+        offset = int(head.headers["Upload-Offset"])
+        assert 0 < offset <= len(bundle_zip) // 2
+        # resume with tuspy from the server's offset
+        archive = tmp_path / "bundle.zip"
+        archive.write_bytes(bundle_zip)
+        uploader = TusClient(base + "/api/v1/uploads/", headers=st).uploader(
+            str(archive), url=url, chunk_size=1 << 20, upload_checksum=True)
+        assert uploader.offset == offset
+        uploader.upload()
+        assert uploader.request.response_headers["tremor-bundle-sha256"] == sha
+        status = requests.get(url, headers=st | TUS, timeout=10).json()
+    assert status["sha256"] == sha and status["session_status"] == "queued"
+    assert _session_count(ingest_app) == 1
+
+
+def test_tremor_upload_survives_a_dropped_connection_and_a_rerun_is_a_duplicate(
+        ingest_app: FastAPI, actors, bundle_zip: bytes, tmp_path: Path) -> None:
+    archive = tmp_path / "bundle.zip"
+    archive.write_bytes(bundle_zip)
+    sha = hashlib.sha256(bundle_zip).hexdigest()
+    state = tmp_path / "state.json"
+    with live_server(ingest_app) as base:
+        proxy = CuttingProxy(int(base.rsplit(":", 1)[1]), cut_after_bytes=len(bundle_zip) // 2)
+        try:
+            result = upload_bundle(archive, f"http://127.0.0.1:{proxy.port}", actors.station_key,
+                                   chunk_bytes=64 << 10, state_file=state, backoff_s=0.05,
+                                   progress=False)
+        finally:
+            proxy.close()
+        assert proxy.cuts == 1
+        assert result.sha256 == sha and not result.duplicate and result.status == "queued"
+        assert UploadStateFile.load(state).entries == {}  # finished: forgotten
+        again = upload_bundle(archive, base, actors.station_key, state_file=state,
+                              progress=False)
+    assert again.duplicate and again.session_id == result.session_id
+    assert _session_count(ingest_app) == 1
+
+
+def test_tremor_upload_resumes_from_its_state_file(
+        ingest_app: FastAPI, actors, bundle_zip: bytes, tmp_path: Path) -> None:
+    """A previous run died after half the bytes: the next run continues that upload."""
+    archive = tmp_path / "bundle.zip"
+    archive.write_bytes(bundle_zip)
+    sha = hashlib.sha256(bundle_zip).hexdigest()
+    state = UploadStateFile.load(tmp_path / "state.json")
+    with live_server(ingest_app) as base:
+        uploader = TusClient(base + "/api/v1/uploads/", headers=actors.headers("station")
+                             ).uploader(str(archive), chunk_size=1 << 14)
+        uploader.upload(stop_at=len(bundle_zip) // 2)
+        half = uploader.offset
+        state.set(sha, uploader.url)
+        seen: list[int] = []
+        import requests
+        real_patch = requests.patch
+
+        def counting_patch(url, *args, **kwargs):
+            seen.append(int(kwargs["headers"]["upload-offset"]))
+            return real_patch(url, *args, **kwargs)
+
+        requests.patch = counting_patch
+        try:
+            result = upload_bundle(archive, base, actors.station_key, state_file=state.path,
+                                   progress=False)
+        finally:
+            requests.patch = real_patch
+    assert seen and seen[0] == half  # resumed, not restarted
+    assert result.sha256 == sha and _session_count(ingest_app) == 1
+
+
+def test_a_busy_upload_answers_423_and_is_left_intact(ingest_app, tc, actors) -> None:
+    from app.ingest.tus import _Lock
+
+    st = actors.headers("station")
+    loc = _create(tc, st, 10)
+    upload_id = loc.rsplit("/", 1)[1]
+    lock = _Lock(ingest_app.state.settings.data_dir / "uploads" / f"{upload_id}.lock", upload_id)
+    try:  # as if another API process were writing this upload
+        r = tc.patch(loc, content=b"01234", headers=st | TUS | OCTETS | {"Upload-Offset": "0"})
+        assert r.status_code == 423
+    finally:
+        lock.release()
+    assert tc.head(loc, headers=st | TUS).headers["Upload-Offset"] == "0"
