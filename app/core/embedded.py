@@ -37,7 +37,7 @@ SECRET_FILE = "secret_key"
 
 #: ``"module:function"`` called as ``function(settings)`` after the demo accounts are
 #: created on first start (e.g. to add demo patients); others append to this list.
-EMBEDDED_SEEDERS: list[str] = []
+EMBEDDED_SEEDERS: list[str] = ["app.dashboard.demo:seed_embedded_default"]
 
 
 @dataclass(frozen=True)

@@ -8,12 +8,13 @@ const tbody = document.querySelector("#patients tbody");
 function marks(m) {
   const out = el("span", { class: "marks" });
   const items = [
-    ["new", m.new, "new"],
-    ["processing", m.processing + m.queued, "processing"],
-    ["failed", m.failed, "failed"],
+    ["new", m.new, "new", "analysed, not opened by you yet"],
+    ["queued", m.queued, "waiting", "uploaded, waiting to be analysed"],
+    ["processing", m.processing, "processing", "being analysed now"],
+    ["failed", m.failed, "failed", "analysis failed: open the session for the reason"],
   ];
-  for (const [kind, n, label] of items) {
-    if (n > 0) out.append(el("span", { class: `badge badge-${kind === "new" ? "new" : kind}` }, `${n} ${label}`));
+  for (const [kind, n, label, title] of items) {
+    if (n > 0) out.append(el("span", { class: `badge badge-${kind}`, title }, `${n} ${label}`));
   }
   if (!out.childElementCount) out.append(el("span", { class: "muted" }, "–"));
   return out;

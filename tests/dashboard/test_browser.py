@@ -1,0 +1,162 @@
+"""The dashboard in Debian's Chromium against a real server over really analysed phantoms.
+
+Each test saves a screenshot of its page under ``artifacts/screenshots/`` and fails if
+any request left 127.0.0.1 or a script error occurred (see ``conftest.page``).
+"""
+from __future__ import annotations
+
+import json
+
+import pytest
+from sqlalchemy import select
+
+from app.core.db import session_scope
+from app.dashboard.palette import METHOD_COLOURS
+from app.dashboard.repository import unopened_done_counts
+from app.models import User
+from tests.dashboard.conftest import CLINICIAN_A, CLINICIAN_B, login, screenshot
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+
+def _plot_data(page, selector: str) -> list[dict]:
+    page.wait_for_selector(f"{selector}[data-ready='1']", timeout=20_000)
+    return json.loads(page.evaluate(
+        f"JSON.stringify(document.querySelector({json.dumps(selector)}).data"
+        ".map(t => ({{meta: t.meta || {{}}, x: t.x, y: t.y, name: t.name, text: t.text}})))"))
+
+
+def test_login_and_search_a_patient(page, live_server):
+    login(page, live_server.base_url)
+    assert page.locator("#who").inner_text() == "clinician@site-a.example"
+    page.wait_for_selector("#patients tbody tr")
+    ids = page.locator("#patients tbody th a").all_inner_texts()
+    assert set(ids) == {"MRN-1001", "MRN-2002"}
+    row = page.locator("#patients tbody tr", has_text="MRN-1001")
+    # last session, latest POFF frequency and amplitude, the count, and the marks
+    assert "Hz" in row.inner_text() and "mm" in row.inner_text()
+    assert row.locator("td.num").inner_text() == "5"
+    marks = row.locator(".marks").inner_text()
+    assert "1 waiting" in marks and "1 failed" in marks
+    # "new": analysed sessions this clinician has not opened yet (other tests may have)
+    with session_scope(live_server.factory) as db:
+        user_id = db.scalar(select(User.id).where(User.email == CLINICIAN_A))
+        n_new = unopened_done_counts(db, [live_server.patient_id], user_id).get(live_server.patient_id, 0)
+    assert (f"{n_new} new" in marks) == (n_new > 0)
+    screenshot(page, "patients")
+
+    page.fill("#search", "1001")
+    page.keyboard.press("Enter")
+    page.wait_for_function("document.querySelectorAll('#patients tbody tr').length === 1")
+    assert page.locator("#patients tbody th a").all_inner_texts() == ["MRN-1001"]
+    assert "matching" in page.locator("#patients-status").inner_text()
+    screenshot(page, "patients-search")
+
+
+def test_patient_page_has_both_trend_plots_with_points(page, live_server):
+    login(page, live_server.base_url)
+    page.click("text=MRN-1001")
+    page.wait_for_url(f"**/patients/{live_server.patient_id}")
+    freq = _plot_data(page, "#trend-frequency-right_forearm")
+    amp = _plot_data(page, "#trend-amplitude-right_forearm")
+    for traces, quantity in ((freq, "frequency"), (amp, "amplitude")):
+        poff = next(t for t in traces if t["meta"].get("method") == "poff")
+        assert poff["meta"]["quantity"] == quantity
+        assert len(poff["x"]) == 3 and all(v is not None for v in poff["y"])
+        accel = [t for t in traces if t["meta"].get("method") == "accelerometer"]
+        assert accel and len(accel[0]["x"]) == 2  # the two sessions with an accelerometer
+    # the points are drawn, not only present in the data
+    assert page.locator("#trend-frequency-right_forearm .scatterlayer .point").count() >= 3
+    assert page.locator("#trend-amplitude-right_forearm .scatterlayer .point").count() >= 3
+    assert "peak to peak" in page.locator("#trend-amplitude-right_forearm .ytitle").inner_text()
+    rows = page.locator("#sessions tbody tr")
+    assert rows.count() == 5
+    assert page.locator("#sessions tbody tr[data-status='failed']").count() == 1
+    screenshot(page, "patient")
+
+
+def test_session_report_psd_overlay_three_traces_and_marked_peaks(page, live_server):
+    latest = live_server.sessions["latest"]
+    login(page, live_server.base_url, next_path=f"/patients/{live_server.patient_id}")
+    page.click(f"#sessions tr[data-session='{latest.id}'] a")
+    page.wait_for_url(f"**/sessions/{latest.id}")
+    psd = _plot_data(page, "#psd")
+    lines = [t for t in psd if t["meta"].get("role") == "psd"]
+    peaks = [t for t in psd if t["meta"].get("role") == "peak"]
+    assert [t["meta"]["method"] for t in lines] == ["poff", "kinect", "accelerometer"]
+    assert [t["meta"]["method"] for t in peaks] == ["poff", "kinect", "accelerometer"]
+    assert all(3.0 < p["x"][0] < 8.0 and "Hz" in p["text"][0] for p in peaks)
+    # drawn: three lines and the peak markers with their labels
+    assert page.locator("#psd .scatterlayer .trace .js-line").count() == 3
+    assert page.locator("#psd .scatterlayer .point").count() == 3
+    assert page.locator("#psd .textpoint", has_text="POFF").count() == 1
+    colours = page.evaluate("document.querySelector('#psd').data.filter(t => (t.meta||{}).role === 'psd')"
+                            ".map(t => t.line.color)")
+    assert colours == [METHOD_COLOURS[m] for m in ("poff", "kinect", "accelerometer")]
+    displacement = _plot_data(page, "#displacement")
+    assert {t["meta"]["method"] for t in displacement} == {"poff", "kinect", "accelerometer"}
+    alignment = _plot_data(page, "#alignment")
+    assert any(t["meta"].get("role") == "offset" for t in alignment)
+    assert "ppm" in page.locator("#alignment .annotation-text").first.inner_text()
+    # summary, quality in words and the per-window table
+    assert page.locator("#summary tbody tr").count() == 3
+    assert page.locator("#quality li").count() >= 1
+    assert page.locator("#windows tbody tr").count() >= 1
+    page.click("#window-method button[data-method='kinect']")
+    assert page.locator("#window-method button[data-method='kinect']").get_attribute("aria-pressed") == "true"
+    page.click("#window-method button[data-method='poff']")
+    screenshot(page, "session-report")
+
+
+def test_failed_session_shows_the_reason_in_words(page, live_server):
+    failed = live_server.sessions["failed"]
+    login(page, live_server.base_url, next_path=f"/sessions/{failed.id}")
+    reason = page.locator("#failure-reason")
+    reason.wait_for()
+    assert failed.error and failed.error in reason.inner_text()
+    assert reason.inner_text().startswith("Analysis failed: ")
+    assert page.locator("#report").is_hidden()
+    screenshot(page, "session-failed")
+
+
+def test_queued_session_shows_progress_and_keeps_polling(page, live_server):
+    queued = live_server.sessions["queued"]
+    login(page, live_server.base_url, next_path=f"/sessions/{queued.id}")
+    page.wait_for_selector("#progress")
+    assert page.locator("#status-words").inner_text() == "New: waiting to be analysed"
+    with page.expect_response(lambda r: r.url.endswith(f"/api/v1/dashboard/sessions/{queued.id}"),
+                              timeout=10_000):
+        pass  # the page asks again by itself
+    screenshot(page, "session-queued")
+
+
+def test_clinician_of_another_site_is_refused(page, live_server):
+    login(page, live_server.base_url, email=CLINICIAN_B)
+    page.wait_for_selector("#patients-status:has-text('0 patients')")
+    assert page.locator("#patients tbody tr").count() == 0
+    page.goto(f"{live_server.base_url}/patients/{live_server.patient_id}")
+    page.wait_for_selector("#patient-title:has-text('Patient not found')")
+    assert page.locator("#trends .plot").count() == 0
+    status = page.evaluate(
+        f"fetch('/api/v1/figures/sessions/{live_server.sessions['latest'].id}/psd', "
+        "{headers: {Authorization: 'Bearer ' + sessionStorage.getItem('tremor.token')}}).then(r => r.status)")
+    assert status == 404
+    screenshot(page, "patient-other-site")
+    page.goto(f"{live_server.base_url}/sessions/{live_server.sessions['latest'].id}")
+    page.wait_for_selector("#session-title:has-text('Session not found')")
+
+
+def test_expired_or_refused_token_returns_to_login(page, live_server):
+    base = live_server.base_url
+    login(page, base)
+    # a token the server refuses (401) sends the page back to the login
+    page.evaluate("sessionStorage.setItem('tremor.token', 'not-a-valid-token')")
+    page.goto(f"{base}/patients")
+    page.wait_for_url(f"{base}/?*reason=expired*")
+    # an expired token does not even reach the API
+    login(page, base)
+    page.evaluate("sessionStorage.setItem('tremor.expires_ms', String(Date.now() - 1000))")
+    page.goto(f"{base}/patients/{live_server.patient_id}")
+    page.wait_for_url(f"{base}/?*reason=expired*")
+    assert "expired" in page.locator("#login-message").inner_text()
+    screenshot(page, "login-expired")
