@@ -19,11 +19,12 @@ from celery import Celery
 from app.analysis.io.bundle_writer import write_manifest_hashes
 from app.core.db import make_engine, make_sessionmaker
 from app.core.migrate import upgrade_head
-from tests.service.conftest import (  # noqa: F401  (fixtures reused by import)
-    broker_url,
-    postgres_server_url,
-    throwaway_postgres,
-)
+import tests.service.conftest as _service
+
+# Every fixture of the service tests (databases on both backends, the app, principals,
+# Redis) is reused here as is, private helpers included.
+globals().update({name: value for name, value in vars(_service).items()
+                  if type(value).__name__ == "FixtureFunctionDefinition"})
 
 #: Small and short: 320 x 180, 8 s at 30 fps (a few hundred kB), analysed in seconds.
 PHANTOM = dict(width=320, height=180, seconds=8.0, seed=7, freq_hz=5.0, amplitude_mm=4.0)
@@ -58,7 +59,7 @@ def bad_bundle(phantom_bundle: Path, tmp_path_factory: pytest.TempPathFactory) -
 
 
 @pytest.fixture
-def pg_url(throwaway_postgres) -> str:  # noqa: F811
+def pg_url(throwaway_postgres) -> str:
     """A fresh migrated PostgreSQL database for this test (workers sweep all of it)."""
     url = throwaway_postgres()
     upgrade_head(url)
@@ -78,7 +79,7 @@ def queue_name() -> str:
 
 
 @pytest.fixture
-def sender(broker_url: str, queue_name: str) -> Iterator[Celery]:  # noqa: F811
+def sender(broker_url: str, queue_name: str) -> Iterator[Celery]:
     """A plain Celery client publishing to this test's queue (like the API does)."""
     client = Celery("tremor-test-sender", broker=broker_url)
     client.conf.task_default_queue = queue_name
