@@ -119,8 +119,9 @@ def broker_url() -> str:
 
 
 def make_test_settings(database_url: str, data_dir: Path, **overrides) -> Settings:
-    return Settings(env="test", database_url=database_url, secret_key=TEST_SECRET,
-                    data_dir=data_dir, broker_url=None, **overrides)
+    values = {"env": "test", "database_url": database_url, "secret_key": TEST_SECRET,
+              "data_dir": data_dir, "broker_url": None, **overrides}
+    return Settings(**values)
 
 
 @pytest.fixture(scope="session")
