@@ -1,0 +1,76 @@
+"""The embedded default: the same pipeline in a thread pool on SQLite, no broker."""
+from __future__ import annotations
+
+import pytest
+
+from app.core.db import make_engine, make_sessionmaker
+from app.core.migrate import upgrade_head
+from app.models import SessionStatus
+from app.pipeline import embedded
+from app.pipeline.config import PipelineSettings
+from app.pipeline.hooks import PAUSE_AT_ENV, PAUSE_DIR_ENV
+from app.processing import request_processing
+from tests.pipeline.helpers import (make_clinic, requests_of, run_count, session_state,
+                                    store_session, wait_for, wait_terminal)
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture
+def sqlite_factory(tmp_path):
+    url = f"sqlite:///{tmp_path / 'tremor.db'}"
+    upgrade_head(url)
+    engine = make_engine(url)
+    yield make_sessionmaker(engine)
+    engine.dispose()
+
+
+@pytest.fixture
+def executor(sqlite_factory, tmp_path):
+    settings = PipelineSettings(lease_s=5, progress_interval_s=0.2, sweep_every_s=0,
+                                requeue_after_s=600)
+    ex = embedded.EmbeddedExecutor(sqlite_factory, tmp_path / "data", settings)
+    previous = embedded.install(ex)
+    yield ex
+    embedded.install(previous)
+    ex.shutdown(wait=True)
+
+
+def test_embedded_executor_analyses_through_request_processing(
+        sqlite_factory, executor, phantom_bundle, bad_bundle, tmp_path, monkeypatch):
+    pause = tmp_path / "pause"
+    pause.mkdir()
+    monkeypatch.setenv(PAUSE_AT_ENV, "spectra")
+    monkeypatch.setenv(PAUSE_DIR_ENV, str(pause))
+    clinic = make_clinic(sqlite_factory)
+    good = store_session(sqlite_factory, tmp_path / "data", phantom_bundle, clinic)
+    bad = store_session(sqlite_factory, tmp_path / "data", bad_bundle, clinic)
+
+    request_processing(good)  # the ingest hand-off, exactly as after an upload commits
+    wait_for((pause / "spectra.reached").exists, 90, "the analysis to reach spectra")
+    status, _, stage, pct = session_state(sqlite_factory, good)
+    assert (status, stage) == (SessionStatus.processing, "spectra") and pct >= 60
+    request_processing(good)  # a repeated hand-off while it runs
+    request_processing(bad)
+    (pause / "spectra.go").touch()
+
+    states = wait_terminal(sqlite_factory, [good, bad], 120)
+    assert states[good][0] is SessionStatus.done and states[good][3] == 100.0
+    assert states[bad][0] is SessionStatus.failed and "Wrist" in states[bad][1]
+    request_processing(good)  # and once more after it finished
+    executor.send(good).result(timeout=30)
+    assert run_count(sqlite_factory, good) == 1
+    (req,) = requests_of(sqlite_factory, good)
+    assert req.claims == 1
+
+
+def test_embedded_sweep_at_start_picks_up_what_a_stopped_process_left_queued(
+        sqlite_factory, executor, phantom_bundle, tmp_path):
+    clinic = make_clinic(sqlite_factory)
+    # Stored by a process that stopped before analysing it (messages live in memory only).
+    left = store_session(sqlite_factory, tmp_path / "data", phantom_bundle, clinic,
+                         created_ago_s=3600)
+    assert executor.sweep_once() == 1
+    states = wait_terminal(sqlite_factory, [left], 120)
+    assert states[left][0] is SessionStatus.done
+    assert run_count(sqlite_factory, left) == 1
