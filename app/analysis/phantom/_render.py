@@ -5,9 +5,11 @@ Why this way
 Tremor of 1 mm moves the wrist by ~0.36 px at 3 m in 1080p, so positions are never
 rounded: the forearm and hand are a premultiplied BGRA sprite, built once at
 ``supersample`` times the image resolution from a texture defined in millimetres on
-the arm, and every sub-frame is ``cv2.warpAffine`` (INTER_CUBIC) of that sprite by
-the exact rotation about the elbow, averaged over the exposure (motion blur) and
-area-down-sampled to the image grid (pixel integration).
+the arm and blurred by one sprite pixel (optics), and every sub-frame is
+``cv2.warpAffine`` of that sprite by the exact rotation about the elbow (bilinear:
+see ``_WARP_INTERP``), averaged over the exposure (motion blur) and area-down-sampled
+to the image grid (pixel integration). The image centroid of the arm then moves by
+the true amount to 1e-4 relative, down to hundredths of a pixel.
 
 Speed: only the arm's bounding box is rendered per frame. Sensor noise (Gaussian
 read noise + shot noise, variance ``read^2 + gain * I``) is drawn fresh each frame
@@ -31,6 +33,15 @@ TEXEL_M = 0.0005  # 0.5 mm texels on the arm
 _S_MIN_M, _S_MAX_M = -0.05, HAND_TIP_M + 0.01
 _R_MAX_M = 0.06
 _NOISE_BANK = 6
+# Optical blur of the sprite, in sprite pixels: band-limits it so cubic warping is
+# shift-equivariant to a few % even for motions of a hundredth of a pixel.
+SPRITE_BLUR_PX = 1.0
+# Bilinear, not OpenCV's bicubic: OpenCV's cubic kernel (a = -0.75) does not reproduce
+# linear functions, so a shift of 0.05 sprite pixel renders as 0.071 (the image
+# centroid moves 43 % too far) and small tremors would be exaggerated. Bilinear moves
+# the centroid exactly; the supersampling and the sprite blur keep its phase-dependent
+# smoothing small.
+_WARP_INTERP = cv2.INTER_LINEAR
 
 
 # ----------------------------------------------------------------------------- texture
@@ -238,7 +249,7 @@ class ArmRenderer:
         r = Jinv[1, 0] * dx + Jinv[1, 1] * dy
         # anti-alias the 0.5 mm texture to the sprite's pixel size before sampling it
         sprite_px_m = 1.0 / (np.hypot(*a_u) * ss)
-        sigma = 0.5 * sprite_px_m / TEXEL_M
+        sigma = SPRITE_BLUR_PX * sprite_px_m / TEXEL_M
         if sigma > 0.6:
             tex = cv2.GaussianBlur(tex, (0, 0), sigma)
         map_x = ((s - s0) / TEXEL_M).astype(np.float32)
@@ -290,7 +301,7 @@ class ArmRenderer:
             t = ss * e + ss * Minv @ (np.array([x0 + c, y0 + c]) - e) - ss * o + 0.5 * ss - 0.5
             mat = np.hstack([Minv, t[:, None]])
             acc += cv2.warpAffine(self.sprite.bgra, mat, (dw, dh),
-                                  flags=cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP,
+                                  flags=_WARP_INTERP | cv2.WARP_INVERSE_MAP,
                                   borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0, 0))
         acc *= 1.0 / len(np.atleast_1d(thetas_rad))
         if ss > 1:

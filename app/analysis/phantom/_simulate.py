@@ -13,13 +13,15 @@ from app.analysis.io.bundle_writer import ArchiveFormat, pack_bundle, write_mani
 from app.analysis.io.calibration import camera_to_color_px
 from app.analysis.phantom._accel import (SENSOR_ALONG_M, SENSOR_OFF_M, simulate_accel,
                                          write_accel_csv)
-from app.analysis.phantom._geometry import body_joints_m, make_arm, scaled_intrinsics
+from app.analysis.phantom._geometry import (ArmGeometry, body_joints_m, make_arm,
+                                            scaled_intrinsics)
 from app.analysis.phantom._motion import WristMotion, drift_term, shake_term, tremor_term
 from app.analysis.phantom._params import (FOREARM_LENGTH_M, HAND_LENGTH_M, REF_FX_PX,
                                           SimulationParams)
 from app.analysis.phantom._render import ArmRenderer
 from app.analysis.phantom._skeleton import (body_frame_times_us, simulate_skeleton,
                                             write_body_long, write_body_wide)
+from app.analysis.recording import CameraIntrinsics
 from app.analysis.phantom._video import H264_CRF, H264_PRESET, MJPEG_QUALITY, VideoSink
 
 Progress = Callable[[str, float], None]
@@ -72,6 +74,28 @@ def build_motion(params: SimulationParams, rng: np.random.Generator) -> WristMot
     if shake is not None:
         terms.append(shake)
     return WristMotion(tuple(terms), FOREARM_LENGTH_M)
+
+
+@dataclass
+class Scene:
+    """Everything random about a phantom except the per-frame noise and the files."""
+
+    rng: dict[str, np.random.Generator]
+    intr: CameraIntrinsics
+    arm: ArmGeometry
+    motion: WristMotion
+    renderer: ArmRenderer
+
+
+def build_scene(params: SimulationParams) -> Scene:
+    """The phantom's geometry, motion and renderer, exactly as :func:`simulate_bundle`
+    builds them for ``params.seed`` (tests use it for noise-free reference frames)."""
+    rng = _streams(params.seed)
+    intr = scaled_intrinsics(params.width, params.height)
+    arm = make_arm(params, rng["geometry"])
+    motion = build_motion(params, rng["motion"])
+    renderer = ArmRenderer(params, intr, arm, rng["render"])
+    return Scene(rng=rng, intr=intr, arm=arm, motion=motion, renderer=renderer)
 
 
 def color_timestamps_us(params: SimulationParams, rng: np.random.Generator) -> np.ndarray:
@@ -135,12 +159,9 @@ def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
     if bundle.exists() and any(bundle.iterdir()):
         raise FileExistsError(f"{bundle} already holds files; choose an empty output folder")
     (bundle / "kinect").mkdir(parents=True, exist_ok=True)
-    rng = _streams(params.seed)
     t_start = time.perf_counter()
-
-    intr = scaled_intrinsics(params.width, params.height)
-    arm = make_arm(params, rng["geometry"])
-    motion = build_motion(params, rng["motion"])
+    scene = build_scene(params)
+    rng, intr, arm, motion, renderer = scene.rng, scene.intr, scene.arm, scene.motion, scene.renderer
     ts_us = color_timestamps_us(params, rng["frames"])
     t_s = (ts_us - ts_us[0]) * 1e-6
     n = ts_us.size
@@ -156,7 +177,6 @@ def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
 
     # --- video
     video_rel = VIDEO_PATH + params.video_suffix
-    renderer = ArmRenderer(params, intr, arm, rng["render"])
     noise_rng = rng["noise"]
     k_sub = params.blur_subframes
     offsets = (np.linspace(-0.5, 0.5, k_sub) * params.exposure_s) if k_sub > 1 else np.zeros(1)

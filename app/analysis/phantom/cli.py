@@ -44,6 +44,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--width", type=int, default=d.width)
     p.add_argument("--height", type=int, default=d.height)
+    p.add_argument("--shake-s", type=float, default=d.shake_s,
+                   help="voluntary shake at the start (s; 0: none)")
     p.add_argument("--body-format", choices=["long", "labanotation_wide"], default=d.body_format)
     p.add_argument("--no-accelerometer", action="store_true", help="a routine (contactless) session")
     p.add_argument("--archive", choices=["zip", "tar", "tar.gz"], default=None,
@@ -57,6 +59,7 @@ def _run(args: argparse.Namespace) -> int:
                                   distance_m=args.distance_m, seconds=args.seconds, side=args.side,
                                   clothing=args.clothing, codec=args.codec, seed=args.seed,
                                   width=args.width, height=args.height, body_format=args.body_format,
+                                  shake_s=args.shake_s,
                                   accelerometer=not args.no_accelerometer)
     except ValidationError as exc:
         for err in exc.errors():

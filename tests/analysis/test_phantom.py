@@ -1,0 +1,304 @@
+"""The phantom: a valid bundle, a consistent truth, real sub-pixel motion, determinism."""
+from __future__ import annotations
+
+import hashlib
+import json
+import zipfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from app.analysis.io.body import read_body
+from app.analysis.io.calibration import camera_to_color_px, read_calibration
+from app.analysis.io.frames import read_frames
+from app.analysis.io.manifest import Manifest
+from app.analysis.phantom import SimulationParams, simulate_bundle
+from app.analysis.phantom._simulate import build_scene
+from app.cli import main as tremor_main
+
+SMALL = dict(width=480, height=272, seconds=4.0, shake_start_s=0.3, shake_s=1.5)
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _decode_gray(path: Path) -> np.ndarray:
+    cap = cv2.VideoCapture(str(path))
+    frames = []
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        frames.append(cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY).astype(np.float64))
+    cap.release()
+    return np.array(frames)
+
+
+class ForearmMotionProbe:
+    """Independent measurement of the forearm's rotation in an image: one-parameter
+    Lucas-Kanade on the known rigid-rotation field about the elbow, linearised at a
+    reference image. Returns the wrist displacement perpendicular to the forearm, mm.
+    Both images are smoothed first (sigma 1 px) so central differences give the true
+    gradient of what is compared (they underestimate it near Nyquist)."""
+
+    SIGMA_PX = 1.0
+
+    def __init__(self, ref_gray: np.ndarray, truth: dict):
+        ref_gray = self._smooth(ref_gray)
+        fx = truth["intrinsics"]["fx"]
+        z = truth["distance_m"]
+        e = np.array(truth["forearm"]["elbow_px"])
+        u, n = np.array(truth["forearm"]["direction"]), np.array(truth["forearm"]["perpendicular"])
+        u_img, n_img = np.array([u[0], -u[1]]), np.array([n[0], -n[1]])
+        h, w = ref_gray.shape
+        yy, xx = np.mgrid[0:h, 0:w]
+        rel = np.stack([xx - e[0], yy - e[1]], -1)
+        along_px = rel @ u_img
+        px_per_m = fx / z
+        field = (along_px / (truth["forearm"]["length_m"] * px_per_m) * px_per_m * 1e-3)[..., None] * n_img
+        self.mask = ((along_px > 0.03 * px_per_m) & (along_px < 0.42 * px_per_m)
+                     & (np.abs(rel @ n_img) < 0.07 * px_per_m))
+        gy, gx = np.gradient(ref_gray)
+        self.g = (gx * field[..., 0] + gy * field[..., 1])[self.mask]
+        self.ref = ref_gray
+
+    @classmethod
+    def _smooth(cls, gray: np.ndarray) -> np.ndarray:
+        return cv2.GaussianBlur(gray, (0, 0), cls.SIGMA_PX)
+
+    def wrist_mm(self, gray: np.ndarray) -> float:
+        diff = (self._smooth(gray) - self.ref)[self.mask]
+        return float(-np.dot(self.g, diff) / np.dot(self.g, self.g))
+
+
+def _gray(img: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(img.astype(np.float32), cv2.COLOR_BGR2GRAY).astype(np.float64)
+
+
+# ----------------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="module")
+def phantom(tmp_path_factory):
+    out = tmp_path_factory.mktemp("phantom")
+    params = SimulationParams(amplitude_mm=4.0, seed=7, **SMALL)
+    result = simulate_bundle(out, params)
+    return result
+
+
+# -------------------------------------------------------------------------------- tests
+def test_bundle_is_complete_and_hashes_match(phantom):
+    b = phantom.bundle_dir
+    manifest = Manifest.model_validate_json((b / "manifest.json").read_text())
+    on_disk = sorted(p.relative_to(b).as_posix() for p in b.rglob("*") if p.is_file())
+    assert sorted(manifest.files) == [p for p in on_disk if p != "manifest.json"]
+    for rel, digest in manifest.files.items():
+        assert _sha256(b / rel) == digest, rel
+    for rel in manifest.referenced_files():
+        assert (b / rel).is_file(), rel
+    assert manifest.limb == "right_forearm" and manifest.clothing == "t-shirt"
+    assert manifest.accelerometer is not None and manifest.accelerometer.units == "g"
+    # truth.json lies beside the bundle, not in it
+    assert phantom.truth_path.parent == b.parent
+    assert not any("truth" in rel for rel in manifest.files)
+
+
+def test_frames_match_decoded_video_and_truth(phantom):
+    b = phantom.bundle_dir
+    ts_us = read_frames(b / "kinect/frames.csv")
+    frames = _decode_gray(phantom.video_path)
+    assert len(frames) == len(ts_us) == phantom.n_frames == 120
+    truth = json.loads(phantom.truth_path.read_text())
+    t = np.array(truth["frames"]["time_s"])
+    np.testing.assert_allclose(t, (ts_us - ts_us[0]) * 1e-6, atol=1e-6)
+    assert np.all(np.diff(ts_us) > 30000) and np.all(np.diff(ts_us) < 36000)
+    assert len(truth["frames"]["wrist_perp_mm"]) == len(ts_us)
+
+
+def test_truth_tremor_and_shake(phantom):
+    truth = phantom.truth
+    t = np.array(truth["frames"]["time_s"])
+    tremor = np.array(truth["frames"]["tremor_mm"])
+    f = truth["frequency_hz"]
+    # least-squares fundamental amplitude of the tremor component equals amplitude_mm
+    basis = np.column_stack([np.sin(2 * np.pi * f * t), np.cos(2 * np.pi * f * t),
+                             np.sin(4 * np.pi * f * t), np.cos(4 * np.pi * f * t)])
+    coef = np.linalg.lstsq(basis, tremor, rcond=None)[0]
+    assert np.hypot(coef[0], coef[1]) == pytest.approx(4.0, rel=1e-3)
+    # the shake moves the wrist by > 10 cm within the first window; afterwards it is still
+    d = np.array(truth["frames"]["wrist_perp_mm"])
+    sh = truth["shake"]
+    first = (t >= 0) & (t < 4.0)
+    assert np.ptp(d[first]) > 100.0
+    after = t > sh["end_s"] + 0.1
+    assert np.ptp(d[after]) < 2 * 4.0 * 1.1 + 2 * truth["drift_mm"] + 0.5
+    assert truth["accelerometer"]["offset_s"] == 2.37
+    assert truth["params"]["seed"] == 7
+
+
+def test_skeleton_has_the_joints_noise_and_projection(phantom):
+    b = phantom.bundle_dir
+    ts_us = read_frames(b / "kinect/frames.csv")
+    cal = read_calibration(b / "kinect/calibration.json")
+    sk = read_body(b / "kinect/body.csv", "long", t0_us=float(ts_us[0]), calibration=cal)
+    for side in ("Left", "Right"):
+        for j in ("Shoulder", "Elbow", "Wrist", "Hand"):
+            assert f"{j}{side}" in sk.joints
+    assert {"SpineBase", "SpineShoulder", "Head"} <= set(sk.joints)
+    elbow = sk.joint("ElbowRight")
+    # body frames are not locked to the color frames
+    assert elbow.times_s[0] < 0 and not np.allclose(np.mod(elbow.times_s, 1 / 30), 0, atol=1e-4)
+    truth_elbow = np.array(phantom.truth["forearm"]["elbow_m"])
+    err_mm = (elbow.position_m - truth_elbow) * 1e3
+    assert 2.0 < np.std(err_mm[:, 0]) < 10.0  # several mm
+    # temporally correlated: lag-1 autocorrelation well above white noise
+    x = err_mm[:, 1] - err_mm[:, 1].mean()
+    assert np.dot(x[1:], x[:-1]) / np.dot(x, x) > 0.5
+    # color pixels are the projection of the (noisy) joint
+    np.testing.assert_allclose(elbow.color_px, camera_to_color_px(elbow.position_m, cal.color), atol=0.01)
+    wrist = sk.joint("WristRight")
+    frac_inferred = float(np.mean(wrist.state == 1))
+    assert 0.0 < frac_inferred < 0.12
+    # the big voluntary shake is in the skeleton too
+    shake = (wrist.times_s > 0.4) & (wrist.times_s < 1.7)
+    assert np.ptp(wrist.position_m[shake, 1]) > 0.08
+
+
+def test_accelerometer_gravity_clock_and_tremor(phantom):
+    b = phantom.bundle_dir
+    data = np.loadtxt(b / "accel/recording.csv", delimiter=",", skiprows=1)
+    assert (b / "accel/recording.csv").read_text().splitlines()[0] == "time,x,y,z"
+    t_acc, a_g = data[:, 0], data[:, 1:]
+    acc = phantom.truth["accelerometer"]
+    np.testing.assert_allclose(np.diff(t_acc), 1 / 200, atol=2e-6)
+    k = 1 + acc["drift_ppm"] * 1e-6
+    assert t_acc[0] <= acc["offset_s"] and t_acc[-1] >= acc["offset_s"] + 4.0 * k
+    t_k = (t_acc - acc["offset_s"]) / k
+    still = t_k > 2.2
+    assert np.linalg.norm(a_g[still], axis=1).mean() == pytest.approx(1.0, abs=0.06)
+    # the shake is visible on the accelerometer at the right place on its own clock
+    mag = np.linalg.norm(a_g - a_g[still].mean(axis=0), axis=1)
+    in_shake = (t_k > 0.5) & (t_k < 1.6)
+    assert mag[in_shake].max() > 1.0 and mag[still].max() < 0.6
+    # tremor: the dominant frequency of the still part is the tremor frequency
+    x = a_g[still] - a_g[still].mean(axis=0)
+    pc = np.linalg.svd(x, full_matrices=False)[2][0]
+    spec = np.abs(np.fft.rfft(x @ pc * np.hanning(len(x)), 8192))
+    freqs = np.fft.rfftfreq(8192, 1 / 200)
+    band = (freqs > 1) & (freqs < 12)
+    assert freqs[band][np.argmax(spec[band])] == pytest.approx(5.0, abs=0.15)
+
+
+def test_renderer_moves_the_arm_by_the_true_subpixel_amount():
+    params = SimulationParams(width=480, height=270, codec="mjpg", seed=3)
+    scene = build_scene(params)
+    r, L = scene.renderer, scene.arm.forearm_length_m
+    truth = {"intrinsics": {"fx": scene.intr.fx}, "distance_m": float(scene.arm.elbow_m[2]),
+             "forearm": {"elbow_px": list(r.e_px), "direction": list(scene.arm.direction),
+                         "perpendicular": list(scene.arm.perpendicular), "length_m": L}}
+    ref = _gray(r.clean_frame(np.array([0.0])))
+    probe = ForearmMotionProbe(ref, truth)
+    px_per_mm = scene.intr.fx / (truth["distance_m"] * 1e3)
+    assert px_per_mm < 0.1  # 1 mm is a tenth of a pixel here
+    np.testing.assert_array_equal(_gray(r.clean_frame(np.array([0.0]))), ref)
+    for d_mm in (-2.0, -0.5, 0.25, 1.0, 2.0):
+        img = _gray(r.clean_frame(np.array([np.arcsin(d_mm * 1e-3 / L)])))
+        assert np.abs(img - ref).max() > 0  # moved: never rounded to whole pixels
+        assert probe.wrist_mm(img) == pytest.approx(d_mm, rel=0.3, abs=0.06)
+
+
+def _video_motion(result) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    truth = json.loads(result.truth_path.read_text())
+    params = SimulationParams.model_validate(truth["params"])
+    scene = build_scene(params)
+    ref = _gray(scene.renderer.clean_frame(np.array([0.0])))
+    probe = ForearmMotionProbe(ref, truth)
+    frames = _decode_gray(result.video_path)
+    est = np.array([probe.wrist_mm(f) for f in frames])
+    return np.array(truth["frames"]["time_s"]), np.array(truth["frames"]["wrist_perp_mm"]), est
+
+
+def test_encoded_video_carries_the_subpixel_tremor(phantom):
+    t, d, est = _video_motion(phantom)
+    sel = t > phantom.truth["shake"]["end_s"] + 0.2
+    assert np.std(d[sel]) * phantom.truth["px_per_mm_at_elbow"] < 0.3  # sub-pixel
+    slope, _ = np.polyfit(d[sel], est[sel], 1)
+    assert np.corrcoef(d[sel], est[sel])[0, 1] > 0.9
+    assert 0.7 < slope < 1.3
+
+
+def test_zero_amplitude_phantom_does_not_move(tmp_path):
+    params = SimulationParams(amplitude_mm=0.0, drift_mm=0.0, shake_s=0.0, accelerometer=False,
+                              width=480, height=272, seconds=2.0, seed=11)
+    result = simulate_bundle(tmp_path, params)
+    assert result.manifest["accelerometer"] is None
+    assert not (result.bundle_dir / "accel").exists()
+    t, d, est = _video_motion(result)
+    assert np.all(d == 0)
+    assert np.std(est) < 0.15 and abs(np.mean(est)) < 0.15  # mm: noise and codec only
+
+
+def test_same_seed_same_bundle_other_seed_differs(tmp_path):
+    kw = dict(width=192, height=108, seconds=2.0, shake_s=1.0, codec="mjpg")
+    a = simulate_bundle(tmp_path / "a", SimulationParams(seed=5, **kw))
+    b = simulate_bundle(tmp_path / "b", SimulationParams(seed=5, **kw))
+    c = simulate_bundle(tmp_path / "c", SimulationParams(seed=6, **kw))
+    assert a.manifest["files"] == b.manifest["files"]
+    assert (a.truth_path.read_bytes() == b.truth_path.read_bytes())
+    assert a.manifest["files"]["kinect/body.csv"] != c.manifest["files"]["kinect/body.csv"]
+    assert a.manifest["files"]["kinect/color.avi"] != c.manifest["files"]["kinect/color.avi"]
+
+
+def test_left_side_sleeve_wide_body_format(tmp_path):
+    params = SimulationParams(side="left", clothing="sleeve", body_format="labanotation_wide",
+                              width=320, height=180, seconds=2.0, shake_s=1.0, codec="ffv1", seed=2)
+    result = simulate_bundle(tmp_path, params)
+    m = Manifest.model_validate(result.manifest)
+    assert m.limb == "left_forearm" and m.kinect.body_format == "labanotation_wide"
+    assert m.kinect.video.endswith(".mkv")
+    line = (result.bundle_dir / "kinect/body.csv").read_text().splitlines()[0]
+    assert len(line.split(",")) == 1 + 25 * 4 + 1 and line.endswith(",")
+    ts_us = read_frames(result.bundle_dir / "kinect/frames.csv")
+    cal = read_calibration(result.bundle_dir / "kinect/calibration.json")
+    sk = read_body(result.bundle_dir / "kinect/body.csv", "labanotation_wide",
+                   t0_us=float(ts_us[0]), calibration=cal)
+    # the left forearm extends to smaller u (the image is mirrored)
+    u_elbow = np.nanmedian(sk.joint("ElbowLeft").color_px[:, 0])
+    u_wrist = np.nanmedian(sk.joint("WristLeft").color_px[:, 0])
+    assert u_wrist < u_elbow
+    assert len(_decode_gray(result.video_path)) == len(ts_us)
+
+
+@pytest.mark.parametrize("bad, words", [
+    (dict(distance_m=1.5), "distance_m"),
+    (dict(distance_m=5.0), "distance_m"),
+    (dict(codec="h264", width=481), "even width"),
+    (dict(freq_hz=14.0, fps=30.0), "freq_hz"),
+    (dict(shake_s=5.0, seconds=4.0), "shake"),
+    (dict(clothing="jacket"), "clothing"),
+])
+def test_parameters_are_validated(bad, words):
+    with pytest.raises(ValidationError, match=words):
+        SimulationParams(**bad)
+
+
+def test_cli_simulate_writes_bundle_truth_and_archive(tmp_path, capsys):
+    out = tmp_path / "ph"
+    rc = tremor_main(["simulate", str(out), "--seconds", "2", "--width", "192", "--height", "108",
+                      "--amplitude-mm", "2", "--freq-hz", "6", "--no-accelerometer", "--shake-s", "1",
+                      "--archive", "zip", "--seed", "4"])
+    assert rc == 0
+    captured = capsys.readouterr()
+    assert "render: 100 %" in captured.err
+    info = json.loads(captured.out)
+    assert Path(info["truth"]).is_file()
+    with zipfile.ZipFile(info["archive"]) as zf:
+        names = zf.namelist()
+    assert names[0] == "manifest.json" and "kinect/color.mp4" in names
+    truth = json.loads(Path(info["truth"]).read_text())
+    assert truth["frequency_hz"] == 6.0 and truth["accelerometer"] is None
+    assert tremor_main(["simulate", str(out), "--seconds", "2"]) == 2  # not empty any more
+    assert tremor_main(["simulate", str(tmp_path / "x"), "--distance-m", "9"]) == 2
+    assert "distance_m" in capsys.readouterr().err
