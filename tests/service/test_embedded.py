@@ -1,0 +1,106 @@
+"""The embedded default: `tremor serve` with no configuration boots and lets one log in."""
+from __future__ import annotations
+
+import os
+import re
+import socket
+import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+from fastapi.testclient import TestClient
+
+from app.core.config import get_settings
+from app.core.embedded import prepare_embedded
+from app.main import create_app
+
+
+@pytest.fixture
+def unconfigured(monkeypatch: pytest.MonkeyPatch):
+    """No TREMOR_* variable; the process-wide settings are rebuilt before and after."""
+    for name in list(os.environ):
+        if name.startswith("TREMOR_"):
+            monkeypatch.delenv(name)
+    get_settings.cache_clear()
+    yield
+    get_settings.cache_clear()
+
+
+def _login(client, email: str, password: str) -> str:
+    response = client.post("/api/v1/auth/token", data={"username": email, "password": password})
+    assert response.status_code == 200, response.text
+    return response.json()["access_token"]
+
+
+def test_first_start_creates_demo_principals(tmp_path: Path, unconfigured) -> None:
+    setup = prepare_embedded(tmp_path / "var")
+    creds = setup.credentials
+    assert creds is not None
+    assert setup.settings.database_url == f"sqlite:///{tmp_path / 'var' / 'tremor.db'}"
+    assert setup.settings.broker_url is None and setup.settings.env == "development"
+    assert setup.settings.secret_key.get_secret_value() != "changethis-development-only"
+    assert stat.S_IMODE(setup.credentials_path.stat().st_mode) == 0o600
+    assert stat.S_IMODE((tmp_path / "var").stat().st_mode) == 0o700
+    assert creds.station_key in setup.credentials_path.read_text()
+
+    with TestClient(create_app(setup.settings)) as client:
+        token = _login(client, creds.clinician_email, creds.clinician_password)
+        me = client.get("/api/v1/auth/me", headers={"Authorization": f"Bearer {token}"}).json()
+        assert (me["role"], me["site_name"]) == ("clinician", "Demo clinic")
+        admin = _login(client, creds.admin_email, creds.admin_password)
+        assert client.get("/api/v1/admin/users",
+                          headers={"Authorization": f"Bearer {admin}"}).status_code == 200
+        station = client.get("/api/v1/auth/me",
+                             headers={"Authorization": f"Bearer {creds.station_key}"}).json()
+        assert station["name"] == "demo-station"
+
+    again = prepare_embedded(tmp_path / "var")
+    assert again.credentials is None  # printed once; the file still holds them
+    assert again.settings.secret_key == setup.settings.secret_key  # tokens survive restarts
+    assert creds.admin_password in again.credentials_path.read_text()
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def test_tremor_serve_boots_with_no_configuration(tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("TREMOR_")}
+    port = _free_port()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "serve", "--port", str(port)], cwd=tmp_path, env=env,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        base = f"http://127.0.0.1:{port}"
+        deadline = time.monotonic() + 90  # generous: a loaded CI machine imports slowly
+        while True:
+            try:
+                health = httpx.get(f"{base}/api/v1/health", timeout=2)
+                break
+            except httpx.TransportError:
+                if process.poll() is not None or time.monotonic() > deadline:
+                    output = process.stdout.read() if process.poll() is not None else ""
+                    pytest.fail(f"tremor serve did not come up (rc={process.poll()}): {output}")
+                time.sleep(0.3)
+        assert health.json() == {"status": "ok", "database": "ok", "broker": "in-process"}
+        text = (tmp_path / "var" / "credentials.txt").read_text()
+        email, password = re.search(r"clinician\s+(\S+)\s+password: (\S+)", text).groups()
+        with httpx.Client(base_url=base, timeout=10) as client:
+            token = _login(client, email, password)
+            me = client.get("/api/v1/auth/me", headers={"Authorization": f"Bearer {token}"})
+            assert me.json()["role"] == "clinician"
+    finally:
+        process.terminate()
+        try:
+            output, _ = process.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            output, _ = process.communicate()
+    assert password in output  # printed once at start-up
+    assert (tmp_path / "var" / "tremor.db").is_file()
