@@ -1,0 +1,345 @@
+"""Clock alignment of the accelerometer against the Kinect by normalised cross-correlation.
+
+The two clocks are not synchronised and may drift by tens of ppm. The model is
+
+    t_acc = offset_s + t_kinect * (1 + drift_ppm * 1e-6)
+
+where ``t_kinect`` counts from the first color frame and ``t_acc`` is the
+accelerometer file's own clock: ``offset_s`` is the accelerometer time of the first
+color frame.
+
+Method (:func:`align_clocks`):
+
+1. The Kinect wrist track is interpolated to uniform time (about its median rate),
+   differentiated twice (second difference), resampled to 200 Hz
+   (``resample_poly``) and band-passed (1-10 Hz); the accelerometer is resampled to
+   200 Hz by :func:`app.analysis.accelerometer.resample_accel` and band-passed, which
+   removes gravity and bias.
+2. Coarse lag, orientation-free: the envelope (norm over axes, low-passed at 2 Hz)
+   of both accelerations, correlated over the shake at the session start
+   (``shake_window_s``) against every lag the accelerometer record allows. A
+   steady tremor alone repeats every period and cannot be aligned; the shake's
+   envelope can.
+3. Orientation: the rotation from camera space to the sensor frame that best maps
+   the Kinect acceleration onto the accelerometer's at that lag (orthogonal
+   Procrustes / Kabsch, proper rotation).
+4. Fine lag: the 3-D NCC ``sum <R k(t), a(t + L)> / sqrt(sum |k|² sum |a|²)`` for
+   lags within ± half a tremor period of the coarse lag, on the 200 Hz grid, with a
+   parabola through the peak for the sub-sample lag; the rotation is re-estimated
+   at the refined lag and the search repeated once.
+5. Drift: the fine lag of an early and a late segment (the first and last 40 % of
+   the overlap), each at its energy-weighted centre time, gives ``drift_ppm`` (``None`` when the overlap is shorter than
+   ``MIN_DRIFT_SPAN_S``); the offset is the lag line's value at Kinect t = 0.
+
+A 1-D track (e.g. POFF's displacement perpendicular to the forearm, mm or m) is
+accepted too: then step 3 finds the sensor axis that best matches it.
+Caveat: a real sensor that rotates during the shake also sees gravity swing between
+its axes, which the Kinect track does not show; the coarse envelope tolerates it,
+and the fine lag comes mostly from the steady tremor.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from fractions import Fraction
+
+import numpy as np
+from scipy import signal
+from scipy.interpolate import CubicSpline
+
+from app.analysis.accelerometer import ACCEL_RATE_HZ, resample_accel
+from app.analysis.errors import InvalidRecording, InvalidSignal
+from app.analysis.filters import DEFAULT_BAND_HZ, DEFAULT_ORDER, bandpass, validate_band
+from app.analysis.recording import AccelRecording
+
+__all__ = [
+    "DEFAULT_SHAKE_WINDOW_S",
+    "MIN_DRIFT_SPAN_S",
+    "AlignmentResult",
+    "align_clocks",
+    "kinect_acceleration",
+]
+
+DEFAULT_SHAKE_WINDOW_S = 10.0
+MIN_DRIFT_SPAN_S = 30.0
+CURVE_HALF_WIDTH_S = 0.5
+ENVELOPE_CUTOFF_HZ = 2.0
+
+
+@dataclass(frozen=True)
+class AlignmentResult:
+    """Accelerometer clock against the Kinect clock (see the module docstring).
+
+    ``lag_s`` / ``ncc``: the fine 3-D NCC over the whole overlap for lags within
+    ± 0.5 s of ``offset_s`` (200 Hz steps); ``ncc_peak`` is its interpolated maximum.
+    ``rotation`` maps Kinect camera-space vectors into the sensor frame.
+    """
+
+    offset_s: float
+    ncc_peak: float
+    drift_ppm: float | None
+    lag_s: np.ndarray
+    ncc: np.ndarray
+    coarse_offset_s: float
+    rotation: np.ndarray
+    tremor_frequency_hz: float
+    overlap_s: float
+
+
+def _rational(fs_out_hz: float, fs_in_hz: float) -> tuple[int, int]:
+    ratio = Fraction(fs_out_hz / fs_in_hz).limit_denominator(64)
+    return max(ratio.numerator, 1), max(ratio.denominator, 1)
+
+
+def kinect_acceleration(
+    kinect_t_s: np.ndarray, track: np.ndarray, fs_out_hz: float = ACCEL_RATE_HZ
+) -> tuple[np.ndarray, np.ndarray]:
+    """Second derivative of a (possibly unevenly sampled) track on a uniform ``fs_out_hz`` grid.
+
+    The track is interpolated by a cubic spline onto a uniform grid near its median
+    rate, differentiated by the second difference, then resampled by
+    ``resample_poly``. Rows with a non-finite time or coordinate, and repeated
+    times, are dropped. Returns ``(time_s, accel)``
+    with ``accel`` of shape (M, p) in the track's unit per s².
+    """
+    t = np.asarray(kinect_t_s, dtype=float)
+    x = np.asarray(track, dtype=float)
+    if x.ndim == 1:
+        x = x[:, None]
+    if x.ndim != 2 or x.shape[0] != t.size or x.shape[1] not in (1, 3):
+        raise InvalidSignal(f"Kinect track must be (N,) or (N, 3) with N = {t.size} times, got {x.shape}")
+    keep = np.isfinite(t) & np.all(np.isfinite(x), axis=1)
+    t, x = t[keep], x[keep]
+    if t.size < 32:
+        raise InvalidRecording(f"Kinect track has {t.size} usable samples; at least 32 are needed to align")
+    order = np.argsort(t, kind="stable")
+    t, x = t[order], x[order]
+    distinct = np.r_[True, np.diff(t) > 0]
+    t, x = t[distinct], x[distinct]
+    fs_native = 1.0 / float(np.median(np.diff(t)))
+    up, down = _rational(fs_out_hz, fs_native)
+    fs_grid = fs_out_hz * down / up
+    n_grid = int(math.floor((t[-1] - t[0]) * fs_grid)) + 1
+    t_grid = t[0] + np.arange(n_grid) / fs_grid
+    t_grid = t_grid[t_grid <= t[-1]]
+    grid = CubicSpline(t, x, axis=0)(t_grid)  # smoother than linear between jittered frames
+    acc = np.zeros_like(grid)
+    acc[1:-1] = (grid[2:] - 2.0 * grid[1:-1] + grid[:-2]) * fs_grid**2
+    acc[0], acc[-1] = acc[1], acc[-2]
+    out = acc if up == down == 1 else signal.resample_poly(acc, up, down, axis=0, padtype="line")
+    n_out = min(out.shape[0], int(math.floor((t[-1] - t[0]) * fs_out_hz)) + 1)
+    return t[0] + np.arange(n_out) / fs_out_hz, out[:n_out]
+
+
+def _envelope(x: np.ndarray, fs_hz: float) -> np.ndarray:
+    mag = np.linalg.norm(x, axis=1)
+    sos = signal.butter(2, ENVELOPE_CUTOFF_HZ, btype="lowpass", output="sos", fs=fs_hz)
+    return signal.sosfiltfilt(sos, mag)
+
+
+def _parabola(y: np.ndarray, k: int) -> tuple[float, float]:
+    """Sub-sample vertex offset (samples) and value of a parabola through y[k-1:k+2]."""
+    if k <= 0 or k >= y.size - 1:
+        return 0.0, float(y[k])
+    y0, y1, y2 = float(y[k - 1]), float(y[k]), float(y[k + 1])
+    denom = y0 - 2.0 * y1 + y2
+    if denom >= 0:
+        return 0.0, y1
+    delta = float(np.clip(0.5 * (y0 - y2) / denom, -0.5, 0.5))
+    return delta, y1 - 0.25 * (y0 - y2) * delta
+
+
+def _coarse_lag(env_k: np.ndarray, tk0: float, env_a: np.ndarray, ta0: float, fs: float) -> float:
+    """Lag (t_acc - t_kinect) maximising the NCC of the template ``env_k`` in ``env_a``."""
+    m = env_k.size
+    if env_a.size < m:
+        raise InvalidRecording("accelerometer record is shorter than the Kinect shake window: cannot align")
+    tmpl = env_k - env_k.mean()
+    tnorm = float(np.sqrt(np.dot(tmpl, tmpl)))
+    num = signal.correlate(env_a, tmpl, mode="valid", method="fft")
+    c1 = np.concatenate(([0.0], np.cumsum(env_a)))
+    c2 = np.concatenate(([0.0], np.cumsum(env_a**2)))
+    s1 = c1[m:] - c1[:-m]
+    s2 = c2[m:] - c2[:-m]
+    var = np.maximum(s2 - s1**2 / m, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ncc = np.where(var > 0, num / (tnorm * np.sqrt(var)), 0.0)
+    if not tnorm > 0 or not np.any(ncc > 0):
+        raise InvalidSignal("no motion in the shake window: the Kinect or accelerometer acceleration is flat")
+    j = int(np.argmax(ncc))
+    delta, _ = _parabola(ncc, j)
+    return ta0 + (j + delta) / fs - tk0
+
+
+def _procrustes(k: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Orthonormal map Q (3 x p) maximising sum <Q k_i, a_i>; a proper rotation when p = 3."""
+    h = a.T @ k  # (3, p)
+    u, _, vt = np.linalg.svd(h, full_matrices=False)
+    q = u @ vt
+    if q.shape == (3, 3) and np.linalg.det(q) < 0:
+        u = u.copy()
+        u[:, -1] *= -1
+        q = u @ vt
+    return q
+
+
+class _Aligner:
+    """Holds the band-passed signals and evaluates the fine NCC for lags."""
+
+    def __init__(self, tk: np.ndarray, k: np.ndarray, ta: np.ndarray, a: np.ndarray, fs: float):
+        self.tk, self.k, self.fs = tk, k, fs
+        self.ta = ta
+        self.spline = CubicSpline(ta, a, axis=0, extrapolate=False)
+
+    def overlap(self, lag_s: float, margin_s: float) -> np.ndarray:
+        """Kinect sample indices whose shifted times stay inside the accelerometer record."""
+        t = self.tk + lag_s
+        return np.flatnonzero((t >= self.ta[0] + margin_s) & (t <= self.ta[-1] - margin_s))
+
+    def centre_s(self, idx: np.ndarray) -> float:
+        """Energy-weighted centre time of a segment: the time its NCC lag belongs to
+        (a shake in the early segment pulls its lag towards the shake's time)."""
+        w = np.sum(self.k[idx] ** 2, axis=1)
+        return float(np.sum(w * self.tk[idx]) / np.sum(w))
+
+    def rotation(self, idx: np.ndarray, lag_s: float) -> np.ndarray:
+        return _procrustes(self.k[idx], self.spline(self.tk[idx] + lag_s))
+
+    def ncc_curve(self, idx: np.ndarray, lag0_s: float, half_width_s: float, q: np.ndarray):
+        """NCC for lags ``lag0 + j / fs``, |j / fs| <= half_width, on samples ``idx`` (contiguous)."""
+        n_lag = int(math.ceil(half_width_s * self.fs))
+        i0, i1 = int(idx[0]), int(idx[-1]) + 1
+        kk = self.k[i0:i1] @ q.T  # Kinect acceleration in the sensor frame
+        t_eval = self.tk[i0] + lag0_s + np.arange(-n_lag, (i1 - i0) + n_lag) / self.fs
+        a = self.spline(t_eval)
+        a = np.where(np.isfinite(a), a, 0.0)
+        kn = float(np.sum(kk**2))
+        m = i1 - i0
+        lags = lag0_s + np.arange(-n_lag, n_lag + 1) / self.fs
+        ncc = np.empty(lags.size)
+        for j in range(lags.size):
+            seg = a[j : j + m]
+            den = math.sqrt(kn * float(np.sum(seg**2)))
+            ncc[j] = float(np.sum(kk * seg)) / den if den > 0 else 0.0
+        return lags, ncc
+
+    def fine_lag(self, idx: np.ndarray, lag0_s: float, half_width_s: float, q: np.ndarray) -> tuple[float, float]:
+        lags, ncc = self.ncc_curve(idx, lag0_s, half_width_s, q)
+        j = int(np.argmax(ncc))
+        delta, peak = _parabola(ncc, j)
+        return float(lags[j] + delta / self.fs), float(peak)
+
+
+def _tremor_frequency_hz(a: np.ndarray, fs: float, band_hz: tuple[float, float]) -> float:
+    """Peak of the summed per-axis Welch spectrum of the band-passed acceleration."""
+    nper = min(a.shape[0], int(4 * fs))
+    f, p = signal.welch(a, fs=fs, nperseg=nper, axis=0)
+    p = p.sum(axis=1)
+    band = (f >= band_hz[0]) & (f <= band_hz[1])
+    return float(f[band][np.argmax(p[band])])
+
+
+def align_clocks(
+    kinect_t_s: np.ndarray,
+    kinect_wrist_m: np.ndarray,
+    accel: AccelRecording,
+    *,
+    shake_window_s: float | None = None,
+    band_hz: tuple[float, float] = DEFAULT_BAND_HZ,
+    order: int = DEFAULT_ORDER,
+    fs_hz: float = ACCEL_RATE_HZ,
+) -> AlignmentResult:
+    """Offset (and drift) of the accelerometer clock against the Kinect clock.
+
+    Parameters
+    ----------
+    kinect_t_s : ndarray, shape (N,)
+        Kinect times, s from the first color frame (uneven steps allowed).
+    kinect_wrist_m : ndarray, shape (N, 3) or (N,)
+        The wrist in camera space, m (or a 1-D displacement track); NaN rows skipped.
+    accel : AccelRecording
+        The accelerometer, m/s², gravity included, on its own clock.
+    shake_window_s : float, optional
+        Kinect seconds from t = 0 holding the shake for the coarse lag; default
+        ``min(10 s, track duration)``.
+    band_hz, order : band-pass applied to both accelerations.
+    fs_hz : the common rate, Hz (the accelerometer chain's 200 Hz).
+
+    Raises
+    ------
+    InvalidRecording
+        The accelerometer does not cover the shake window, or too little overlap.
+    InvalidSignal
+        No motion to correlate.
+    """
+    validate_band(band_hz, fs_hz)
+    tk, k_raw = kinect_acceleration(kinect_t_s, kinect_wrist_m, fs_hz)
+    ta, a_raw = resample_accel(accel, fs_hz)
+    k = bandpass(k_raw.T, fs_hz, band_hz, order).T
+    a = bandpass(a_raw.T, fs_hz, band_hz, order).T
+    if k.shape[1] == 1:
+        pass  # 1-D track: Q is a 3 x 1 unit axis
+
+    # 2. coarse lag from the shake's envelope
+    shake = DEFAULT_SHAKE_WINDOW_S if shake_window_s is None else float(shake_window_s)
+    if not shake > 0:
+        raise InvalidSignal(f"shake_window_s must be > 0 s, got {shake_window_s!r}")
+    t_end = min(max(0.0, float(tk[0])) + shake, float(tk[-1]))
+    sel = np.flatnonzero((tk >= max(0.0, float(tk[0]))) & (tk <= t_end))
+    if sel.size < int(2 * fs_hz):
+        raise InvalidRecording(f"the Kinect shake window holds {sel.size / fs_hz:.3g} s of track; at least 2 s are needed")
+    env_k = _envelope(k, fs_hz)[sel]
+    env_a = _envelope(a, fs_hz)
+    coarse = _coarse_lag(env_k, float(tk[sel[0]]), env_a, float(ta[0]), fs_hz)
+
+    aligner = _Aligner(tk, k, ta, a, fs_hz)
+    margin = 0.6
+    idx = aligner.overlap(coarse, margin)
+    if idx.size < int(4 * fs_hz):
+        raise InvalidRecording(
+            f"the Kinect track and the accelerometer overlap by {idx.size / fs_hz:.3g} s at the coarse offset; "
+            "at least 4 s are needed"
+        )
+    tremor_hz = _tremor_frequency_hz(a[(ta >= tk[idx[0]] + coarse) & (ta <= tk[idx[-1]] + coarse)], fs_hz, band_hz)
+    half_period = 0.5 / tremor_hz
+
+    # 3-4. rotation, fine lag, once more
+    lag = coarse
+    for _ in range(2):
+        q = aligner.rotation(idx, lag)
+        lag, _ = aligner.fine_lag(idx, lag, half_period, q)
+        idx = aligner.overlap(lag, margin)
+    q = aligner.rotation(idx, lag)
+    lag, _ = aligner.fine_lag(idx, lag, half_period, q)
+    overlap_s = idx.size / fs_hz
+
+    # 5. drift from early and late segments
+    drift_ppm: float | None = None
+    offset = lag
+    if overlap_s >= MIN_DRIFT_SPAN_S:
+        n_seg = int(0.4 * idx.size)
+        early, late = idx[:n_seg], idx[-n_seg:]
+        lag_e, _ = aligner.fine_lag(early, lag, half_period, q)
+        lag_l, _ = aligner.fine_lag(late, lag, half_period, q)
+        t_e, t_l = aligner.centre_s(early), aligner.centre_s(late)
+        slope = (lag_l - lag_e) / (t_l - t_e)
+        drift_ppm = slope * 1e6
+        offset = lag_e - slope * t_e
+    else:
+        # without a drift estimate, the whole-overlap lag is the best offset
+        offset = lag
+
+    lags, ncc = aligner.ncc_curve(idx, lag, CURVE_HALF_WIDTH_S, q)
+    j = int(np.argmax(ncc))
+    _, peak = _parabola(ncc, j)
+    return AlignmentResult(
+        offset_s=float(offset),
+        ncc_peak=float(peak),
+        drift_ppm=None if drift_ppm is None else float(drift_ppm),
+        lag_s=lags,
+        ncc=ncc,
+        coarse_offset_s=float(coarse),
+        rotation=q,
+        tremor_frequency_hz=tremor_hz,
+        overlap_s=overlap_s,
+    )
