@@ -1,0 +1,85 @@
+"""docker-compose.yml and Dockerfile: the production layout is what the issue asks.
+
+``docker compose config`` is run when the compose plugin exists; this machine has only
+the docker client, so the structure is also checked here with PyYAML.
+"""
+from __future__ import annotations
+
+import shutil
+import subprocess
+
+import pytest
+import yaml
+
+from tests.conftest import REPO_DIR
+
+COMPOSE = REPO_DIR / "docker-compose.yml"
+DOCKERFILE = REPO_DIR / "Dockerfile"
+TREMOR_SERVICES = ("migrate", "api", "worker")
+
+
+@pytest.fixture(scope="module")
+def compose() -> dict:
+    return yaml.safe_load(COMPOSE.read_text())
+
+
+def test_services_and_their_order(compose: dict) -> None:
+    services = compose["services"]
+    assert set(services) == {"api", "worker", "postgres", "redis", "migrate"}
+    assert services["api"]["depends_on"]["migrate"] == {"condition": "service_completed_successfully"}
+    assert services["worker"]["depends_on"]["migrate"] == {
+        "condition": "service_completed_successfully"}
+    assert services["migrate"]["depends_on"]["postgres"] == {"condition": "service_healthy"}
+    assert services["migrate"]["restart"] == "no"
+    for name, service in services.items():
+        for dependency, rule in service.get("depends_on", {}).items():
+            assert dependency in services, f"{name} depends on unknown {dependency}"
+            assert rule["condition"] in {"service_started", "service_healthy",
+                                         "service_completed_successfully"}
+            if rule["condition"] == "service_healthy":
+                assert "healthcheck" in services[dependency], f"{dependency} has no healthcheck"
+
+
+def test_commands_and_configuration(compose: dict) -> None:
+    services = compose["services"]
+    assert services["migrate"]["command"] == ["tremor", "migrate"]
+    assert services["worker"]["command"] == ["tremor", "worker"]
+    assert services["api"]["command"][:2] == ["tremor", "serve"]
+    assert "0.0.0.0" in services["api"]["command"]
+    for name in TREMOR_SERVICES:
+        service = services[name]
+        env = service["environment"]
+        assert env["TREMOR_ENV"] == "production"
+        assert env["TREMOR_DATABASE_URL"].startswith("postgresql+psycopg://tremor:")
+        assert "@postgres:5432/" in env["TREMOR_DATABASE_URL"]
+        assert env["TREMOR_BROKER_URL"].startswith("redis://redis:6379/")
+        assert env["TREMOR_SECRET_KEY"].startswith("${TREMOR_SECRET_KEY:?")  # required, no default
+        assert service["build"] == "." and service["image"] == services["api"]["image"]
+        assert "data:/data" in service["volumes"] and env["TREMOR_DATA_DIR"] == "/data"
+    declared = set(compose["volumes"])
+    for service in services.values():
+        for volume in service.get("volumes", []):
+            assert volume.split(":")[0] in declared
+
+
+def test_dockerfile_builds_the_console_script() -> None:
+    text = DOCKERFILE.read_text()
+    assert text.startswith("#") and "FROM python:3.11" in text
+    for needed in ("COPY migrations", "COPY app", "COPY workers", "COPY frontend",
+                   "COPY alembic.ini", "pip install --no-deps -e .", "USER tremor"):
+        assert needed in text, needed
+    for path in ("migrations", "app", "workers", "frontend", "alembic.ini", "pyproject.toml",
+                 "README.md"):
+        assert (REPO_DIR / path).exists(), path
+
+
+def test_docker_compose_config_accepts_it() -> None:
+    docker = shutil.which("docker")
+    probe = subprocess.run([docker, "compose", "version"], capture_output=True, text=True) \
+        if docker else None
+    if probe is None or probe.returncode != 0:
+        pytest.skip("the docker compose plugin is not installed (structure checked above)")
+    env = {"POSTGRES_PASSWORD": "x", "TREMOR_SECRET_KEY": "y" * 40, "PATH": "/usr/bin:/bin"}
+    result = subprocess.run([docker, "compose", "-f", str(COMPOSE), "config", "--quiet"],
+                            capture_output=True, text=True, env=env)
+    assert result.returncode == 0, result.stderr
