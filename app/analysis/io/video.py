@@ -1,0 +1,211 @@
+"""The color video, through OpenCV (FFmpeg backend).
+
+Frame count
+-----------
+``frames.csv`` must have one row per decoded frame, so the check needs the number of
+frames the decoder will deliver. Measured (``bench/io_video_count.py``) on files
+written by ``cv2.VideoWriter`` (mp4v, MJPG, FFV1) and by imageio-ffmpeg's ffmpeg
+(H.264, FFV1, MJPEG), constant and variable frame rate:
+
+* MP4/MOV: ``CAP_PROP_FRAME_COUNT`` is the sample table's count and equals the
+  decoded count in every case, constant or variable rate. It is trusted (no decoding).
+* MKV/WebM: the container stores no count; OpenCV estimates duration x frame rate,
+  which is right at constant rate and wrong at variable rate (97 reported for 73
+  frames when the rate halves half-way, as the Kinect does in low light).
+* AVI: the header counts index entries, which include the empty "drop" chunks ffmpeg
+  writes for variable rate (97 reported for 73 decodable frames).
+
+For the untrusted containers the packets of the video stream are counted with
+ffmpeg's stream copy (``-c copy -f null``: reads the file, decodes nothing), which
+equalled the decoded count in every case; when the ffmpeg binary is missing the
+frames are counted by ``grab()`` (which decodes).
+"""
+from __future__ import annotations
+
+import re
+import subprocess
+from collections.abc import Iterator
+from pathlib import Path
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+
+from app.analysis.errors import InvalidRecording, Problem
+
+__all__ = ["VideoProbe", "probe_video", "count_frames", "iter_gray_frames", "container_of"]
+
+
+class VideoProbe(NamedTuple):
+    """What :func:`probe_video` finds: frame count, size in pixels, codec FourCC."""
+
+    n_frames: int
+    width: int
+    height: int
+    codec: str
+    count_method: str  # "container", "ffmpeg-copy" or "grab"
+
+
+def container_of(path: Path) -> str:
+    """``"mp4"`` (ISO BMFF / QuickTime), ``"mkv"`` (EBML), ``"avi"`` (RIFF) or ``"other"``."""
+    with Path(path).open("rb") as handle:
+        head = handle.read(12)
+    if head[4:8] in (b"ftyp", b"moov", b"mdat", b"wide", b"free", b"skip"):
+        return "mp4"
+    if head[:4] == b"\x1a\x45\xdf\xa3":
+        return "mkv"
+    if head[:4] == b"RIFF" and head[8:12] == b"AVI ":
+        return "avi"
+    return "other"
+
+
+def _fourcc(cap: cv2.VideoCapture) -> str:
+    code = int(cap.get(cv2.CAP_PROP_FOURCC))
+    text = code.to_bytes(4, "little").decode("ascii", errors="replace")
+    return text.strip("\x00 ") or "?"
+
+
+def _open(path: Path, name: str) -> cv2.VideoCapture:
+    if not path.is_file():
+        raise InvalidRecording(Problem(name, "video file not found"))
+    cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+    if not cap.isOpened():
+        cap.release()
+        raise InvalidRecording(Problem(name, "OpenCV cannot open the video (unknown container "
+                                             "or codec)"))
+    return cap
+
+
+def _ffmpeg_packet_count(path: Path) -> int | None:
+    """Video packets counted by ffmpeg's stream copy (no decoding); None if unavailable."""
+    try:
+        import imageio_ffmpeg
+
+        exe = imageio_ffmpeg.get_ffmpeg_exe()
+    except Exception:  # the binary is optional at run time
+        return None
+    try:
+        done = subprocess.run([exe, "-nostdin", "-hide_banner", "-i", str(path), "-map", "0:v:0",
+                               "-c", "copy", "-f", "null", "-"],
+                              capture_output=True, text=True, timeout=3600, check=False)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    counts = re.findall(r"frame=\s*(\d+)", done.stderr)
+    if done.returncode != 0 or not counts:
+        return None
+    return int(counts[-1])
+
+
+def count_frames(path: Path | str, *, exact: bool = False, name: str | None = None
+                 ) -> tuple[int, str]:
+    """Number of frames the decoder will deliver, and how it was found.
+
+    ``exact=True`` counts by ``grab()`` whatever the container (slow: decodes).
+    """
+    path = Path(path)
+    name = name or path.name
+    cap = _open(path, name)
+    try:
+        reported = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        if not exact and container_of(path) == "mp4" and reported > 0:
+            return reported, "container"
+        if not exact:
+            counted = _ffmpeg_packet_count(path)
+            if counted is not None:
+                return counted, "ffmpeg-copy"
+        n = 0
+        while cap.grab():
+            n += 1
+        return n, "grab"
+    finally:
+        cap.release()
+
+
+def probe_video(path: Path | str, *, name: str | None = None) -> VideoProbe:
+    """Open the video, decode its first frame and find its frame count, size and codec.
+
+    Decodes one frame only (to prove the codec works) unless the container's count is
+    untrusted and ffmpeg is missing; see the module docstring for the measurements.
+    Raises :class:`InvalidRecording` when the video cannot be opened or decoded.
+    """
+    path = Path(path)
+    name = name or path.name
+    cap = _open(path, name)
+    try:
+        ok, frame = cap.read()
+        if not ok or frame is None:
+            raise InvalidRecording(Problem(name, "OpenCV opens the video but cannot decode its "
+                                                 "first frame"))
+        height, width = frame.shape[:2]
+        codec = _fourcc(cap)
+    finally:
+        cap.release()
+    n_frames, method = count_frames(path, name=name)
+    return VideoProbe(n_frames=n_frames, width=int(width), height=int(height), codec=codec,
+                      count_method=method)
+
+
+def _luma_is_gray(path: Path) -> bool:
+    """Whether the decoder's raw first plane (``CONVERT_RGB`` off) is the frame's luma.
+
+    For planar YUV streams (H.264, mp4v, MJPEG, most FFV1) OpenCV then hands back the Y
+    plane as an (H, W) uint8 image without the YUV->BGR->gray round trip (2.4x faster
+    at 1080p H.264). Packed RGB streams (FFV1 from cv2.VideoWriter is bgr0) give other
+    shapes and fall back to BGR->gray. The test compares frame 0 both ways.
+    """
+    raw_cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+    bgr_cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+    try:
+        raw_cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
+        ok_raw, raw = raw_cap.read()
+        ok_bgr, bgr = bgr_cap.read()
+    finally:
+        raw_cap.release()
+        bgr_cap.release()
+    if not (ok_raw and ok_bgr) or raw is None or bgr is None or raw.ndim != 2:
+        return False
+    if raw.dtype != np.uint8 or raw.shape != bgr.shape[:2]:
+        return False
+    gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY).astype(np.float64).ravel()
+    luma = raw.astype(np.float64).ravel()
+    if gray.std() < 1.0 or luma.std() < 1.0:  # a flat frame proves nothing either way
+        return bool(np.abs(luma.mean() - gray.mean()) < 20.0)
+    return bool(np.corrcoef(luma, gray)[0, 1] > 0.99)
+
+
+def iter_gray_frames(path: Path | str, start: int = 0, stop: int | None = None, *,
+                     name: str | None = None) -> Iterator[np.ndarray]:
+    """Yield frames ``start, start+1, ..., stop-1`` as uint8 grayscale (H, W) arrays.
+
+    Decodes sequentially from the first frame; frames before ``start`` are skipped with
+    ``grab()`` (no conversion). With ``stop=None`` it runs to the end of the video.
+    For planar YUV video the gray image is the decoded luma plane as coded (video-range
+    8-bit luma for H.264, i.e. an affine map of BGR2GRAY: levels 16-235 instead of
+    0-255); otherwise it is ``cv2.cvtColor(frame, COLOR_BGR2GRAY)``. Raises
+    :class:`InvalidRecording` if the video ends before ``stop``.
+    """
+    if start < 0 or (stop is not None and stop < start):
+        raise ValueError(f"need 0 <= start <= stop, got start={start}, stop={stop}")
+    path = Path(path)
+    name = name or path.name
+    use_luma = _luma_is_gray(path) if path.is_file() else False
+    cap = _open(path, name)
+    try:
+        if use_luma:
+            cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
+        for index in range(start):
+            if not cap.grab():
+                raise InvalidRecording(Problem(name, f"video ends at frame {index}, before the "
+                                                     f"requested start frame {start}"))
+        index = start
+        while stop is None or index < stop:
+            ok, frame = cap.read()
+            if not ok:
+                if stop is not None:
+                    raise InvalidRecording(Problem(name, f"video ends at frame {index}, before "
+                                                         f"the requested stop frame {stop}"))
+                return
+            yield frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+            index += 1
+    finally:
+        cap.release()
