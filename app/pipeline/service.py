@@ -117,6 +117,7 @@ class ProgressWriter:
             factory, session_id, interval_s, lost)
         self._stage: str | None = None
         self._last = 0.0
+        self._pct = 0.0
 
     def __call__(self, stage: str, fraction: float) -> None:
         if self.lost.is_set():
@@ -125,7 +126,9 @@ class ProgressWriter:
         if start is None or end is None:
             start, end = 0.0, 100.0
         fraction = min(max(float(fraction), 0.0), 1.0)
-        pct = round(start + (end - start) * fraction, 1)
+        # Monotonic: the analysis may revisit a stage (accelerometer after alignment).
+        pct = max(round(start + (end - start) * fraction, 1), self._pct)
+        self._pct = pct
         now = time.monotonic()
         changed = stage != self._stage
         if changed or now - self._last >= self.interval_s:

@@ -144,6 +144,23 @@ ROUTES: list[Route] = [
           {"admin": 403, "clinician": 404, "clinician_other_site": 404, "researcher": 404,
            "station": 403, "none": 401, "expired": 401},
           audit="patient.read", audit_patient="missing"),
+    # --- pipeline (patient data: audited); session_a has no run yet: its report is 404 --
+    Route("POST", "/api/v1/sessions/{session_a}/reprocess",
+          {"admin": 202, "clinician": 202, "clinician_other_site": 404, "researcher": 403,
+           "station": 403, "none": 401, "expired": 401},
+          audit="session.reprocess", audit_session="session_a"),
+    Route("GET", "/api/v1/sessions/{session_a}/runs",
+          {"admin": 403, "clinician": 200, "clinician_other_site": 404, "researcher": 200,
+           "station": 403, "none": 401, "expired": 401},
+          audit="session.runs", audit_session="session_a"),
+    Route("GET", "/api/v1/sessions/{session_a}/report",
+          {"admin": 403, "clinician": 404, "clinician_other_site": 404, "researcher": 404,
+           "station": 403, "none": 401, "expired": 401},
+          audit="session.report", audit_session="session_a"),
+    Route("GET", "/api/v1/patients/{patient_a}/history",
+          {"admin": 403, "clinician": 200, "clinician_other_site": 404, "researcher": 200,
+           "station": 403, "none": 401, "expired": 401},
+          audit="patient.history", audit_patient="patient_a"),
     # --- EXTEND HERE: ingest (POST /api/v1/sessions, GET /api/v1/sessions/{session_a},
     # tus /api/v1/uploads/...), pipeline (reprocess, runs, report, history) -------------
 ]
