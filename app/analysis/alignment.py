@@ -28,8 +28,9 @@ Method (:func:`align_clocks`):
    parabola through the peak for the sub-sample lag; the rotation is re-estimated
    at the refined lag and the search repeated once.
 5. Drift: the fine lag of an early and a late segment (the first and last 40 % of
-   the overlap), each at its energy-weighted centre time, gives ``drift_ppm`` (``None`` when the overlap is shorter than
-   ``MIN_DRIFT_SPAN_S``); the offset is the lag line's value at Kinect t = 0.
+   the overlap), each at its energy-weighted centre time, gives ``drift_ppm``
+   (``None`` when the overlap is shorter than ``MIN_DRIFT_SPAN_S``); the offset is
+   the lag line's value at Kinect t = 0.
 
 A 1-D track (e.g. POFF's displacement perpendicular to the forearm, mm or m) is
 accepted too: then step 3 finds the sensor axis that best matches it.
@@ -71,8 +72,12 @@ class AlignmentResult:
     """Accelerometer clock against the Kinect clock (see the module docstring).
 
     ``lag_s`` / ``ncc``: the fine 3-D NCC over the whole overlap for lags within
-    ± 0.5 s of ``offset_s`` (200 Hz steps); ``ncc_peak`` is its interpolated maximum.
-    ``rotation`` maps Kinect camera-space vectors into the sensor frame.
+    ± 0.5 s of the whole-overlap lag (200 Hz steps; that lag equals ``offset_s`` up to
+    the drift times the overlap's centre time); ``ncc_peak`` is its interpolated
+    maximum. ``rotation`` maps Kinect camera-space vectors into the sensor frame
+    (3 x 3), or is the sensor axis matching a 1-D track (3 x 1).
+    ``coarse_offset_s``: the envelope lag; ``tremor_frequency_hz``: the spectral peak
+    that set the ± half-period fine search; ``overlap_s``: Kinect seconds correlated.
     """
 
     offset_s: float
@@ -277,8 +282,6 @@ def align_clocks(
     ta, a_raw = resample_accel(accel, fs_hz)
     k = bandpass(k_raw.T, fs_hz, band_hz, order).T
     a = bandpass(a_raw.T, fs_hz, band_hz, order).T
-    if k.shape[1] == 1:
-        pass  # 1-D track: Q is a 3 x 1 unit axis
 
     # 2. coarse lag from the shake's envelope
     shake = DEFAULT_SHAKE_WINDOW_S if shake_window_s is None else float(shake_window_s)
