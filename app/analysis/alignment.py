@@ -277,6 +277,11 @@ def align_clocks(
     InvalidSignal
         No motion to correlate.
     """
+    if not isinstance(accel, AccelRecording):
+        raise TypeError(
+            "align_clocks needs the AccelRecording itself (3 axes, gravity included, own clock), "
+            f"not {type(accel).__name__}: the displacement has lost the axes the alignment uses"
+        )
     validate_band(band_hz, fs_hz)
     tk, k_raw = kinect_acceleration(kinect_t_s, kinect_wrist_m, fs_hz)
     ta, a_raw = resample_accel(accel, fs_hz)

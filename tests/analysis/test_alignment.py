@@ -65,3 +65,11 @@ def test_accelerometer_that_misses_the_session_is_rejected():
     late = type(acc)(acc.times_s[-4000:], acc.accel_ms2[-4000:], "late")  # the last 4 s only
     with pytest.raises(InvalidRecording):
         align_clocks(t, p, late)
+
+
+def test_displacement_instead_of_recording_is_a_clear_type_error():
+    from app.analysis.accelerometer import accelerometer_displacement_mm
+
+    t, p, acc = _session(20.0)
+    with pytest.raises(TypeError, match="needs the AccelRecording"):
+        align_clocks(t, p, accelerometer_displacement_mm(acc))
