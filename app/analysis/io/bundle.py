@@ -382,6 +382,8 @@ def _extract_tar(archive: Path, dest: Path, label: str) -> None:
             return "dir"
         if member.issym() or member.islnk():
             return "link"
+        if member.isfifo():
+            return "special file"
         if member.isdev():
             return "device"
         return "special file"
