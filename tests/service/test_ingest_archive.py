@@ -134,3 +134,63 @@ def test_hashing_writer_refuses_past_its_limit(tmp_path: Path) -> None:
         writer.write(b"678901")
     writer.close()
     assert writer.hexdigest() == hashlib.sha256(b"12345").hexdigest()
+
+
+def _multipart(parts: list[tuple[str, str | None, bytes]], boundary: str) -> bytes:
+    out = b"preamble to ignore\r\n"
+    for name, filename, body in parts:
+        disp = f'form-data; name="{name}"' + (f'; filename="{filename}"' if filename else "")
+        out += (f"--{boundary}\r\nContent-Disposition: {disp}\r\n"
+                f"Content-Type: application/octet-stream\r\n\r\n").encode() + body + b"\r\n"
+    return out + f"--{boundary}--\r\nepilogue".encode()
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 64, 4096, 1 << 20])
+def test_multipart_splitter_finds_the_file_whatever_the_chunking(chunk: int) -> None:
+    import asyncio
+    import random
+
+    from app.ingest.streaming import ThreadedSink, spool_multipart_file
+
+    boundary = "----b0und4ry"
+    rng = random.Random(chunk)
+    # a file full of near-boundaries: CRLF, dashes, the boundary without its CRLF
+    payload = b"".join(rng.choice([b"\r\n", b"--", b"\r\n--", boundary[:-1].encode(), b"\r\n-",
+                                   bytes([rng.randrange(256)]) * 5]) for _ in range(3000))
+    body = _multipart([("note", None, b"hello"), ("bundle", "b.zip", payload),
+                       ("after", None, b"x" * 10)], boundary)
+    got = bytearray()
+
+    async def run() -> str | None:
+        async def chunks():
+            for i in range(0, len(body), chunk):
+                yield body[i:i + chunk]
+        sink = ThreadedSink(got.extend, buffer_bytes=1000)
+        return await spool_multipart_file(chunks(), f"multipart/form-data; boundary={boundary}",
+                                          "bundle", sink, 1 << 30)
+
+    assert asyncio.run(run()) == "b.zip"
+    assert bytes(got) == payload
+
+
+def test_multipart_splitter_refuses_truncated_and_missing_fields() -> None:
+    import asyncio
+
+    from app.ingest.streaming import MultipartError, ThreadedSink, spool_multipart_file
+
+    def run(body: bytes, field: str = "bundle"):
+        async def go():
+            async def chunks():
+                yield body
+            return await spool_multipart_file(chunks(), "multipart/form-data; boundary=B",
+                                              field, ThreadedSink(lambda b: None), 1 << 20)
+        return asyncio.run(go())
+
+    full = _multipart([("bundle", "a.zip", b"data")], "B")
+    assert run(full) == "a.zip"
+    with pytest.raises(MultipartError, match="closing boundary"):
+        run(full[:-20])
+    with pytest.raises(MultipartError, match="missing"):
+        run(full, field="other")
+    with pytest.raises(MultipartError, match="more than once"):
+        run(_multipart([("bundle", "a", b"1"), ("bundle", "b", b"2")], "B"))
