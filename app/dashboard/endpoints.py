@@ -159,6 +159,27 @@ def trend_figures(request: Request, patient_id: uuid.UUID, db: SessionDep,
     return result
 
 
+@api.get("/figures/sessions/{session_id}", responses={200: {"description": "{psd, displacement, alignment}: Plotly figure JSON each"}})
+def session_figures(request: Request, session_id: uuid.UUID, db: SessionDep, principal: Clinician) -> Response:
+    """All figures of a session report in one answer (one report read, one audit event).
+
+    404 when the session is out of scope or not analysed yet.
+    """
+    found = service.session_report(db, principal, session_id)
+    if found is None:
+        raise _not_found(db, request, principal, "figure.session", session_id=session_id)
+    session, report, _ = found
+    if report is None:
+        record_event(db, request, principal, "figure.session", Outcome.not_found,
+                     patient_id=session.patient_id, session_id=session.id, detail="not analysed yet")
+        raise NotFound(f"session {session_id} has no report yet")
+    body = "{" + ",".join(f'"{kind}":{figure_json(build(report))}'
+                          for kind, build in service.SESSION_FIGURES.items()) + "}"
+    record_event(db, request, principal, "figure.session", Outcome.allowed,
+                 patient_id=session.patient_id, session_id=session.id)
+    return Response(body, media_type="application/json")
+
+
 @api.get("/figures/sessions/{session_id}/{kind}", responses={200: {"description": "Plotly figure JSON"}})
 def session_figure(request: Request, session_id: uuid.UUID, kind: SessionFigure, db: SessionDep,
                    principal: Clinician) -> Response:

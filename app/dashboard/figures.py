@@ -28,7 +28,7 @@ from app.dashboard.palette import (
     INK,
     METHOD_COLOURS,
     METHOD_DASHES,
-    METHOD_LABELS,
+    METHOD_LEGEND,
     METHOD_SHORT,
     METHOD_SYMBOLS,
     METHODS,
@@ -48,6 +48,8 @@ AMPLITUDE_BAND_LABELS: tuple[str, str, str, str] = (
 )
 #: Default visible range of the amplitude trend (peak to peak, mm, log axis): all four bands.
 AMPLITUDE_RANGE_PP_MM: tuple[float, float] = (0.5, 200.0)
+#: Tick marks of the amplitude axis (mm, log scale).
+AMPLITUDE_TICKS_MM: tuple[float, ...] = (0.2, 0.5, 1, 2, 5, 10, 20, 30, 50, 100, 200, 500, 1000)
 #: Frequency axis of the PSD overlay (Hz): the analysis band 1-10 Hz with a margin.
 PSD_RANGE_HZ: tuple[float, float] = (0.0, 12.0)
 #: Largest number of samples drawn per displacement trace (browsers stay responsive).
@@ -63,13 +65,15 @@ def figure_json(figure: go.Figure) -> str:
 
 def _base_layout(title: str, **extra: Any) -> dict[str, Any]:
     layout: dict[str, Any] = dict(
-        title=dict(text=title, x=0.0, xanchor="left", font=dict(size=15)),
+        title=dict(text=title, x=0.01, xanchor="left", y=0.98, yanchor="top", yref="container",
+                   font=dict(size=15)),
         font=_FONT,
         paper_bgcolor="#FFFFFF",
         plot_bgcolor="#FFFFFF",
         colorway=list(OKABE_ITO.values())[1:],
-        margin=dict(l=70, r=20, t=50, b=60),
-        legend=dict(orientation="h", yanchor="bottom", y=1.0, xanchor="right", x=1.0),
+        margin=dict(l=70, r=20, t=78, b=50),
+        # Between the title and the plot, so it covers neither the axis titles nor the data.
+        legend=dict(orientation="h", yanchor="bottom", y=1.01, xanchor="left", x=0.0, font=dict(size=12)),
         hovermode="closest",
     )
     layout.update(extra)
@@ -142,7 +146,7 @@ def psd_figure(report: Report) -> go.Figure:
         if psd is None:
             continue
         figure.add_trace(go.Scatter(
-            x=psd.frequency_hz, y=psd.power, mode="lines", name=METHOD_LABELS[name],
+            x=psd.frequency_hz, y=psd.power, mode="lines", name=METHOD_LEGEND[name],
             legendgroup=name, meta={"role": "psd", "method": name},
             line=dict(color=METHOD_COLOURS[name], dash=METHOD_DASHES[name], width=2),
             hovertemplate=f"{METHOD_SHORT[name]}<br>%{{x:.2f}} Hz<br>%{{y:.3g}} mm²/Hz<extra></extra>",
@@ -165,7 +169,7 @@ def psd_figure(report: Report) -> go.Figure:
                         line=dict(color=INK, width=1)),
             hovertemplate=f"{METHOD_SHORT[name]} peak<br>%{{x:.3f}} Hz<extra></extra>",
         ))
-    yaxis = _axis("Power spectral density (mm²/Hz, log scale)", type="log", exponentformat="power")
+    yaxis = _axis("PSD (mm²/Hz, log scale)", type="log", exponentformat="power")
     if peaks:
         top = max(peaks)
         yaxis["range"] = [math.log10(min(peaks)) - 3.0, math.log10(top) + 0.6]
@@ -200,13 +204,13 @@ def displacement_figure(report: Report, max_points: int = MAX_TRACE_POINTS) -> g
             continue
         t_s, d_mm = _decimate(trace.time_s, trace.displacement_mm, max_points)
         figure.add_trace(go.Scatter(
-            x=t_s, y=d_mm, mode="lines", name=METHOD_LABELS[name], meta={"role": "displacement", "method": name},
+            x=t_s, y=d_mm, mode="lines", name=METHOD_LEGEND[name], meta={"role": "displacement", "method": name},
             line=dict(color=METHOD_COLOURS[name], dash=METHOD_DASHES[name], width=1.5),
             opacity=0.9 if name != "kinect" else 0.7,
             hovertemplate=f"{METHOD_SHORT[name]}<br>%{{x:.2f}} s<br>%{{y:.2f}} mm<extra></extra>",
         ))
     figure.update_layout(**_base_layout(
-        "Wrist displacement perpendicular to the forearm (band-passed 1-10 Hz)",
+        "Wrist displacement ⟂ forearm (band-passed 1-10 Hz)",
         xaxis=_axis("Time from the first color frame (s)"),
         yaxis=_axis("Displacement (mm)", zeroline=True, zerolinecolor="#999"),
     ))
@@ -223,7 +227,7 @@ def alignment_figure(report: Report) -> go.Figure:
     layout = _base_layout(
         "Clock alignment to the accelerometer",
         xaxis=_axis("Lag: accelerometer clock at the first color frame (s)"),
-        yaxis=_axis("Normalised cross-correlation (unitless, -1 to 1)", range=[-1.05, 1.05]),
+        yaxis=_axis("NCC (unitless, -1 to 1)", range=[-1.05, 1.05]),
     )
     if alignment is None:
         figure.update_layout(**layout)
@@ -246,8 +250,6 @@ def alignment_figure(report: Report) -> go.Figure:
                              y0=0, y1=1, line=dict(color=ACCENT, dash="dash", width=1))]
     layout["annotations"] = [dict(text=text, xref="paper", yref="paper", x=0.0, y=1.0, xanchor="left",
                                   yanchor="bottom", showarrow=False, font=dict(size=12))]
-    layout["title"]["y"] = 0.97
-    layout["margin"] = dict(l=70, r=20, t=70, b=60)
     layout["showlegend"] = False
     figure.update_layout(**layout)
     return figure
@@ -303,7 +305,7 @@ def _trend_traces(points: Sequence[TrendPoint], quantity: Literal["frequency", "
         q1 = [None if getattr(p, f"{quantity}_q1_{suffix}") is None else getattr(p, f"{quantity}_q1_{suffix}") * scale for p in rows]
         q3 = [None if getattr(p, f"{quantity}_q3_{suffix}") is None else getattr(p, f"{quantity}_q3_{suffix}") * scale for p in rows]
         common = dict(
-            x=[p.acquired_at.isoformat() for p in rows], y=values, name=METHOD_LABELS[name],
+            x=[p.acquired_at.isoformat() for p in rows], y=values, name=METHOD_LEGEND[name],
             meta={"role": "trend", "method": name, "quantity": quantity},
             customdata=[[p.session_id, p.n_windows] for p in rows],
             hovertemplate=(f"{METHOD_SHORT[name]}<br>%{{x|%Y-%m-%d %H:%M}}<br>%{{y:.2f}} {unit}"
@@ -368,13 +370,15 @@ def amplitude_trend_figure(points: Sequence[TrendPoint], limb: str) -> go.Figure
         annotations.append(dict(text=label, xref="paper", yref="y", x=1.0, xanchor="right",
                                 y=math.log10(math.sqrt(y0 * y1)), showarrow=False,
                                 font=dict(size=11, color="#444")))
-    figure.update_layout(**_base_layout(
-        f"Amplitude · {limb_label(limb)}",
+    ticks = [v for v in AMPLITUDE_TICKS_MM if low <= v <= high]
+    layout = _base_layout(
+        f"Amplitude (peak to peak, clinical bands) · {limb_label(limb)}",
         xaxis=_axis("Session date", type="date"),
-        yaxis=_axis("Amplitude, peak to peak (mm, log scale) = 2 × sinusoid amplitude", type="log",
-                    range=[math.log10(low), math.log10(high)]),
+        yaxis=_axis("Amplitude, peak to peak (mm)", type="log", range=[math.log10(low), math.log10(high)],
+                    tickvals=ticks, ticktext=[f"{v:g}" for v in ticks]),
         shapes=shapes, annotations=annotations,
-    ))
+    )
+    figure.update_layout(**layout)
     if not figure.data:
         _empty(figure, "No analysed session for this limb yet")
     return figure

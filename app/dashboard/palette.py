@@ -32,6 +32,10 @@ METHOD_LABELS: Final[dict[str, str]] = {
     "kinect": "Kinect skeleton (baseline)",
     "accelerometer": "Accelerometer (ground truth)",
 }
+#: Short names for legends (the plots are narrow).
+METHOD_LEGEND: Final[dict[str, str]] = {
+    "poff": "POFF", "kinect": "Kinect skeleton (baseline)", "accelerometer": "Accelerometer (truth)",
+}
 METHOD_SHORT: Final[dict[str, str]] = {"poff": "POFF", "kinect": "Kinect", "accelerometer": "Accelerometer"}
 METHOD_COLOURS: Final[dict[str, str]] = {
     "poff": OKABE_ITO["blue"],

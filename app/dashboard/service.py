@@ -39,8 +39,13 @@ from app.patients import repository as patients
 from app.pipeline import repository as pipeline
 
 SessionFigure = Literal["psd", "displacement", "alignment"]
-_SESSION_FIGURES = {"psd": figures.psd_figure, "displacement": figures.displacement_figure,
+SESSION_FIGURES = {"psd": figures.psd_figure, "displacement": figures.displacement_figure,
                     "alignment": figures.alignment_figure}
+
+
+def _limb_order(limb: str) -> tuple[bool, str]:
+    """Right before left, as clinicians read them."""
+    return (not limb.startswith("right"), limb)
 
 
 def _pp(amplitude_mm: float | None) -> float | None:
@@ -70,7 +75,7 @@ def list_patients(db: Session, principal: Principal, query: str | None = None,
         out.append(PatientRow(
             id=patient.id, external_id=patient.external_id, n_sessions=n_sessions,
             last_session_at=last,
-            latest=[latest[patient.id][limb] for limb in sorted(latest[patient.id])],
+            latest=[latest[patient.id][limb] for limb in sorted(latest[patient.id], key=_limb_order)],
             marks=StatusMarks(new=unopened.get(patient.id, 0), queued=c["queued"],
                               processing=c["processing"], failed=c["failed"]),
         ))
@@ -140,7 +145,7 @@ def patient_trends(db: Session, principal: Principal, patient_id: uuid.UUID) -> 
     if patient is None:
         return None
     points = trend_points(db, patient)
-    limbs = sorted({p.limb for p in points}, key=lambda limb: (not limb.startswith("right"), limb))
+    limbs = sorted({p.limb for p in points}, key=_limb_order)
     return TrendFigures(limbs=[
         LimbTrends(limb=limb, label=limb_label(limb),
                    frequency=_figure_dict(figures.frequency_trend_figure(points, limb)),
@@ -210,4 +215,4 @@ def session_figure(db: Session, principal: Principal, session_id: uuid.UUID, kin
     if found is None:
         return None
     session, report, _ = found
-    return session, None if report is None else _SESSION_FIGURES[kind](report)
+    return session, None if report is None else SESSION_FIGURES[kind](report)

@@ -9,8 +9,8 @@ const tbody = document.querySelector("#sessions tbody");
 
 function sessionRow(s) {
   return el("tr", { "data-session": s.id, "data-status": s.status },
-    el("td", {}, fmtDate(s.acquired_at)),
-    el("td", {}, s.limb_label),
+    el("td", { class: "nowrap" }, fmtDate(s.acquired_at)),
+    el("td", { class: "nowrap" }, s.limb_label),
     el("td", {}, [s.pose, s.clothing].filter(Boolean).join(" · ")),
     el("td", {}, statusBadge(s.status, s.status_words, s.is_new), " ",
       el("span", { class: "status-words" }, s.status === "done" ? "" : s.status_words)),

@@ -39,7 +39,7 @@ async function load(query) {
     const body = await api(url);
     tbody.replaceChildren(...body.patients.map((p) => el("tr", { "data-patient": p.id },
       el("th", { scope: "row" }, el("a", { href: `/patients/${p.id}` }, p.external_id)),
-      el("td", {}, fmtDate(p.last_session_at)),
+      el("td", { class: "nowrap" }, fmtDate(p.last_session_at)),
       el("td", {}, latest(p.latest)),
       el("td", { class: "num" }, String(p.n_sessions)),
       el("td", {}, marks(p.marks)))));

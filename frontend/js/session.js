@@ -94,10 +94,11 @@ async function showReport(s) {
     return b;
   }));
   windowTable();
-  const kinds = ["psd", "displacement", "alignment"];
-  const figures = await Promise.all(kinds.map((k) => api(`/api/v1/figures/sessions/${sessionId}/${k}`)));
-  for (let i = 0; i < kinds.length; i++) await drawFigure(document.getElementById(kinds[i]), figures[i]);
+  const figures = await api(`/api/v1/figures/sessions/${sessionId}`);
+  for (const kind of ["psd", "displacement", "alignment"]) await drawFigure(document.getElementById(kind), figures[kind]);
 }
+
+let polling = false;
 
 async function load() {
   try {
@@ -109,7 +110,8 @@ async function load() {
     link.textContent = s.external_id;
     facts(s);
     showState(s);
-    if (s.status === "queued" || s.status === "processing") {
+    polling = s.status === "queued" || s.status === "processing";
+    if (polling) {
       setTimeout(load, POLL_MS);
     } else if (s.report) {
       await showReport(s);
@@ -118,6 +120,8 @@ async function load() {
     if (e.status === 404) {
       document.getElementById("session-title").textContent = "Session not found";
       state.replaceChildren(el("p", { class: "panel", role: "alert" }, "There is no such session at your site."));
+    } else if (polling && e.status !== 401) {
+      setTimeout(load, POLL_MS);  // a missed update while processing: ask again
     } else {
       showError(state, e);
     }
