@@ -195,12 +195,16 @@ def test_every_row_names_every_actor() -> None:
 
 
 def test_table_covers_every_route(app) -> None:
-    """A route added to the app but not to the table fails here."""
-    served = {(m, _template(r.path)) for r in app.routes if getattr(r, "include_in_schema", False)
-              and r.path.startswith("/api/v1") for m in r.methods - {"HEAD"}}
-    tabled = {(r.method, _template(r.path)) for r in ROUTES}
-    missing = {f"{m} {p}" for m, p in served} - {f"{m} {p}" for m, p in tabled}
+    """A route added to the API (as published in OpenAPI) but not to the table fails here."""
+    paths = app.openapi()["paths"]
+    served = {f"{method.upper()} {_template(path)}" for path, operations in paths.items()
+              if path.startswith("/api/v1") for method in operations}
+    assert len(served) > 20, "the OpenAPI listing looks wrong"
+    tabled = {f"{r.method} {_template(r.path)}" for r in ROUTES}
+    missing = served - tabled
     assert not missing, f"routes missing from ROUTES: {sorted(missing)}"
+    stale = tabled - served
+    assert not stale, f"rows for routes the API no longer serves: {sorted(stale)}"
 
 
 def _template(path: str) -> str:
