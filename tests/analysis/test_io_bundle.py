@@ -251,3 +251,20 @@ def test_extract_rejects_non_archive(tmp_path):
     p.write_bytes(b"hello")
     with pytest.raises(InvalidRecording, match="not a zip, tar or tar.gz archive"):
         extract_archive(p, tmp_path / "out")
+
+
+def test_real_samples_pass_the_bundle_checks(tmp_path):
+    """The real wide skeleton and a real .IDE file inside a bundle pass check_bundle."""
+    from tests.conftest import SAMPLES_DIR
+
+    wide = (SAMPLES_DIR / "kinect_v2" / "joints_labanotation.csv").read_text()
+    t0_us = 31867373716 / 10  # the skeleton's first timestamp, on the same clock
+    frames = "frame,timestamp_us\n" + "".join(f"{i},{t0_us + 33000 * i:.1f}\n" for i in range(20))
+    root = make_bundle(tmp_path / "b", body_format="labanotation_wide", limb="left_forearm",
+                       accel="ide", files_text={"kinect/body.csv": wide,
+                                                "kinect/frames.csv": frames})
+    assert check_bundle(root, expected_station_id=STATION_ID) == []
+    rec = load_session(root)
+    assert rec.skeleton.joint("ElbowLeft").times_s.size == 371
+    assert rec.skeleton.joint("WristLeft").times_s[-1] == pytest.approx(12.40, abs=0.005)
+    assert rec.accelerometer.times_s.size == 8580

@@ -11,16 +11,23 @@ from app.analysis.errors import InvalidRecording, Problem
 MAX_ROW_PROBLEMS = 5
 
 
-def open_rows(path: Path, name: str) -> Iterator[list[str]]:
-    """Rows of a comma-separated file (UTF-8, optional BOM, LF or CRLF), cells stripped."""
+def open_rows(path: Path, name: str, *, strip: bool = True) -> Iterator[list[str]]:
+    """Rows of a comma-separated file (UTF-8, optional BOM, LF or CRLF).
+
+    Leading spaces after a comma are always dropped; ``strip`` also strips each cell.
+    """
     try:
         handle = path.open("r", encoding="utf-8-sig", newline="")
     except OSError as exc:
         raise InvalidRecording(Problem(name, f"cannot open: {exc}")) from None
     with handle:
         try:
-            for row in csv.reader(handle, skipinitialspace=True):
-                yield [cell.strip() for cell in row]
+            reader = csv.reader(handle, skipinitialspace=True)
+            if strip:
+                for row in reader:
+                    yield [cell.strip() for cell in row]
+            else:
+                yield from reader
         except (UnicodeDecodeError, csv.Error) as exc:
             raise InvalidRecording(Problem(name, f"not a readable UTF-8 CSV file: {exc}")) from None
 

@@ -84,11 +84,12 @@ def read_body_long(path: Path | str, *, t0_us: float, body_id: int | str | None 
     """
     path = Path(path)
     name = name or path.name
-    rows = open_rows(path, name)
+    rows = open_rows(path, name, strip=False)  # cells are stripped per column below
     header = next(rows, None)
     if header is None:
         raise InvalidRecording(Problem(name, f"file is empty (expected header "
                                              f"{','.join(LONG_HEADER)!r})"))
+    header = [h.strip() for h in header]
     lowered = [h.lower() for h in header]
     missing = [c for c in LONG_HEADER if c not in lowered]
     unknown = [h for h in header if h.lower() not in LONG_HEADER]
@@ -103,15 +104,88 @@ def read_body_long(path: Path | str, *, t0_us: float, body_id: int | str | None 
         raise InvalidRecording(Problem(name, f"bad header ({'; '.join(parts)}): expected "
                                              f"{','.join(LONG_HEADER)!r}"))
     col = {c: lowered.index(c) for c in LONG_HEADER}
+    numbered = [(line_no, row) for line_no, row in enumerate(rows, start=2)
+                if row and not (len(row) == 1 and not row[0].strip())]
+    parsed = _long_fast([row for _, row in numbered], col, len(header))
+    if parsed is None:  # something is wrong: the row-by-row pass names each problem
+        parsed = _long_slow(numbered, col, len(header), name)
+    samples, body_frames = parsed
+
+    bodies = list(body_frames)  # insertion order = order first seen
+    if body_id is not None:
+        chosen = str(body_id)
+        if chosen not in body_frames:
+            raise InvalidRecording(Problem(name, f"body_id {chosen} from the manifest is not in the "
+                                                 f"file (bodies present: {', '.join(bodies)})"))
+    else:
+        chosen = max(bodies, key=lambda b: body_frames[b])  # max keeps the first of ties
+    joints = {}
+    for (body, joint), arr in samples.items():
+        if body == chosen:
+            joints[joint] = _track(joint, arr[:, 0], arr[:, 1:4], arr[:, 4:6], arr[:, 6], t0_us)
+    return Skeleton(body_id=chosen, joints=joints)
+
+
+_Parsed = tuple[dict[tuple[str, str], np.ndarray], dict[str, int]]
+
+
+def _long_fast(rows: list[list[str]], col: dict[str, int], n_cols: int) -> _Parsed | None:
+    """Vectorised parse of valid rows; None as soon as any row breaks a rule."""
+    if not rows or any(len(r) != n_cols for r in rows):
+        return None
+    cols = list(zip(*rows))
+    try:
+        t = np.array(cols[col["timestamp_us"]], dtype=np.float64)
+        xyz = np.array([cols[col[c]] for c in ("x_m", "y_m", "z_m")], dtype=np.float64).T
+        uv = np.array([[c or "nan" for c in cols[col[k]]] for k in ("color_u", "color_v")],
+                      dtype=np.float64).T
+    except ValueError:
+        return None
+    if not (np.isfinite(t).all() and np.isfinite(xyz).all()) or (np.diff(t) < 0).any():
+        return None
+    if any(s.lower() in ("nan", "inf", "-inf", "infinity") for s in
+           set(cols[col["color_u"]]) | set(cols[col["color_v"]])):
+        uv = np.where(np.isfinite(uv), uv, np.nan)
+    # Text columns: strip and map each distinct value once, then index by code.
+    state_of = {v: _STATES.get(v.strip().lower()) for v in set(cols[col["state"]])}
+    joint_of = {v: v.strip() for v in set(cols[col["joint"]])}
+    body_names = list(dict.fromkeys(v.strip() for v in cols[col["body_id"]]))
+    if (None in state_of.values() or not set(joint_of.values()) <= _JOINT_SET
+            or "" in body_names):
+        return None
+    state = np.array([state_of[v] for v in cols[col["state"]]], dtype=np.float64)
+    joint_code = {j: i for i, j in enumerate(JOINT_NAMES)}
+    body_code = {b: i for i, b in enumerate(body_names)}
+    jc = np.array([joint_code[joint_of[v]] for v in cols[col["joint"]]], dtype=np.int64)
+    bc = np.array([body_code[v.strip()] for v in cols[col["body_id"]]], dtype=np.int64)
+    key = bc * len(JOINT_NAMES) + jc
+    order = np.argsort(key, kind="stable")  # file order (= time order) inside each group
+    table = np.column_stack([t, xyz, uv, state])[order]
+    sorted_key = key[order]
+    cuts = np.flatnonzero(np.diff(sorted_key)) + 1
+    samples, frames = {}, {}
+    for idx_start, idx_end in zip(np.r_[0, cuts], np.r_[cuts, sorted_key.size]):
+        arr = table[idx_start:idx_end]
+        if (np.diff(arr[:, 0]) == 0).any():
+            return None
+        k = int(sorted_key[idx_start])
+        samples[(body_names[k // len(JOINT_NAMES)], JOINT_NAMES[k % len(JOINT_NAMES)])] = arr
+    seen_t = t[state != NOT_TRACKED]
+    seen_b = bc[state != NOT_TRACKED]
+    for i, body in enumerate(body_names):
+        frames[body] = int(np.unique(seen_t[seen_b == i]).size)
+    return samples, frames
+
+
+def _long_slow(numbered: list[tuple[int, list[str]]], col: dict[str, int], n_cols: int,
+               name: str) -> _Parsed:
+    """Row-by-row parse that reports each broken rule (a few per kind), then raises."""
     found = ProblemList(name)
-    # (body, joint) -> list of (t_us, x, y, z, u, v, state)
     samples: dict[tuple[str, str], list[tuple[float, ...]]] = {}
     body_frames: dict[str, set[float]] = {}
     prev_t = -math.inf
-    n_cols = len(header)
-    for line_no, row in enumerate(rows, start=2):
-        if not row or row == [""]:
-            continue
+    for line_no, raw in numbered:
+        row = [cell.strip() for cell in raw]
         if len(row) != n_cols:
             found.add("columns", f"line {line_no}: expected {n_cols} columns, got {len(row)}")
             continue
@@ -152,36 +226,20 @@ def read_body_long(path: Path | str, *, t0_us: float, body_id: int | str | None 
         if not body:
             found.add("body", f"line {line_no}: body_id is empty")
             continue
-        key = (body, joint)
-        track = samples.setdefault(key, [])
+        track = samples.setdefault((body, joint), [])
         if track and track[-1][0] == t_us:
             found.add("duplicate", f"line {line_no}: {joint} of body {body} appears twice at "
                                    f"timestamp_us {row[col['timestamp_us']]}")
             continue
         track.append((t_us, *xyz, u, v, float(state)))
+        frames = body_frames.setdefault(body, set())
         if state != NOT_TRACKED:
-            body_frames.setdefault(body, set()).add(t_us)
-        else:
-            body_frames.setdefault(body, set())
+            frames.add(t_us)
     if not samples and not found.problems:
         found.add("empty", "no joint rows after the header")
     found.raise_if_any()
-
-    bodies = list(body_frames)  # insertion order = order first seen
-    if body_id is not None:
-        chosen = str(body_id)
-        if chosen not in body_frames:
-            raise InvalidRecording(Problem(name, f"body_id {chosen} from the manifest is not in the "
-                                                 f"file (bodies present: {', '.join(bodies)})"))
-    else:
-        chosen = max(bodies, key=lambda b: len(body_frames[b]))  # max keeps the first of ties
-    joints = {}
-    for (body, joint), rows_ in samples.items():
-        if body != chosen:
-            continue
-        arr = np.asarray(rows_, dtype=np.float64)
-        joints[joint] = _track(joint, arr[:, 0], arr[:, 1:4], arr[:, 4:6], arr[:, 6], t0_us)
-    return Skeleton(body_id=chosen, joints=joints)
+    return ({k: np.asarray(v, dtype=np.float64) for k, v in samples.items()},
+            {b: len(f) for b, f in body_frames.items()})
 
 
 # --------------------------------------------------------------------------- wide
