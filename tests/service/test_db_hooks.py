@@ -76,9 +76,32 @@ def test_request_commits_before_answering_and_rolls_back_on_error(app: FastAPI, 
     test_app.include_router(router)
     with TestClient(test_app) as client:
         assert client.post("/_test/ok").status_code == 200
-        assert seen_by_hook == [1]  # the hook ran after the commit, before the answer
+        assert seen_by_hook == [1]  # the hook saw the committed row
         response = client.post("/_test/fail")
     assert response.status_code == 409
     assert response.headers["content-type"] == "application/problem+json"
     with session_scope(app.state.sessionmaker) as db:
         assert db.scalars(select(Site.name)).all() == ["from request"]
+
+
+def test_a_commit_failure_reaches_the_client(app: FastAPI, clean_db) -> None:
+    """The commit happens before the answer: a failing commit is a 500, not a false 200."""
+    with session_scope(app.state.sessionmaker) as db:
+        db.add(Site(name="taken"))
+    router = APIRouter()
+
+    @router.post("/_test/late-conflict")
+    def late_conflict(db: SessionDep) -> dict:
+        db.add(Site(name="taken"))  # not flushed: the unique violation fires at commit
+        return {"ok": True}
+
+    test_app = FastAPI()
+    test_app.state.sessionmaker = app.state.sessionmaker
+    from app.core.errors import install_error_handlers
+
+    install_error_handlers(test_app)
+    test_app.include_router(router)
+    with TestClient(test_app, raise_server_exceptions=False) as client:
+        response = client.post("/_test/late-conflict")
+    assert response.status_code == 500
+    assert response.headers["content-type"] == "application/problem+json"
