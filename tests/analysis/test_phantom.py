@@ -83,7 +83,7 @@ def _gray(img: np.ndarray) -> np.ndarray:
 @pytest.fixture(scope="module")
 def phantom(tmp_path_factory):
     out = tmp_path_factory.mktemp("phantom")
-    params = SimulationParams(amplitude_mm=4.0, seed=7, **SMALL)
+    params = SimulationParams(amplitude_mm=4.0, seed=7, codec="h264", **SMALL)
     result = simulate_bundle(out, params)
     return result
 
@@ -296,7 +296,7 @@ def test_cli_simulate_writes_bundle_truth_and_archive(tmp_path, capsys):
     assert Path(info["truth"]).is_file()
     with zipfile.ZipFile(info["archive"]) as zf:
         names = zf.namelist()
-    assert names[0] == "manifest.json" and "kinect/color.mp4" in names
+    assert names[0] == "manifest.json" and "kinect/color.avi" in names  # default mjpg
     truth = json.loads(Path(info["truth"]).read_text())
     assert truth["frequency_hz"] == 6.0 and truth["accelerometer"] is None
     assert tremor_main(["simulate", str(out), "--seconds", "2"]) == 2  # not empty any more

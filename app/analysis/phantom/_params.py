@@ -42,7 +42,8 @@ class SimulationParams(BaseModel):
     seconds: float = Field(20.0, ge=2.0, le=600.0, description="video duration")
     side: Literal["right", "left"] = "right"
     clothing: Literal["t-shirt", "sleeve"] = "t-shirt"
-    codec: Codec = "h264"
+    codec: Codec = Field("mjpg", description="mjpg (default: faithful to sub-pixel motion), "
+                         "h264 (CRF 18, realistic, erases weak sub-pixel motion), ffv1 (lossless), mp4v")
     seed: int = Field(0, ge=0, le=2**63 - 1)
     width: int = Field(REF_WIDTH_PX, ge=64, le=3840)
     height: int = Field(REF_HEIGHT_PX, ge=36, le=2160)
