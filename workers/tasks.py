@@ -14,9 +14,7 @@ from __future__ import annotations
 import logging
 import uuid
 
-from celery.utils.time import get_exponential_backoff_interval
-
-from app.pipeline.service import OutcomeKind, Transient, attempt_owner, is_transient
+from app.pipeline.service import OutcomeKind, Transient, attempt_owner, backoff_s, is_transient
 from workers.celery_app import TASK_PROCESS_SESSION, celery_app
 from workers.runtime import runtime
 
@@ -41,9 +39,7 @@ def process_session(self, session_id: str, request_id: str | None = None,
                       session_id, transient_retries, exc)
             rt.give_up(sid, rid, exc)
             return "gave_up"
-        countdown = get_exponential_backoff_interval(
-            factor=rt.settings.retry_backoff_s, retries=transient_retries,
-            maximum=rt.settings.retry_backoff_max_s, full_jitter=True)
+        countdown = backoff_s(transient_retries, rt.settings)
         log.warning("session %s: transient error (%s); retry %d in %.1f s",
                     session_id, exc, transient_retries + 1, countdown)
         raise self.retry(

@@ -11,7 +11,6 @@ sweep is what survives a restart).
 from __future__ import annotations
 
 import logging
-import random
 import threading
 import time
 import uuid
@@ -22,15 +21,10 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from app.pipeline.config import PipelineSettings
 from app.pipeline.dispatch import run_delivery, sweep
-from app.pipeline.service import Outcome, OutcomeKind, Transient, attempt_owner, is_transient
+from app.pipeline.service import (Outcome, OutcomeKind, Transient, attempt_owner, backoff_s,
+                                  is_transient)
 
 log = logging.getLogger(__name__)
-
-
-def backoff_s(retries: int, settings: PipelineSettings) -> float:
-    """Exponential backoff with full jitter: uniform in [0, min(cap, base * 2**retries)]."""
-    return random.uniform(0.0, min(settings.retry_backoff_max_s,
-                                   settings.retry_backoff_s * (2 ** retries)))
 
 
 class EmbeddedExecutor:

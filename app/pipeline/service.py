@@ -11,6 +11,7 @@ from __future__ import annotations
 import enum
 import logging
 import os
+import random
 import socket
 import tempfile
 import threading
@@ -97,6 +98,13 @@ def is_transient(exc: BaseException) -> bool:
                             kombu.exceptions.OperationalError, ConnectionError))
 
 
+def backoff_s(retries: int, settings: PipelineSettings) -> float:
+    """Exponential backoff with full jitter: uniform in [0, min(cap, base * 2**retries)]
+    (jitter spreads the retries of many workers after a shared outage)."""
+    return random.uniform(0.0, min(settings.retry_backoff_max_s,
+                                   settings.retry_backoff_s * (2 ** retries)))
+
+
 def attempt_owner(tag: str) -> str:
     """A lease owner naming the host, the process and this attempt."""
     return f"{socket.gethostname()}:{os.getpid()}/{tag}/{uuid.uuid4().hex[:8]}"
@@ -144,7 +152,7 @@ class ProgressWriter:
                     )
             except Exception:
                 log.warning("session %s: progress write failed", self.session_id, exc_info=True)
-        if changed:
+        if changed and stage != "store":  # "store" pauses inside the store transaction
             pause_point(stage)  # test hook, see app.pipeline.hooks
 
 

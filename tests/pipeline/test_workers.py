@@ -157,7 +157,8 @@ def test_postgres_connection_dropped_while_storing_is_retried_with_no_partial_ru
     (pause / "store.go").touch()
     states = wait_terminal(pg_factory, [sid], 120, lambda: _logs(workers.all))
     assert states[sid][0] is SessionStatus.done, states
-    assert "transient error" in _logs(workers.all)
+    log = "".join(w.log() for w in workers.all)
+    assert "transient error (OperationalError" in log and "retry 1" in log
     with session_scope(pg_factory) as db:
         run = db.scalar(select(AnalysisRun).where(AnalysisRun.session_id == sid))
         n_windows = db.scalar(select(func.count()).select_from(AnalysisWindow)
