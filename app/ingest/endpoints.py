@@ -147,9 +147,9 @@ async def upload_session(request: Request, response: Response, db: SessionDep,
         except MultipartError as exc:
             await sink.abandon()
             raise BadRequest(str(exc), errors=[_problem("bundle", str(exc))]) from exc
-        except ClientDisconnect:
+        except ClientDisconnect:  # nobody to answer; the spool is removed below
             await sink.abandon()
-            raise
+            return Response(status_code=400)  # type: ignore[return-value]
         writer.close()
         assert principal.station is not None
         session, duplicate = await run_in_threadpool(

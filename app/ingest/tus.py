@@ -430,12 +430,15 @@ async def upload_patch(upload_id: str, request: Request, db: SessionDep, setting
             raise TusError(413, "Content Too Large", f"the chunk goes past Upload-Length "
                                                      f"{state.length}") from None
         except ClientDisconnect:
-            await sink.abandon()
-            writer.close()
             _drop_hash(upload_id)
             if checksum is not None:  # a partial chunk cannot be verified: drop it
+                await sink.abandon()
+                writer.close()
                 _truncate(paths.data, offset)
-            raise
+            else:  # keep every byte that arrived: the client resumes after them
+                await sink.flush()
+                writer.close()
+            return Response(status_code=400, headers={"Tus-Resumable": TUS_VERSION})
         except BaseException:
             await sink.abandon()
             writer.close()

@@ -119,13 +119,15 @@ def live_server(app: FastAPI) -> Iterator[str]:
 
 
 class CuttingProxy:
-    """Forward 127.0.0.1:<port> to ``target``; the first connection whose client has sent
-    more than ``cut_after_bytes`` is reset, every other one is forwarded untouched."""
+    """Forward 127.0.0.1:<port> to ``target``; once clients have sent more than
+    ``cut_after_bytes`` in all, the connection carrying that byte is reset (once)."""
 
     def __init__(self, target_port: int, cut_after_bytes: int):
         self.target_port = target_port
         self.cut_after_bytes = cut_after_bytes
         self.cuts = 0
+        self.sent = 0
+        self._lock = threading.Lock()
         self._listener = socket.create_server(("127.0.0.1", 0))
         self.port = self._listener.getsockname()[1]
         self._stop = False
@@ -146,18 +148,22 @@ class CuttingProxy:
             threading.Thread(target=self._pipe, args=(upstream, client, False), daemon=True).start()
 
     def _pipe(self, src: socket.socket, dst: socket.socket, upstream: bool) -> None:
-        sent = 0
         try:
             while data := src.recv(1 << 16):
-                if upstream and self.cuts == 0 and sent + len(data) > self.cut_after_bytes:
-                    self.cuts += 1
-                    dst.sendall(data[: self.cut_after_bytes - sent])
-                    for s in (src, dst):
-                        s.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, b"\x01\0\0\0\0\0\0\0")
-                        s.close()
-                    return
+                if upstream:
+                    with self._lock:
+                        cut = self.cuts == 0 and self.sent + len(data) > self.cut_after_bytes
+                        keep = self.cut_after_bytes - self.sent
+                        self.sent += len(data)
+                        if cut:
+                            self.cuts += 1
+                    if cut:
+                        dst.sendall(data[:keep])
+                        for s in (src, dst):  # shutdown wakes the other pipe's recv
+                            s.shutdown(socket.SHUT_RDWR)
+                            s.close()
+                        return
                 dst.sendall(data)
-                sent += len(data)
         except OSError:
             pass
         finally:
