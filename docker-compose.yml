@@ -8,7 +8,6 @@
 #
 # More analysis capacity: `docker compose up -d --scale worker=N`, or start `tremor worker`
 # on other machines with the same TREMOR_DATABASE_URL, TREMOR_BROKER_URL and data store.
-name: tremor
 
 x-tremor-environment: &tremor-environment
   TREMOR_ENV: production

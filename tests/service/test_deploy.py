@@ -11,7 +11,7 @@ import subprocess
 import pytest
 import yaml
 
-from tests.conftest import REPO_DIR
+from tests.conftest import REPO_DIR, require_service
 
 COMPOSE = REPO_DIR / "docker-compose.yml"
 DOCKERFILE = REPO_DIR / "Dockerfile"
@@ -73,13 +73,20 @@ def test_dockerfile_builds_the_console_script() -> None:
         assert (REPO_DIR / path).exists(), path
 
 
-def test_docker_compose_config_accepts_it() -> None:
+def _compose_command() -> list[str] | None:
+    """``docker compose`` (v2 plugin) when it answers, else Debian's ``docker-compose``."""
     docker = shutil.which("docker")
-    probe = subprocess.run([docker, "compose", "version"], capture_output=True, text=True) \
-        if docker else None
-    if probe is None or probe.returncode != 0:
-        pytest.skip("the docker compose plugin is not installed (structure checked above)")
+    if docker and subprocess.run([docker, "compose", "version"], capture_output=True).returncode == 0:
+        return [docker, "compose"]
+    legacy = shutil.which("docker-compose")
+    return [legacy] if legacy else None
+
+
+def test_docker_compose_config_accepts_it() -> None:
+    command = _compose_command()
+    if command is None:
+        require_service("docker compose", "neither the compose plugin nor docker-compose is installed")
     env = {"POSTGRES_PASSWORD": "x", "TREMOR_SECRET_KEY": "y" * 40, "PATH": "/usr/bin:/bin"}
-    result = subprocess.run([docker, "compose", "-f", str(COMPOSE), "config", "--quiet"],
+    result = subprocess.run([*command, "-f", str(COMPOSE), "config", "--quiet"],
                             capture_output=True, text=True, env=env)
     assert result.returncode == 0, result.stderr
