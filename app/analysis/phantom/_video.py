@@ -4,11 +4,11 @@
   of the ``imageio-ffmpeg`` package; raw BGR frames are piped to its stdin, so encoding
   runs in a second process beside the renderer.
 * ``ffv1``: lossless FFV1 in Matroska, same pipe.
-* ``mjpg``: OpenCV's own MJPEG encoder (AVI), quality 95.
+* ``mjpg``: JPEG quality 95 (``cv2.imencode``, libjpeg-turbo) muxed into AVI by FFmpeg.
 * ``mp4v``: OpenCV/FFmpeg MPEG-4 part 2, its default quality (a deliberately lossy case).
 
-OpenCV writers run in a background thread (OpenCV releases the GIL while encoding),
-so with every codec the encoder works beside the renderer on a second core.
+OpenCV encoding runs in a background thread (OpenCV releases the GIL while encoding),
+FFmpeg in its own process: with every codec the encoder works beside the renderer.
 
 Fidelity, measured on a 0.5 mm, 5 Hz tremor of a sleeved forearm at 4 m in 1080p
 (one-parameter Lucas-Kanade of the forearm rotation against a noise-free reference,
@@ -49,29 +49,28 @@ class VideoSink:
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
         self.n_frames = 0
+        ff = [ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-y"]
+        tail = ["-an", "-fflags", "+bitexact", "-map_metadata", "-1", str(self.path)]
         if codec in ("h264", "ffv1"):
             out_args = (["-c:v", "libx264", "-preset", H264_PRESET, "-crf", str(H264_CRF),
                          "-pix_fmt", "yuv420p"] if codec == "h264"
                         else ["-c:v", "ffv1", "-level", "3", "-pix_fmt", "bgr0"])
-            cmd = [ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-y",
-                   "-f", "rawvideo", "-pix_fmt", "bgr24", "-s", f"{width}x{height}",
-                   "-framerate", f"{fps:.6f}", "-i", "-", "-an", *out_args,
-                   "-fflags", "+bitexact", "-map_metadata", "-1", str(self.path)]
+            cmd = ff + ["-f", "rawvideo", "-pix_fmt", "bgr24", "-s", f"{width}x{height}",
+                        "-framerate", f"{fps:.6f}", "-i", "-", *out_args] + tail
             self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
-        elif codec in ("mjpg", "mp4v"):
-            if codec == "mjpg":
-                self._writer = cv2.VideoWriter(str(self.path), cv2.CAP_OPENCV_MJPEG,
-                                               cv2.VideoWriter_fourcc(*"MJPG"), fps, (width, height))
-            else:
-                self._writer = cv2.VideoWriter(str(self.path), cv2.CAP_FFMPEG,
-                                               cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
+        elif codec == "mjpg":
+            # JPEG-encode here (libjpeg-turbo, quality 95) and let FFmpeg only mux the
+            # JPEGs into AVI: OpenCV's built-in MJPEG writer takes 60-75 ms per 1080p
+            # frame, cv2.imencode about 15 ms.
+            cmd = ff + ["-f", "mjpeg", "-framerate", f"{fps:.6f}", "-i", "-", "-c:v", "copy"] + tail
+            self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
+            self._start_thread()
+        elif codec == "mp4v":
+            self._writer = cv2.VideoWriter(str(self.path), cv2.CAP_FFMPEG,
+                                           cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
             if not self._writer.isOpened():
                 raise RuntimeError(f"OpenCV cannot open a {codec} writer for {self.path}")
-            if codec == "mjpg":
-                self._writer.set(cv2.VIDEOWRITER_PROP_QUALITY, MJPEG_QUALITY)
-            self._queue = queue.Queue(maxsize=4)
-            self._thread = threading.Thread(target=self._drain, name="phantom-video", daemon=True)
-            self._thread.start()
+            self._start_thread()
         else:
             raise ValueError(f"codec must be mjpg, mp4v, ffv1 or h264, got {codec!r}")
 
@@ -79,16 +78,24 @@ class VideoSink:
         if frame.shape != (self.size[1], self.size[0], 3) or frame.dtype != np.uint8:
             raise ValueError(f"frame must be uint8 {self.size[1]}x{self.size[0]}x3, got "
                              f"{frame.dtype} {frame.shape}")
-        if self._proc is not None:
-            try:
-                self._proc.stdin.write(np.ascontiguousarray(frame).data)
-            except BrokenPipeError:
-                raise RuntimeError(f"ffmpeg stopped: {self._stderr()}") from None
-        else:
+        if self._thread is not None:
             if self._error is not None:
                 raise RuntimeError(f"video writer failed: {self._error}")
             self._queue.put(frame)
+        else:
+            self._pipe(np.ascontiguousarray(frame).data)
         self.n_frames += 1
+
+    def _pipe(self, data) -> None:
+        try:
+            self._proc.stdin.write(data)
+        except BrokenPipeError:
+            raise RuntimeError(f"ffmpeg stopped: {self._stderr()}") from None
+
+    def _start_thread(self) -> None:
+        self._queue = queue.Queue(maxsize=4)
+        self._thread = threading.Thread(target=self._drain, name="phantom-video", daemon=True)
+        self._thread.start()
 
     def _drain(self) -> None:
         while True:
@@ -96,8 +103,15 @@ class VideoSink:
             if frame is None:
                 return
             try:
-                if self._error is None:
+                if self._error is not None:
+                    continue
+                if self._writer is not None:
                     self._writer.write(frame)
+                else:
+                    ok, jpeg = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, MJPEG_QUALITY])
+                    if not ok:
+                        raise RuntimeError("JPEG encoding failed")
+                    self._pipe(jpeg.data)
             except BaseException as exc:  # pragma: no cover - reported by write/close
                 self._error = exc
 
@@ -113,6 +127,7 @@ class VideoSink:
         return self._proc.stderr.read().decode(errors="replace").strip()
 
     def close(self) -> None:
+        self._stop_thread()
         if self._proc is not None:
             self._proc.stdin.close()
             rc = self._proc.wait()
@@ -122,19 +137,20 @@ class VideoSink:
             if rc != 0:
                 raise RuntimeError(f"ffmpeg failed ({rc}) writing {self.path}: {err}")
         if self._writer is not None:
-            self._stop_thread()
             self._writer.release()
             self._writer = None
-            if self._error is not None:
-                raise RuntimeError(f"video writer failed writing {self.path}: {self._error}")
+        if self._error is not None:
+            raise RuntimeError(f"video writer failed writing {self.path}: {self._error}")
 
     def abort(self) -> None:
+        if self._thread is not None:
+            self._error = self._error or RuntimeError("aborted")
+            self._stop_thread()
         if self._proc is not None:
             self._proc.kill()
             self._proc.wait()
             self._proc = None
         if self._writer is not None:
-            self._stop_thread()
             self._writer.release()
             self._writer = None
 
