@@ -14,7 +14,8 @@ Content
     ``body_format`` ("long" or "labanotation_wide"); ``accel``: None, "csv" (200 Hz,
     in g, seconds) or "ide" (a copy of the real ``SSX_Data.IDE`` sample, channel 32);
     ``accel_rate_hz`` (CSV rate, 200.0); ``depth`` (True: a ``kinect/depth/`` folder
-    with one 16-bit PNG).
+    with one 16-bit PNG); ``video_source``: copy this video file instead of writing
+    one (it must have ``n_frames`` frames of ``width`` x ``height``).
 
 Breaking things
     ``manifest_overrides``: dict deep-merged into the manifest *after* hashing (use
@@ -102,6 +103,7 @@ def make_bundle(root: Path, *, n_frames: int = 20, width: int = 64, height: int 
                 limb: str = "right_forearm", station_id: str = STATION_ID,
                 body_format: str = "long", accel: str | None = None,
                 accel_rate_hz: float = 200.0, depth: bool = False,
+                video_source: Path | None = None,
                 manifest_overrides: dict | None = None, extra_video_frames: int = 0,
                 drop_joints: Iterable[str] = (), files_text: dict[str, str] | None = None,
                 tamper: Iterable[str] = (), unlisted: dict[str, bytes] | None = None,
@@ -114,7 +116,11 @@ def make_bundle(root: Path, *, n_frames: int = 20, width: int = 64, height: int 
     side = "Right" if limb == "right_forearm" else "Left"
     drop = set(drop_joints)
 
-    _write_video(root / video_name, n_frames + extra_video_frames, width, height, fourcc)
+    if video_source is not None:
+        (root / video_name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(video_source, root / video_name)
+    else:
+        _write_video(root / video_name, n_frames + extra_video_frames, width, height, fourcc)
     stamps = TIMESTAMP0_US + FRAME_STEP_US * np.arange(n_frames)
     (root / "kinect/frames.csv").write_text(
         "frame,timestamp_us\n" + "".join(f"{i},{t}\n" for i, t in enumerate(stamps)))
