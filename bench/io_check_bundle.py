@@ -10,7 +10,6 @@ frames by decoding them all (``grab()``), which is what the check avoids.
 from __future__ import annotations
 
 import argparse
-import shutil
 import subprocess
 import sys
 import tempfile

@@ -144,6 +144,8 @@ def test_invalid_manifest_still_checks_listed_hashes(tmp_path):
     assert "manifest.json: limb:" in text and "manifest.json: pose:" in text
     assert "kinect/frames.csv: SHA-256 mismatch" in text
     assert "not listed" not in text  # no noise from a manifest that could not be read
+    text = _msgs(check_bundle(root, expected_station_id="clinic-z"))
+    assert "station_id: 'clinic-a-station-1' is not the uploading station 'clinic-z'" in text
 
 
 def test_manifest_missing_or_not_json(tmp_path):

@@ -164,7 +164,8 @@ def read_accel_csv(path: Path | str, *, units: str, time_unit: str, name: str | 
             header_line = handle.readline()
             header = [h.strip().lower() for h in header_line.strip().split(",")]
             if not header_line.strip():
-                raise InvalidRecording(Problem(name, "file is empty (expected header 'time, x, y, z')"))
+                raise InvalidRecording(Problem(name, "file is empty "
+                                                     "(expected header 'time, x, y, z')"))
             if header != CSV_HEADER:
                 raise header_problem(name, header, CSV_HEADER)
             try:

@@ -115,8 +115,8 @@ def read_body_long(path: Path | str, *, t0_us: float, body_id: int | str | None 
     if body_id is not None:
         chosen = str(body_id)
         if chosen not in body_frames:
-            raise InvalidRecording(Problem(name, f"body_id {chosen} from the manifest is not in the "
-                                                 f"file (bodies present: {', '.join(bodies)})"))
+            raise InvalidRecording(Problem(name, f"body_id {chosen} from the manifest is not in "
+                                                 f"the file (bodies present: {', '.join(bodies)})"))
     else:
         chosen = max(bodies, key=lambda b: body_frames[b])  # max keeps the first of ties
     joints = {}
@@ -219,7 +219,8 @@ def _long_slow(numbered: list[tuple[int, list[str]]], col: dict[str, int], n_col
             continue
         if t_us < prev_t:
             found.add("order", f"line {line_no}: timestamp_us {row[col['timestamp_us']]} is "
-                               f"before the previous row's {prev_t:.0f} (rows must be in time order)")
+                               f"before the previous row's {prev_t:.0f} "
+                               "(rows must be in time order)")
             continue
         prev_t = t_us
         body = row[col["body_id"]]

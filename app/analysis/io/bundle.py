@@ -27,7 +27,7 @@ import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 
 import numpy as np
 from pydantic import ValidationError
@@ -205,8 +205,8 @@ def _check_limb(skeleton: Skeleton, m: Manifest, stamps: np.ndarray, found: _Ins
         if seen.size == 0:
             found.add(m.kinect.body, f"{joint} of body {skeleton.body_id} is never tracked")
         elif seen[-1] < 0.0 or seen[0] > video_end_s:
-            found.add(m.kinect.body, f"{joint} is tracked from {seen[0]:.2f} s to {seen[-1]:.2f} s, "
-                                     f"outside the color video (0 to {video_end_s:.2f} s from the "
+            found.add(m.kinect.body, f"{joint} is tracked from {seen[0]:.2f} s to "
+                                     f"{seen[-1]:.2f} s, outside the color video (0 to {video_end_s:.2f} s from the "
                                      "first color frame): skeleton and video do not overlap")
 
 
@@ -232,9 +232,10 @@ def _inspect(root: Path, expected_station_id: str | None, verify_hashes: bool) -
         found.problems.extend(pydantic_problems(exc, MANIFEST_NAME))
         if verify_hashes:
             _check_files(root, _raw_files(raw), present, found, report_unlisted=False)
-        if expected_station_id is not None and isinstance(raw, dict) \
-                and isinstance(raw.get("station_id"), str) and raw["station_id"] != expected_station_id:
-            found.add(MANIFEST_NAME, _station_msg(raw["station_id"], expected_station_id))
+        station = raw.get("station_id") if isinstance(raw, dict) else None
+        if expected_station_id is not None and isinstance(station, str) \
+                and station != expected_station_id:
+            found.add(MANIFEST_NAME, _station_msg(station, expected_station_id))
         return found
     found.manifest = manifest
     if expected_station_id is not None and manifest.station_id != expected_station_id:

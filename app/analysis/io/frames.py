@@ -31,7 +31,8 @@ def read_frames(path: Path | str, *, name: str | None = None) -> np.ndarray:
     rows = open_rows(path, name)
     header = next(rows, None)
     if header is None:
-        raise InvalidRecording(Problem(name, "file is empty (expected header 'frame,timestamp_us')"))
+        raise InvalidRecording(Problem(name, "file is empty "
+                                             "(expected header 'frame,timestamp_us')"))
     if [h.lower() for h in header] != FRAMES_HEADER:
         raise header_problem(name, header, FRAMES_HEADER)
     found = ProblemList(name)

@@ -10,15 +10,17 @@ written by ``cv2.VideoWriter`` (mp4v, MJPG, FFV1) and by imageio-ffmpeg's ffmpeg
 * MP4/MOV: ``CAP_PROP_FRAME_COUNT`` is the sample table's count and equals the
   decoded count in every case, constant or variable rate. It is trusted (no decoding).
 * MKV/WebM: the container stores no count; OpenCV estimates duration x frame rate,
-  which is right at constant rate and wrong at variable rate (97 reported for 73
-  frames when the rate halves half-way, as the Kinect does in low light).
+  which is right at constant rate and wrong at variable rate (1080p, 90 frames with
+  the rate halved after frame 45, as the Kinect does in low light: 89 reported for 68
+  decoded).
 * AVI: the header counts index entries, which include the empty "drop" chunks ffmpeg
-  writes for variable rate (97 reported for 73 decodable frames).
+  writes for variable rate (87-89 reported for 68 decoded).
 
 For the untrusted containers the packets of the video stream are counted with
 ffmpeg's stream copy (``-c copy -f null``: reads the file, decodes nothing), which
-equalled the decoded count in every case; when the ffmpeg binary is missing the
-frames are counted by ``grab()`` (which decodes).
+equalled the decoded count in every case, 10-100x faster than decoding (a 75 MB,
+900-frame 1080p H.264 MKV: 0.5 s against 12 s by ``grab()``, ``bench/io_check_bundle.py``);
+when the ffmpeg binary is missing the frames are counted by ``grab()`` (which decodes).
 """
 from __future__ import annotations
 
