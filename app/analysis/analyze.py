@@ -156,7 +156,8 @@ def _start_points(limb: LimbAtFrames, span: WindowSpan):
 
 def track_forearm(rec: SessionRecording, limb: LimbAtFrames, spans: list[WindowSpan],
                   mode: str = "roi", flow_method: str = "dis",
-                  progress: Progress = _noop) -> dict[int, RigidFit]:
+                  progress: Progress = _noop, band_hz: tuple[float, float] = (1.0, 10.0)
+                  ) -> dict[int, RigidFit]:
     """POFF steps 2-4 for the given windows in one pass over the video.
 
     Returns the rigid-limb fit (wrist displacement in pixels per frame) per window index.
@@ -196,7 +197,8 @@ def track_forearm(rec: SessionRecording, limb: LimbAtFrames, spans: list[WindowS
     fits = {}
     for w in windows:
         try:
-            fits[w.span.index] = fit_rigid_limb(w.tracker.perpendicular_px(), w.tracker.points.along)
+            fits[w.span.index] = fit_rigid_limb(w.tracker.perpendicular_px(), w.tracker.points.along,
+                                                fs_hz=float(video.fps), band_hz=band_hz)
         except ValueError:
             continue
     return fits
@@ -317,25 +319,36 @@ def _accel_kwargs(params: AnalysisParameters) -> dict:
 def _accelerometer(rec: SessionRecording, limb: LimbAtFrames, facts: list[_SpanFacts],
                    params: AnalysisParameters, warnings: list[str], progress: Progress
                    ) -> tuple[MethodResult | None, Alignment | None]:
-    """Align the accelerometer's clock on the Kinect wrist track, then analyse its
-    windows on the same starts as POFF (Kinect time base)."""
-    from app.analysis.accelerometer import accelerometer_displacement_mm, accelerometer_windows
-    from app.analysis.alignment import align_clocks
-
+    """Align the accelerometer's clock on the Kinect wrist track (the reference noted in
+    the report's ``alignment.reference``), then analyse its windows on the same starts as
+    POFF (Kinect time base). When the alignment fails or is weak the accelerometer is
+    left out with a warning, never reported on its own clock next to the others."""
     acc = rec.accelerometer
     if acc is None:
         return None, None
-    progress("accelerometer", 0.0)
-    disp = accelerometer_displacement_mm(acc, band_hz=params.band_hz, trim_s=params.trim_s)
-    progress("accelerometer", 0.5)
+    from app.analysis.accelerometer import accelerometer_displacement_mm, accelerometer_windows
+    from app.analysis.alignment import align_clocks
+
     progress("alignment", 0.0)
-    alignment = align_clocks(limb.times_s, limb.wrist_m, disp)
+    try:
+        found = align_clocks(limb.times_s, limb.wrist_m, acc, band_hz=params.band_hz)
+    except AnalysisError as exc:
+        warnings.append(f"the accelerometer could not be aligned to the Kinect clock ({exc}): "
+                        "accelerometer results omitted")
+        return None, None
     progress("alignment", 1.0)
-    if alignment.ncc_peak < MIN_ALIGNMENT_NCC:
+    alignment = Alignment(offset_s=float(found.offset_s), ncc_peak=float(found.ncc_peak),
+                          drift_ppm=None if found.drift_ppm is None else float(found.drift_ppm),
+                          reference="kinect", lag_s=np.round(found.lag_s, 6).tolist(),
+                          ncc=np.round(found.ncc, 6).tolist())
+    if not alignment.ncc_peak >= MIN_ALIGNMENT_NCC:
         warnings.append(f"the accelerometer could not be aligned to the Kinect clock (NCC peak "
                         f"{alignment.ncc_peak:.2f} below {MIN_ALIGNMENT_NCC:.2f}; was the wrist "
                         "shaken at the start?): accelerometer results omitted")
         return None, alignment
+    progress("accelerometer", 0.0)
+    disp = accelerometer_displacement_mm(acc, band_hz=params.band_hz, trim_s=params.trim_s)
+    progress("accelerometer", 0.5)
     spans = [f.span for f in facts]
     metrics = accelerometer_windows(disp, [s.start_s for s in spans], params.window_s,
                                     offset_s=alignment.offset_s, drift_ppm=alignment.drift_ppm,
@@ -446,7 +459,7 @@ def analyze_session(rec: SessionRecording, params: AnalysisParameters | None = N
 
     t0 = time.perf_counter()
     progress("decode", 0.0)
-    fits = track_forearm(rec, limb, still, params.mode, params.flow, progress)
+    fits = track_forearm(rec, limb, still, params.mode, params.flow, progress, params.band_hz)
     progress("decode", 1.0)
     timings["flow"] = time.perf_counter() - t0
 

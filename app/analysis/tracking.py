@@ -148,13 +148,20 @@ def _line_fit(d: np.ndarray, along: np.ndarray) -> tuple[np.ndarray, np.ndarray,
 
 
 def fit_rigid_limb(perpendicular_px: np.ndarray, along: np.ndarray, at: float = 1.0,
-                   max_iterations: int = 5) -> RigidFit:
+                   max_iterations: int = 5, fs_hz: float | None = None,
+                   band_hz: tuple[float, float] = (1.0, 10.0)) -> RigidFit:
     """Fit ``d(t, s) = a(t) + b(t)·s`` to every frame, rejecting inconsistent points.
 
     A point is an outlier when its residual RMS over the window is more than
     :data:`OUTLIER_SIGMAS` robust sigmas (1.4826 × MAD) above the median of all points
     (a point that slid off the forearm, or lies on an untextured patch); rejection is
     repeated until no point is dropped.
+
+    With ``fs_hz`` the rejection and ``r2`` are computed on the displacements
+    band-passed to ``band_hz`` (zero phase): each point's flow error accumulates into a
+    slow random walk of its own, which is not tremor and would otherwise dominate both.
+    ``wrist_px`` is always the fit of the raw displacements (over the kept points), so
+    the spectral chain band-passes it once.
 
     Parameters
     ----------
@@ -164,6 +171,9 @@ def fit_rigid_limb(perpendicular_px: np.ndarray, along: np.ndarray, at: float = 
         Positions of the points from elbow (0) to wrist (1).
     at : float
         Where to read the model (1 = the wrist).
+    fs_hz : float, optional
+        Frame rate for the band-passed consistency (skipped for windows too short to
+        filter).
     """
     d = np.asarray(perpendicular_px, float)
     along = np.asarray(along, float)
@@ -174,8 +184,14 @@ def fit_rigid_limb(perpendicular_px: np.ndarray, along: np.ndarray, at: float = 
     if kept.sum() < MIN_POINTS or np.ptp(along[kept]) <= 0:
         raise ValueError(f"only {int(kept.sum())} finite points spread along the forearm; "
                          f"the rigid fit needs {MIN_POINTS}")
+    judged = d
+    if fs_hz is not None and d.shape[0] > 3 * int(fs_hz / band_hz[0]):
+        from app.analysis.filters import bandpass
+
+        judged = np.where(finite, d, 0.0)
+        judged = np.column_stack([bandpass(judged[:, k], fs_hz, band_hz) for k in range(d.shape[1])])
     for _ in range(max_iterations):
-        a, b, res = _line_fit(d[:, kept], along[kept])
+        a, b, res = _line_fit(judged[:, kept], along[kept])
         rms = np.sqrt(np.mean(res ** 2, axis=0))
         med = np.median(rms)
         sigma = 1.4826 * np.median(np.abs(rms - med))
@@ -184,10 +200,11 @@ def fit_rigid_limb(perpendicular_px: np.ndarray, along: np.ndarray, at: float = 
             break
         idx = np.flatnonzero(kept)
         kept[idx[bad]] = False
-    a, b, res = _line_fit(d[:, kept], along[kept])
-    dk = d[:, kept]
-    total = float(np.sum((dk - dk.mean()) ** 2))
+    _, _, res = _line_fit(judged[:, kept], along[kept])
+    jk = judged[:, kept]
+    total = float(np.sum((jk - jk.mean()) ** 2))
     r2 = 1.0 - float(np.sum(res ** 2)) / total if total > 0 else 0.0
+    a, b, _ = _line_fit(d[:, kept], along[kept])
     return RigidFit(wrist_px=a + b * at, intercept_px=a, slope_px=b, r2=max(0.0, r2), kept=kept)
 
 

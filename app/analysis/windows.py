@@ -2,19 +2,17 @@
 still enough, and the image rectangle (ROI) covering the forearm in them.
 
 A window is analysed when the wrist travels less than ``max_travel_mm`` (10 cm) in it:
-a limb held out, or moving slowly. Travel is the diameter of the wrist's path after a
-5-sample running median, so one wild skeleton frame does not disqualify a window.
+a limb held out, or moving slowly. Travel is the extent of the wrist's positions between
+their 5th and 95th percentiles, so a few wild skeleton frames do not disqualify a window.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import median_filter
-from scipy.spatial.distance import pdist
 
-#: Running-median length (samples) applied before measuring travel.
-TRAVEL_MEDIAN_SAMPLES = 5
+#: Travel is measured between these percentiles of the wrist's positions (and 100 - it).
+TRAVEL_PERCENTILE = 5.0
 
 
 @dataclass(frozen=True)
@@ -77,18 +75,20 @@ def forearm_roi(points_px: np.ndarray, frame_width: int, frame_height: int,
 
 
 def wrist_travel_mm(position_m: np.ndarray) -> float:
-    """Largest distance between any two wrist positions of a window, mm.
+    """How far the wrist travelled in a window, mm: the diagonal of the box spanned by the
+    5th to 95th percentile of each camera axis.
 
-    A 5-sample running median per axis first removes single-frame jumps. NaN rows are
-    ignored; ``nan`` when fewer than two rows are finite.
+    Percentiles instead of the extremes make it blind to a few wild skeleton frames (the
+    Kinect's Inferred joints jump by centimetres) while a real reach or a shake, which
+    fills the window, counts in full. (A running median would be blind to a fast shake
+    too.) NaN rows are ignored; ``nan`` when fewer than two rows are finite.
     """
     pos = np.asarray(position_m, float)
     pos = pos[np.isfinite(pos).all(axis=1)]
     if pos.shape[0] < 2:
         return float("nan")
-    if pos.shape[0] >= TRAVEL_MEDIAN_SAMPLES:
-        pos = median_filter(pos, size=(TRAVEL_MEDIAN_SAMPLES, 1), mode="nearest")
-    return float(pdist(pos).max() * 1000.0)
+    lo, hi = np.percentile(pos, [TRAVEL_PERCENTILE, 100 - TRAVEL_PERCENTILE], axis=0)
+    return float(np.linalg.norm(hi - lo) * 1000.0)
 
 
 @dataclass(frozen=True)
