@@ -1,0 +1,1 @@
+"""Readers and writers of the session bundle format: one module per file format."""
