@@ -91,7 +91,8 @@ def require_tus_resumable(request: Request) -> None:
 
 
 StationUploader = Annotated[Principal, Depends(allow(STATION))]
-TusHeader = Depends(require_tus_resumable)
+#: Declared after the principal, so that credentials are checked first (401/403).
+TusResumable = Annotated[None, Depends(require_tus_resumable)]
 
 
 class UploadState(BaseModel):
@@ -308,9 +309,10 @@ def tus_options(settings: SettingsDep) -> Response:
     return Response(status_code=204, headers=_options_headers(settings))
 
 
-@router.post("/", status_code=201, dependencies=[TusHeader])
-@router.post("", status_code=201, dependencies=[TusHeader], include_in_schema=False)
-def create_upload(request: Request, settings: SettingsDep, principal: StationUploader) -> Response:
+@router.post("/", status_code=201)
+@router.post("", status_code=201, include_in_schema=False)
+def create_upload(request: Request, settings: SettingsDep, principal: StationUploader,
+                  _tus: TusResumable) -> Response:
     """Create an upload (tus ``creation``): ``Upload-Length`` bytes, ``Upload-Metadata``."""
     if request.headers.get("upload-defer-length") is not None:
         raise TusError(400, "Bad Request", "Upload-Defer-Length is not supported: send Upload-Length")
@@ -336,9 +338,9 @@ def create_upload(request: Request, settings: SettingsDep, principal: StationUpl
                                               "Upload-Offset": "0"})
 
 
-@router.head("/{upload_id}", dependencies=[TusHeader])
+@router.head("/{upload_id}")
 def upload_head(upload_id: str, db: SessionDep, settings: SettingsDep,
-                principal: StationUploader) -> Response:
+                principal: StationUploader, _tus: TusResumable) -> Response:
     """The upload's offset (tus core), and its session once finished."""
     paths = _Paths.of(ObjectStore(settings.data_dir), upload_id)
     state = _load(paths, principal, upload_id)
@@ -387,12 +389,12 @@ class _ChunkWriter:
         self._f.close()
 
 
-@router.patch("/{upload_id}", status_code=204, dependencies=[TusHeader],
+@router.patch("/{upload_id}", status_code=204,
               responses={409: {"description": "Upload-Offset is not the upload's offset"},
                          423: {"description": "another request is writing this upload"},
                          460: {"description": "checksum mismatch: the chunk was discarded"}})
 async def upload_patch(upload_id: str, request: Request, db: SessionDep, settings: SettingsDep,
-                       principal: StationUploader) -> Response:
+                       principal: StationUploader, _tus: TusResumable) -> Response:
     """Append bytes at ``Upload-Offset`` (tus core); the last byte ingests the bundle."""
     ctype = (request.headers.get("content-type") or "").split(";")[0].strip().lower()
     if ctype != OFFSET_CONTENT_TYPE:
@@ -491,8 +493,9 @@ async def upload_patch(upload_id: str, request: Request, db: SessionDep, setting
             lock.release()
 
 
-@router.delete("/{upload_id}", status_code=204, dependencies=[TusHeader])
-def upload_delete(upload_id: str, settings: SettingsDep, principal: StationUploader) -> Response:
+@router.delete("/{upload_id}", status_code=204)
+def upload_delete(upload_id: str, settings: SettingsDep, principal: StationUploader,
+                  _tus: TusResumable) -> Response:
     """Terminate an upload (tus ``termination``): its bytes and state are removed."""
     paths = _Paths.of(ObjectStore(settings.data_dir), upload_id)
     lock = _Lock(paths.lock, upload_id)

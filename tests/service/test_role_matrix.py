@@ -161,6 +161,27 @@ ROUTES: list[Route] = [
           {"admin": 403, "clinician": 200, "clinician_other_site": 404, "researcher": 200,
            "station": 403, "none": 401, "expired": 401},
           audit="patient.history", audit_patient="patient_a"),
+    # --- ingest (patient data: audited); session_a was uploaded by the station --------
+    Route("POST", "/api/v1/sessions",
+          {"admin": 403, "clinician": 403, "clinician_other_site": 403, "researcher": 403,
+           "station": 422, "none": 401, "expired": 401},
+          kwargs=lambda c: {"files": {"bundle": ("b.zip", b"not an archive")}},
+          audit="session.upload"),
+    Route("GET", "/api/v1/sessions/{session_a}",
+          {"admin": 403, "clinician": 200, "clinician_other_site": 404, "researcher": 200,
+           "station": 200, "none": 401, "expired": 401},
+          audit="session.read", audit_session="session_a"),
+    Route("GET", "/api/v1/sessions/{session_b}",
+          {"admin": 403, "clinician": 404, "clinician_other_site": 200, "researcher": 200,
+           "station": 404, "none": 401, "expired": 401},
+          audit="session.read", audit_session="session_b"),
+    # --- tus uploads (stations only; no Tus-Resumable header here: 412 after auth) ----
+    Route("OPTIONS", "/api/v1/uploads/", dict.fromkeys(ACTOR_NAMES, 204)),
+    Route("POST", "/api/v1/uploads/", {**admin_only(403), "station": 412}),
+    Route("HEAD", "/api/v1/uploads/{missing}", {**admin_only(403), "station": 412}),
+    Route("GET", "/api/v1/uploads/{missing}", {**admin_only(403), "station": 404}),
+    Route("PATCH", "/api/v1/uploads/{missing}", {**admin_only(403), "station": 412}),
+    Route("DELETE", "/api/v1/uploads/{missing}", {**admin_only(403), "station": 412}),
     # --- EXTEND HERE: ingest (POST /api/v1/sessions, GET /api/v1/sessions/{session_a},
     # tus /api/v1/uploads/...), pipeline (reprocess, runs, report, history) -------------
 ]
@@ -221,7 +242,7 @@ def test_route_as_actor(route: Route, actor: str, client: TestClient, actors: Ac
 
     expected = route.expected[actor]
     assert response.status_code == expected, response.text
-    if expected >= 400:
+    if expected >= 400 and route.method != "HEAD":  # HEAD answers carry no body
         assert response.headers["content-type"].startswith("application/problem+json")
         assert response.json()["status"] == expected
     if expected == 401:
