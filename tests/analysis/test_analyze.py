@@ -29,8 +29,11 @@ def test_travel_ignores_a_single_frame_jump():
     pos[:, 0] += 0.002 * np.sin(np.linspace(0, 30, 120))
     pos[60] += [0.3, 0.0, 0.0]  # one wild skeleton frame
     assert wrist_travel_mm(pos) == pytest.approx(4.0, abs=0.3)
-    pos[:, 1] += np.linspace(0, 0.15, 120)  # a real 15 cm reach
-    assert wrist_travel_mm(pos) > 140
+    pos[:, 1] += np.linspace(0, 0.15, 120)  # a real 15 cm reach: 5-95 % of it counts
+    assert wrist_travel_mm(pos) == pytest.approx(135.0, abs=1.0)
+    shake = pos.copy()
+    shake[:, 1] = 0.2 + 0.075 * np.sin(2 * np.pi * 4.3 * np.arange(120) / 30)  # 15 cm p-p shake
+    assert wrist_travel_mm(shake) > 135  # not hidden by any smoothing
 
 
 def test_roi_covers_points_with_margin_and_clips():
