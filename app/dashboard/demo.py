@@ -31,7 +31,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from app.core.config import Settings
 from app.core.db import session_scope
-from app.models import Patient, RecordingSession, Station
+from app.models import Patient, RecordingSession, SessionStatus, Station
 
 log = logging.getLogger(__name__)
 
@@ -51,20 +51,24 @@ class DemoVisit:
     amplitude_mm: float
     seconds: float = 12.0
     accelerometer: bool = True
+    #: Elbow depth from the camera (m) and the voluntary shake at the start (s), which
+    #: aligns the accelerometer and makes the first windows unusable.
+    distance_m: float = 2.0
+    shake_s: float = 2.0
     #: A voluntary shake over the whole recording: nothing is stationary, analysis fails.
     restless: bool = False
 
 
 #: Visits every three weeks: the right-hand tremor slows and grows; the left is milder.
 DEMO_VISITS: tuple[DemoVisit, ...] = (
-    DemoVisit(days_ago=84, limb_side="right", freq_hz=5.9, amplitude_mm=1.6),
-    DemoVisit(days_ago=63, limb_side="right", freq_hz=5.7, amplitude_mm=2.1, accelerometer=False),
-    DemoVisit(days_ago=63, limb_side="left", freq_hz=5.2, amplitude_mm=0.9, accelerometer=False),
-    DemoVisit(days_ago=42, limb_side="right", freq_hz=5.5, amplitude_mm=2.8),
-    DemoVisit(days_ago=21, limb_side="right", freq_hz=5.3, amplitude_mm=3.6, accelerometer=False),
-    DemoVisit(days_ago=21, limb_side="left", freq_hz=5.0, amplitude_mm=1.3, accelerometer=False),
-    DemoVisit(days_ago=2, limb_side="right", freq_hz=5.2, amplitude_mm=4.4),
-    DemoVisit(days_ago=1, limb_side="right", freq_hz=5.2, amplitude_mm=4.0, seconds=6.0,
+    DemoVisit(days_ago=84, limb_side="right", freq_hz=5.9, amplitude_mm=4.0),
+    DemoVisit(days_ago=63, limb_side="right", freq_hz=5.7, amplitude_mm=5.0, accelerometer=False),
+    DemoVisit(days_ago=63, limb_side="left", freq_hz=5.2, amplitude_mm=3.0, accelerometer=False),
+    DemoVisit(days_ago=42, limb_side="right", freq_hz=5.5, amplitude_mm=6.0),
+    DemoVisit(days_ago=21, limb_side="right", freq_hz=5.3, amplitude_mm=7.5, accelerometer=False),
+    DemoVisit(days_ago=21, limb_side="left", freq_hz=5.0, amplitude_mm=3.5, accelerometer=False),
+    DemoVisit(days_ago=2, limb_side="right", freq_hz=5.2, amplitude_mm=9.0),
+    DemoVisit(days_ago=1, limb_side="right", freq_hz=5.2, amplitude_mm=8.0, seconds=6.0,
               accelerometer=False, restless=True),
 )
 
@@ -76,12 +80,13 @@ def phantom_params(visit: DemoVisit, *, station_id: str, external_id: str, acqui
     """The :class:`~app.analysis.phantom.SimulationParams` of one demo visit."""
     from app.analysis.phantom import SimulationParams
 
-    extra: dict = {}
+    extra: dict = dict(shake_start_s=0.3, shake_s=visit.shake_s)
     if visit.restless:
         # The wrist is shaken (30 cm peak to peak) for almost the whole recording.
         extra = dict(shake_start_s=0.2, shake_s=visit.seconds - 0.4, shake_peak_to_peak_mm=300.0)
     return SimulationParams(
         freq_hz=visit.freq_hz, amplitude_mm=visit.amplitude_mm, seconds=visit.seconds,
+        distance_m=visit.distance_m,
         side=visit.limb_side, accelerometer=visit.accelerometer, codec="h264",
         width=width_px, height=height_px, supersample=1, blur_subframes=2, seed=seed,
         patient_external_id=external_id, station_id=station_id, acquired_at=acquired_at,
@@ -107,7 +112,7 @@ def seed_demo(factory: sessionmaker[Session], settings: Settings, station_db_id:
               now: datetime | None = None, work_dir: Path | None = None,
               report: Report | None = None, width_px: int = DEMO_WIDTH_PX,
               height_px: int = DEMO_HEIGHT_PX, only_if_new: bool = True,
-              seed: int = 1000) -> list[uuid.UUID]:
+              seed: int = 1000, wait_each_s: float | None = None) -> list[uuid.UUID]:
     """Simulate and upload the demo patient's sessions; return their ids (oldest first).
 
     Each bundle goes through :func:`app.ingest.service.ingest_bundle` as the station
@@ -126,6 +131,9 @@ def seed_demo(factory: sessionmaker[Session], settings: Settings, station_db_id:
     only_if_new : skip when the patient already has sessions (the embedded default's
         restart); ``False`` adds the visits anyway.
     seed : phantom seed of the first visit (then ``seed + 1``, ...).
+    wait_each_s : if set, wait (up to this long) for each session's analysis to end
+        before uploading the next: on SQLite an upload whose transaction overlaps the
+        executor's progress writes can be refused as "database is locked".
     """
     from app.analysis.phantom import simulate_bundle
     from app.ingest.service import ingest_bundle
@@ -154,9 +162,26 @@ def seed_demo(factory: sessionmaker[Session], settings: Settings, station_db_id:
             shutil.rmtree(tmp / f"visit-{i}", ignore_errors=True)
             say(f"demo: session {i + 1}/{len(visits)} uploaded ({visit.limb_side} forearm, "
                 f"{acquired_at:%Y-%m-%d}); analysis queued")
+            if wait_each_s is not None:
+                status = wait_until_analysed(factory, ids[-1], wait_each_s)
+                say(f"demo: session {i + 1}/{len(visits)} {status}")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return ids
+
+
+def wait_until_analysed(factory: sessionmaker[Session], session_id: uuid.UUID, timeout_s: float,
+                        poll_s: float = 0.25) -> str:
+    """Wait until the session is ``done`` or ``failed`` (or ``timeout_s`` passes); its status."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        with session_scope(factory) as db:
+            status = db.scalar(select(RecordingSession.status).where(RecordingSession.id == session_id))
+        if status in (SessionStatus.done, SessionStatus.failed) or time.monotonic() >= deadline:
+            return str(status.value if status is not None else "missing")
+        time.sleep(poll_s)
 
 
 def _wait_for_executor(timeout_s: float) -> None:
@@ -198,7 +223,7 @@ def seed_embedded_default(settings: Settings) -> threading.Thread | None:
             _wait_for_executor(60.0)
             say(f"demo: simulating {len(DEMO_VISITS)} phantom sessions of patient {DEMO_EXTERNAL_ID} "
                 "in the background; the dashboard shows them as they are analysed")
-            seed_demo(factory, settings, station_db_id, report=say)
+            seed_demo(factory, settings, station_db_id, report=say, wait_each_s=600.0)
         except Exception:
             log.exception("demo seeding failed")
         finally:

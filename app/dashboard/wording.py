@@ -114,13 +114,11 @@ def status_in_words(status: str, stage: str | None = None, progress_pct: float |
     if status == "done":
         return "Analysed"
     if status == "failed":
-        return failure_in_words(error)
+        return f"Analysis failed: {failure_in_words(error)}"
     return status
 
 
 def failure_in_words(error: str | None) -> str:
-    """The failure sentence shown on a failed session (the pipeline stores a readable reason)."""
+    """Why a session failed, as the pipeline stored it for a clinician to read."""
     reason = (error or "").strip()
-    if not reason:
-        return "Analysis failed (no reason was recorded)"
-    return f"Analysis failed: {reason}"
+    return reason or "no reason was recorded"

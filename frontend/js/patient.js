@@ -63,6 +63,7 @@ async function load() {
       title.textContent = "Patient not found";
       status.textContent = "There is no such patient at your site.";
       trends.replaceChildren();
+      document.querySelector("section[aria-labelledby='sessions-heading']").hidden = true;
     } else {
       showError(status, e);
     }

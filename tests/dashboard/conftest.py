@@ -48,14 +48,15 @@ SECRET = "browser-test-secret-" + "y" * 40
 
 #: The analysed sessions of MRN-1001: small phantoms, the tremor changing over visits.
 TEST_VISITS = (
-    DemoVisit(days_ago=42, limb_side="right", freq_hz=5.8, amplitude_mm=2.0, seconds=8.0),
-    DemoVisit(days_ago=21, limb_side="right", freq_hz=5.5, amplitude_mm=3.0, seconds=8.0, accelerometer=False),
-    DemoVisit(days_ago=7, limb_side="right", freq_hz=5.2, amplitude_mm=4.0, seconds=8.0),
-    DemoVisit(days_ago=3, limb_side="right", freq_hz=5.2, amplitude_mm=4.0, seconds=5.0,
+    DemoVisit(days_ago=42, limb_side="right", freq_hz=5.8, amplitude_mm=7.0, seconds=10.0),
+    DemoVisit(days_ago=21, limb_side="right", freq_hz=5.5, amplitude_mm=8.0, seconds=10.0,
+              accelerometer=False),
+    DemoVisit(days_ago=7, limb_side="right", freq_hz=5.2, amplitude_mm=9.0, seconds=10.0),
+    DemoVisit(days_ago=3, limb_side="right", freq_hz=5.2, amplitude_mm=8.0, seconds=5.0,
               accelerometer=False, restless=True),
 )
-QUEUED_VISIT = (DemoVisit(days_ago=0.5, limb_side="left", freq_hz=5.0, amplitude_mm=2.0, seconds=4.0,
-                          accelerometer=False),)
+QUEUED_VISIT = (DemoVisit(days_ago=0.5, limb_side="left", freq_hz=5.0, amplitude_mm=4.0, seconds=4.0,
+                          accelerometer=False, shake_s=1.0),)
 SEED_TIMEOUT_S = 600.0
 
 
@@ -123,14 +124,15 @@ def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer
     previous = embedded.install(executor)
     try:
         ids = seed_demo(factory, settings, station_id, external_id="MRN-1001", visits=TEST_VISITS,
-                        now=datetime.now(UTC), work_dir=root)
+                        now=datetime.now(UTC), work_dir=root, width_px=480, height_px=270,
+                        wait_each_s=SEED_TIMEOUT_S)
         rows = _wait_processed(factory, ids, SEED_TIMEOUT_S)
     finally:
         embedded.install(previous)
         executor.shutdown(wait=True)
     # No executor now: this upload stays queued.
     queued = seed_demo(factory, settings, station_id, external_id="MRN-1001", visits=QUEUED_VISIT,
-                       work_dir=root, only_if_new=False, seed=2000)
+                       work_dir=root, only_if_new=False, seed=2000, width_px=480, height_px=270)
 
     with session_scope(factory) as db:
         patient_id = db.scalar(select(Patient.id).where(Patient.external_id == "MRN-1001"))

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 
 import pytest
+from playwright.sync_api import expect
 from sqlalchemy import select
 
 from app.core.db import session_scope
@@ -23,7 +24,7 @@ def _plot_data(page, selector: str) -> list[dict]:
     page.wait_for_selector(f"{selector}[data-ready='1']", timeout=20_000)
     return json.loads(page.evaluate(
         f"JSON.stringify(document.querySelector({json.dumps(selector)}).data"
-        ".map(t => ({{meta: t.meta || {{}}, x: t.x, y: t.y, name: t.name, text: t.text}})))"))
+        ".map(t => ({meta: t.meta || {}, x: t.x, y: t.y, name: t.name, text: t.text})))"))
 
 
 def test_login_and_search_a_patient(page, live_server):
@@ -47,7 +48,7 @@ def test_login_and_search_a_patient(page, live_server):
 
     page.fill("#search", "1001")
     page.keyboard.press("Enter")
-    page.wait_for_function("document.querySelectorAll('#patients tbody tr').length === 1")
+    expect(page.locator("#patients tbody tr")).to_have_count(1)
     assert page.locator("#patients tbody th a").all_inner_texts() == ["MRN-1001"]
     assert "matching" in page.locator("#patients-status").inner_text()
     screenshot(page, "patients-search")
@@ -113,8 +114,8 @@ def test_failed_session_shows_the_reason_in_words(page, live_server):
     login(page, live_server.base_url, next_path=f"/sessions/{failed.id}")
     reason = page.locator("#failure-reason")
     reason.wait_for()
-    assert failed.error and failed.error in reason.inner_text()
-    assert reason.inner_text().startswith("Analysis failed: ")
+    assert failed.error and reason.inner_text() == failed.error
+    assert page.locator("#state [role=alert] h2").inner_text() == "Analysis failed"
     assert page.locator("#report").is_hidden()
     screenshot(page, "session-failed")
 
@@ -137,6 +138,7 @@ def test_clinician_of_another_site_is_refused(page, live_server):
     page.goto(f"{live_server.base_url}/patients/{live_server.patient_id}")
     page.wait_for_selector("#patient-title:has-text('Patient not found')")
     assert page.locator("#trends .plot").count() == 0
+    assert page.locator("#sessions").is_hidden()
     status = page.evaluate(
         f"fetch('/api/v1/figures/sessions/{live_server.sessions['latest'].id}/psd', "
         "{headers: {Authorization: 'Bearer ' + sessionStorage.getItem('tremor.token')}}).then(r => r.status)")

@@ -45,4 +45,5 @@ def test_status_in_words():
     assert wording.status_in_words("done") == "Analysed"
     assert wording.status_in_words("failed", error="The recording could not be analysed: no wrist") == \
         "Analysis failed: The recording could not be analysed: no wrist"
-    assert wording.status_in_words("failed") == "Analysis failed (no reason was recorded)"
+    assert wording.status_in_words("failed") == "Analysis failed: no reason was recorded"
+    assert wording.failure_in_words(" no wrist joint ") == "no wrist joint"
