@@ -12,6 +12,7 @@ import pytest
 from pydantic import ValidationError
 
 from app.analysis.io.body import read_body
+from app.analysis.io.bundle import check_bundle
 from app.analysis.io.calibration import camera_to_color_px, read_calibration
 from app.analysis.io.frames import read_frames
 from app.analysis.io.manifest import Manifest
@@ -103,6 +104,8 @@ def test_bundle_is_complete_and_hashes_match(phantom):
     # truth.json lies beside the bundle, not in it
     assert phantom.truth_path.parent == b.parent
     assert not any("truth" in rel for rel in manifest.files)
+    # and the readers' own full check (hashes, CSVs, video frame count, limb joints) agrees
+    assert check_bundle(b, expected_station_id="phantom-station") == []
 
 
 def test_frames_match_decoded_video_and_truth(phantom):
@@ -256,6 +259,7 @@ def test_left_side_sleeve_wide_body_format(tmp_path):
                               width=320, height=180, seconds=2.0, shake_s=1.0, codec="ffv1", seed=2)
     result = simulate_bundle(tmp_path, params)
     m = Manifest.model_validate(result.manifest)
+    assert check_bundle(result.bundle_dir) == []
     assert m.limb == "left_forearm" and m.kinect.body_format == "labanotation_wide"
     assert m.kinect.video.endswith(".mkv")
     line = (result.bundle_dir / "kinect/body.csv").read_text().splitlines()[0]
@@ -302,3 +306,26 @@ def test_cli_simulate_writes_bundle_truth_and_archive(tmp_path, capsys):
     assert tremor_main(["simulate", str(out), "--seconds", "2"]) == 2  # not empty any more
     assert tremor_main(["simulate", str(tmp_path / "x"), "--distance-m", "9"]) == 2
     assert "distance_m" in capsys.readouterr().err
+
+
+def test_accelerometer_is_the_sensor_s_second_derivative_minus_gravity(phantom):
+    """Independent check of the analytic chain: finite differences of the sensor's
+    position (from the forearm angle) minus gravity, rotated into the sensor frame."""
+    truth = json.loads(phantom.truth_path.read_text())
+    acc = truth["accelerometer"]
+    scene = build_scene(SimulationParams.model_validate(truth["params"]))
+    data = np.loadtxt(phantom.bundle_dir / "accel/recording.csv", delimiter=",", skiprows=1)
+    t_k = (data[:, 0] - acc["offset_s"]) / (1 + acc["drift_ppm"] * 1e-6)
+    h = 1e-4
+    pos = [scene.arm.point_m(scene.motion.angle_rad(t_k + dt)[0], acc["position_along_forearm_m"],
+                             acc["position_off_axis_m"]) for dt in (-h, 0.0, h)]
+    accel_ms2 = (pos[0] - 2 * pos[1] + pos[2]) / h ** 2
+    specific = accel_ms2 + np.array([0.0, 9.80665, 0.0])
+    theta = scene.motion.angle_rad(t_k)[0]
+    u_t, n_t = scene.arm.frame(theta)
+    w = np.cross(scene.arm.direction, scene.arm.perpendicular)
+    f_arm = np.stack([np.sum(specific * u_t, 1), np.sum(specific * n_t, 1), specific @ w], 1)
+    expected_g = f_arm @ np.array(acc["orientation_in_forearm_frame"]) / 9.80665 + acc["bias_g"]
+    resid = data[:, 1:] - expected_g
+    assert np.abs(resid.mean(axis=0)).max() < 0.002
+    assert resid.std(axis=0) == pytest.approx([acc["noise_g"]] * 3, rel=0.15)
