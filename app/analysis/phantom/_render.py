@@ -75,7 +75,22 @@ def _arm_mask(s: np.ndarray, r: np.ndarray) -> np.ndarray:
     return inside
 
 
-def arm_texture(clothing: str, rng: np.random.Generator) -> tuple[np.ndarray, float, float]:
+@dataclass(frozen=True)
+class Palette:
+    """Colours shared by the arm sprite and the body in the background (BGR, 0-255)."""
+
+    skin_bgr: np.ndarray
+    shirt_bgr: np.ndarray
+
+    @classmethod
+    def random(cls, rng: np.random.Generator) -> "Palette":
+        skin = np.array([125, 155, 205], np.float32) + rng.uniform(-20, 20, 3).astype(np.float32)
+        shirt = rng.uniform(40, 200, 3).astype(np.float32)
+        return cls(skin_bgr=skin, shirt_bgr=shirt)
+
+
+def arm_texture(clothing: str, palette: Palette, rng: np.random.Generator
+                ) -> tuple[np.ndarray, float, float]:
     """Premultiplied BGRA texture of the forearm and hand on a 0.5 mm grid.
 
     Rows run along ``r`` (perpendicular to the axis, towards n), columns
@@ -90,7 +105,7 @@ def arm_texture(clothing: str, rng: np.random.Generator) -> tuple[np.ndarray, fl
     S, R = np.meshgrid(s, r)
     mask = _arm_mask(S, R)
 
-    skin_bgr = np.array([125, 155, 205], np.float32) + rng.uniform(-20, 20, 3).astype(np.float32)
+    skin_bgr = palette.skin_bgr
     gain = 1.0 + 0.08 * _lowpass_noise(rng, S.shape, 0.012 / TEXEL_M)          # tone blotches
     gain += 0.03 * _lowpass_noise(rng, S.shape, 0.0006 / TEXEL_M)             # pores
     dark = np.zeros(S.shape, np.float32)
@@ -110,7 +125,7 @@ def arm_texture(clothing: str, rng: np.random.Generator) -> tuple[np.ndarray, fl
 
     colour = skin
     if clothing == "sleeve":
-        cloth_bgr = np.array([120, 90, 70], np.float32) + rng.uniform(-25, 25, 3).astype(np.float32)
+        cloth_bgr = palette.shirt_bgr
         period = 0.0018 / TEXEL_M
         weave = 0.5 * (np.sin(2 * np.pi * S / TEXEL_M / period) * np.sin(2 * np.pi * R / TEXEL_M / period))
         folds = np.zeros(S.shape, np.float32)
@@ -145,7 +160,7 @@ def _capsule(img: np.ndarray, p0: np.ndarray, p1: np.ndarray, radius_px: float, 
 
 
 def background(params: SimulationParams, intr: CameraIntrinsics, arm: ArmGeometry,
-               rng: np.random.Generator) -> np.ndarray:
+               palette: Palette, rng: np.random.Generator) -> np.ndarray:
     """Static scene (float32 BGR): a textured wall with objects, and the subject's body
     except the analysed forearm and hand."""
     h, w = intr.height, intr.width
@@ -170,8 +185,8 @@ def background(params: SimulationParams, intr: CameraIntrinsics, arm: ArmGeometr
     z = float(arm.elbow_m[2])
     m_to_px = intr.fx / z
     me, other = ("Right", "Left") if params.side == "right" else ("Left", "Right")
-    shirt = tuple(float(c) for c in rng.uniform(40, 200, 3))
-    skin = (125.0, 155.0, 200.0)
+    shirt = tuple(float(c) for c in palette.shirt_bgr)
+    skin = tuple(float(c) * 0.95 for c in palette.skin_bgr)
     trousers = (70.0, 60.0, 50.0)
     for s_name in ("Left", "Right"):
         _capsule(img, px[f"Hip{s_name}"], px[f"Knee{s_name}"], 0.075 * m_to_px, trousers)
@@ -213,9 +228,11 @@ class ArmRenderer:
                  rng: np.random.Generator):
         self.params, self.intr, self.arm = params, intr, arm
         self.ss = int(params.supersample)
-        tex_rng, bg_rng, self._noise_rng = (np.random.default_rng(s) for s in rng.integers(0, 2**63, 3))
-        self.background = background(params, intr, arm, bg_rng)
-        self._build_sprite(arm_texture(params.clothing, tex_rng))
+        tex_rng, bg_rng, self._noise_rng, pal_rng = (np.random.default_rng(s)
+                                                     for s in rng.integers(0, 2**63, 4))
+        self.palette = Palette.random(pal_rng)
+        self.background = background(params, intr, arm, self.palette, bg_rng)
+        self._build_sprite(arm_texture(params.clothing, self.palette, tex_rng))
         self._bank = self._noise_bank()
         self._last_bank = -1
         self.e_px = camera_to_color_px(arm.elbow_m[None, :], intr)[0]
