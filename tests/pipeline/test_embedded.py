@@ -2,6 +2,12 @@
 from __future__ import annotations
 
 import pytest
+from sqlalchemy import select
+
+from app.analysis.analyze import ALGORITHM_VERSION
+from app.analysis.report import Report
+from app.core.db import session_scope
+from app.models.analysis import AnalysisAlignment, AnalysisRun, SessionSummary
 
 from app.core.db import make_engine, make_sessionmaker
 from app.core.migrate import upgrade_head
@@ -62,6 +68,16 @@ def test_embedded_executor_analyses_through_request_processing(
     assert run_count(sqlite_factory, good) == 1
     (req,) = requests_of(sqlite_factory, good)
     assert req.claims == 1
+    with session_scope(sqlite_factory) as db:  # the real report, flattened in the same run
+        run = db.scalar(select(AnalysisRun).where(AnalysisRun.session_id == good))
+        report = Report.model_validate(run.report)
+        methods = set(db.scalars(select(SessionSummary.method)
+                                 .where(SessionSummary.run_id == run.id)))
+        alignment = db.get(AnalysisAlignment, run.id)
+    assert run.algorithm_version == ALGORITHM_VERSION == report.algorithm_version
+    assert methods == {"poff", "kinect", "accelerometer"}
+    assert alignment is not None and alignment.offset_s == report.alignment.offset_s
+    assert {"materialise_s", "analysis_s"} <= set(run.timings_s)
 
 
 def test_embedded_sweep_at_start_picks_up_what_a_stopped_process_left_queued(
