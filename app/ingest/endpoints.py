@@ -134,7 +134,7 @@ async def upload_session(request: Request, response: Response, db: SessionDep,
     store = ObjectStore(settings.data_dir)
     spool = store.scratch_file(".upload")
     writer = HashingWriter(spool)
-    sink = ThreadedSink(writer.write)
+    sink = ThreadedSink(writer.hash_part, writer.write_part)
     try:
         try:
             await spool_multipart_file(request.stream(), request.headers.get("content-type"),

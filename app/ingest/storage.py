@@ -151,14 +151,23 @@ class HashingWriter:
         self.size = 0
         self._f = open(path, "ab" if append else "xb", buffering=0)
 
-    def write(self, data: bytes | memoryview) -> None:
+    def write(self, data: bytes | bytearray | memoryview) -> None:
+        """Hash and write ``data`` (one thread)."""
+        self.hash_part(data)
+        self.write_part(data)
+
+    def hash_part(self, data: bytes | bytearray | memoryview) -> None:
+        """The hashing half of :meth:`write` (may run in parallel with ``write_part``)."""
         if self.max_bytes is not None and self.size + len(data) > self.max_bytes:
             raise TooLarge(self.max_bytes)
+        self.size += len(data)
         self._hash.update(data)
+
+    def write_part(self, data: bytes | bytearray | memoryview) -> None:
+        """The file half of :meth:`write`."""
         view = memoryview(data)
         while view:
             view = view[self._f.write(view):]
-        self.size += len(data)
 
     def close(self) -> None:
         self._f.close()

@@ -24,15 +24,24 @@ MAX_OTHER_FIELD_BYTES = 64 << 10
 
 
 class ThreadedSink:
-    """Feed bytes from the event loop; ``write`` runs in a thread, one buffer at a time."""
+    """Feed bytes from the event loop; each ``writer`` runs in its own thread, per buffer.
 
-    def __init__(self, write: Callable[[bytearray], None], buffer_bytes: int = BUFFER_BYTES):
-        self._write = write
+    The writers of one buffer (e.g. the SHA-256 and the file write) run in parallel:
+    ``hashlib`` and file I/O release the GIL, so on two cores the hash no longer
+    waits for the disk nor the disk for the hash. A buffer is handed over only when
+    every writer of the previous one has finished, so each writer sees the stream in
+    order.
+    """
+
+    def __init__(self, *writers: Callable[[bytearray], None], buffer_bytes: int = BUFFER_BYTES):
+        if not writers:
+            raise ValueError("ThreadedSink needs at least one writer")
+        self._writers = writers
         self.buffer_bytes = buffer_bytes
         self._buf = bytearray()
-        self._pending: asyncio.Future[None] | None = None
+        self._pending: asyncio.Future | None = None
 
-    async def feed(self, data: bytes | memoryview) -> None:
+    async def feed(self, data: bytes | bytearray | memoryview) -> None:
         self._buf += data
         if len(self._buf) >= self.buffer_bytes:
             await self._submit()
@@ -43,7 +52,9 @@ class ThreadedSink:
             await pending
         if self._buf:
             buf, self._buf = self._buf, bytearray()
-            self._pending = asyncio.get_running_loop().run_in_executor(None, self._write, buf)
+            loop = asyncio.get_running_loop()
+            self._pending = asyncio.gather(*(loop.run_in_executor(None, w, buf)
+                                             for w in self._writers))
 
     async def flush(self) -> None:
         """Write what is buffered and wait for every write to finish."""

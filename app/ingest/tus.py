@@ -376,11 +376,16 @@ class _ChunkWriter:
         self.chunk_hash = CHECKSUM_ALGORITHMS[checksum[0]]() if checksum else None
         self.bundle_hash = bundle_hash
 
-    def write(self, data: bytearray) -> None:
+    def writers(self) -> list:
+        """The three jobs per buffer, run in parallel by :class:`ThreadedSink`."""
+        jobs = [self._write]
         if self.chunk_hash is not None:
-            self.chunk_hash.update(data)
+            jobs.append(self.chunk_hash.update)
         if self.bundle_hash is not None:
-            self.bundle_hash.update(data)
+            jobs.append(self.bundle_hash.update)
+        return jobs
+
+    def _write(self, data: bytearray) -> None:
         view = memoryview(data)
         while view:
             view = view[self._f.write(view):]
@@ -421,7 +426,7 @@ async def upload_patch(upload_id: str, request: Request, db: SessionDep, setting
                            {"Upload-Offset": str(offset)})
         remaining = state.length - offset
         writer = _ChunkWriter(paths.data, checksum, _take_hash(upload_id, offset))
-        sink = ThreadedSink(writer.write)
+        sink = ThreadedSink(*writer.writers())
         try:
             received = await spool_body(request.stream(), sink, remaining)
         except TooLarge:
