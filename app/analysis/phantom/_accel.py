@@ -22,8 +22,12 @@ from app.analysis.phantom._motion import WristMotion
 from app.analysis.phantom._params import FOREARM_LENGTH_M
 
 G_MS2 = 9.80665
-SENSOR_ALONG_M = FOREARM_LENGTH_M - 0.03   # 3 cm proximal to the wrist
-SENSOR_OFF_M = 0.03                         # on the dorsal surface (up, along n)
+# At the wrist, on its dorsal surface 3 cm off the forearm axis: rotating about the
+# elbow, the sensor then moves perpendicular to the forearm exactly as the wrist does
+# (its total displacement is sqrt(L^2 + 0.03^2) / L = 1.0067 times the wrist's, tilted
+# 6.6 degrees towards the forearm axis), so its amplitude is the wrist's ground truth.
+SENSOR_ALONG_M = FOREARM_LENGTH_M
+SENSOR_OFF_M = 0.03
 
 
 @dataclass(frozen=True)

@@ -66,8 +66,8 @@ class SimulationParams(BaseModel):
                                          description="wrist peak-to-peak travel during the shake")
     tremor_onset_s: float | None = Field(None, ge=0.0,
                                          description="tremor ramps in here (None: present throughout)")
-    joint_noise_mm: float = Field(6.0, ge=0.0, le=50.0, description="Kinect joint noise std (x, y)")
-    joint_noise_tau_s: float = Field(0.2, gt=0.0, le=5.0, description="joint noise correlation time")
+    joint_noise_mm: float = Field(4.0, ge=0.0, le=50.0, description="Kinect joint noise std (x, y)")
+    joint_noise_tau_s: float = Field(0.3, gt=0.0, le=5.0, description="joint noise correlation time")
     inferred_fraction: float = Field(0.03, ge=0.0, le=0.5, description="fraction of Inferred wrist frames")
     body_format: Literal["long", "labanotation_wide"] = "long"
     patient_external_id: str = Field("PHANTOM-0001", min_length=1, max_length=128)

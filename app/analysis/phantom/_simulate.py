@@ -221,6 +221,8 @@ def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
             "bias_g": _round_list(acc.bias_g, 6), "noise_g": params.accel_noise_g,
             "orientation_in_forearm_frame": [_round_list(row, 9) for row in acc.orientation],
             "position_along_forearm_m": SENSOR_ALONG_M, "position_off_axis_m": SENSOR_OFF_M,
+            "perpendicular_amplitude_ratio": SENSOR_ALONG_M / FOREARM_LENGTH_M,
+            "total_amplitude_ratio": float(np.hypot(SENSOR_ALONG_M, SENSOR_OFF_M) / FOREARM_LENGTH_M),
         }
 
     manifest = write_manifest_hashes(bundle, _manifest(params, video_rel))

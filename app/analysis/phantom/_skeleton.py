@@ -5,7 +5,7 @@ frames. Its joint error is several millimetres and temporally correlated (the SD
 filters it), larger along z and on the hand; when a joint is Inferred its error grows
 to centimetres. Here: AR(1) noise per joint and axis with correlation time
 ``joint_noise_tau_s``; runs of Inferred frames on the analysed wrist and hand (a few %
-of frames) with an extra, slowly varying error of ~2.5 cm; feet and ankles always
+of frames) with an extra, slowly varying error of ~1.5 cm; feet and ankles always
 Inferred, as in real recordings.
 """
 from __future__ import annotations
@@ -24,7 +24,7 @@ STATE_NAMES = {0: "NotTracked", 1: "Inferred", 2: "Tracked"}
 _NOISE_SCALE = {"Wrist": 1.0, "Hand": 1.3, "HandTip": 1.6, "Thumb": 1.6, "Elbow": 0.85,
                 "Shoulder": 0.7}
 _Z_NOISE_FACTOR = 1.5
-_INFERRED_ERROR_M = 0.025
+_INFERRED_ERROR_M = 0.015
 
 
 def body_frame_times_us(t0_us: int, duration_s: float, rng: np.random.Generator) -> np.ndarray:
