@@ -14,6 +14,7 @@ COMMAND_MODULES: list[str] = [
     "workers.cli",
     "app.client.cli",
     "app.analysis.phantom.cli",
+    "app.analysis.cli",
 ]
 
 
