@@ -28,6 +28,8 @@ from __future__ import annotations
 import errno
 import json
 import logging
+import os
+import threading
 from pathlib import Path
 
 from fastapi import Request
@@ -42,7 +44,7 @@ from app.analysis.io.manifest import Manifest
 from app.core.config import Settings, get_settings
 from app.core.db import after_commit, after_rollback
 from app.core.errors import AppError, UnprocessableContent
-from app.ingest.archive import ArchiveLimits, extract_archive
+from app.ingest.archive import ArchiveLimits, ExtractedFile, extract_archive
 from app.ingest.storage import CreatedObjects, ObjectStore, sha256_file
 from app.models import (
     ActorType,
@@ -91,6 +93,21 @@ def _find_duplicate(db: Session, sha256: str) -> RecordingSession | None:
     return db.scalar(select(RecordingSession).where(RecordingSession.bundle_sha256 == sha256))
 
 
+def _flush_files(root: Path, files: list[ExtractedFile]) -> None:
+    """fsync every extracted file (best effort: :meth:`ObjectStore.put_file` fsyncs again)."""
+    for f in files:
+        try:
+            fd = os.open(root / f.path, os.O_RDONLY)
+        except OSError:
+            continue
+        try:
+            os.fsync(fd)
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
+
+
 def validate_bundle(archive_path: Path, scratch: Path, station: Station,
                     limits: ArchiveLimits) -> tuple[Manifest, list[tuple[str, int]]]:
     """Extract ``archive_path`` into ``scratch`` and check all of it.
@@ -103,7 +120,15 @@ def validate_bundle(archive_path: Path, scratch: Path, station: Station,
         raise BundleRejected(extraction.problems)
     from app.analysis.io.bundle import check_bundle
 
-    problems = check_bundle(scratch, expected_station_id=station.station_id)
+    # The disk writes the extracted files back while the check reads and hashes them
+    # (from the page cache): the fsync before each object appears is then short.
+    flusher = threading.Thread(target=_flush_files, args=(scratch, extraction.files),
+                               name="ingest-flush", daemon=True)
+    flusher.start()
+    try:
+        problems = check_bundle(scratch, expected_station_id=station.station_id)
+    finally:
+        flusher.join()
     if problems:
         raise BundleRejected(list(problems))
     try:
