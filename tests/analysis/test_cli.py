@@ -1,0 +1,72 @@
+"""``tremor analyze`` and ``tremor analyze-accel`` through the real console entry point."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from app.analysis.phantom import SimulationParams, simulate_bundle
+from app.analysis.report import MethodResult, Report
+from app.cli import main
+
+SMALL = SimulationParams(seconds=8.0, width=480, height=270, distance_m=2.0, amplitude_mm=4.0,
+                         freq_hz=6.1, shake_s=2.0, shake_start_s=0.2, seed=5)
+
+
+@pytest.fixture(scope="module")
+def small_phantom(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli_phantom")
+    simulate_bundle(out, SMALL)
+    return out / "bundle", json.loads((out / "truth.json").read_text())
+
+
+@pytest.mark.slow
+def test_analyze_prints_the_report_json_and_progress(small_phantom, capsys):
+    bundle, truth = small_phantom
+    assert main(["analyze", str(bundle), "--json", "--hop-s", "1.0"]) == 0
+    out, err = capsys.readouterr()
+    report = Report.model_validate_json(out)
+    assert report.parameters.hop_s == 1.0 and report.parameters.mode == "roi"
+    assert report.methods.poff.summary.dominant_frequency_hz == pytest.approx(truth["frequency_hz"],
+                                                                              abs=0.1)
+    assert "flow 100 %" in err and "spectra" in err
+    assert "{" not in err  # the JSON goes to stdout only
+
+
+def test_analyze_of_a_missing_bundle_fails_with_the_reason(tmp_path, capsys):
+    assert main(["analyze", str(tmp_path / "nope.zip"), "--json"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and "nope.zip" in err and "no such bundle" in err
+
+
+@pytest.mark.slow
+def test_analyze_accel_on_the_phantom_csv(small_phantom, capsys):
+    bundle, truth = small_phantom
+    csv = bundle / "accel" / "recording.csv"
+    assert main(["analyze-accel", str(csv), "--format", "csv", "--units", "g", "--time-unit", "s",
+                 "--json"]) == 0
+    result = MethodResult.model_validate_json(capsys.readouterr().out)
+    steady = [w for w in result.windows if w.start_s > truth["accelerometer"]["offset_s"] + 3.0]
+    assert any(w.usable for w in steady)
+    assert all(w.dominant_frequency_hz == pytest.approx(truth["frequency_hz"], abs=0.1)
+               for w in steady if w.usable)
+
+
+def test_analyze_accel_on_a_real_slam_stick_file(samples_dir, capsys):
+    ide = samples_dir / "slamstick" / "SSX66115.IDE"
+    assert main(["analyze-accel", str(ide), "--format", "ide", "--json"]) == 0
+    result = MethodResult.model_validate_json(capsys.readouterr().out)
+    # 13 s on the file's clock: windows every 2 s after the 1 s trim
+    assert len(result.windows) >= 3
+    assert [w.start_s for w in result.windows] == sorted(w.start_s for w in result.windows)
+
+
+def test_analyze_accel_refuses_a_rate_below_50_hz(tmp_path, capsys):
+    t = np.arange(0, 12, 1 / 40.0)
+    rows = "\n".join(f"{x:.4f},0,0,1" for x in t)
+    path = tmp_path / "slow.csv"
+    path.write_text("time,x,y,z\n" + rows + "\n")
+    code = main(["analyze-accel", str(path), "--format", "csv", "--units", "g", "--time-unit", "s"])
+    assert code == 2
+    assert "below the minimum of 50 Hz" in capsys.readouterr().err
