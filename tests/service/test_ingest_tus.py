@@ -280,3 +280,27 @@ def test_a_busy_upload_answers_423_and_is_left_intact(ingest_app, tc, actors) ->
     finally:
         lock.release()
     assert tc.head(loc, headers=st | TUS).headers["Upload-Offset"] == "0"
+
+
+def test_tremor_upload_command_packs_a_directory_and_prints_the_session(
+        ingest_app: FastAPI, actors, tmp_path: Path, capsys) -> None:
+    import json
+
+    from app.analysis.io.bundle_writer import pack_bundle
+    from app.cli import main
+    from tests.analysis.bundle_factory import make_bundle
+
+    root = make_bundle(tmp_path / "bundle", station_id="station-a-1")
+    expected_sha = hashlib.sha256(pack_bundle(root, tmp_path / "ref.zip").read_bytes()).hexdigest()
+    state = tmp_path / "state.json"
+    with live_server(ingest_app) as base:
+        code = main(["upload", str(root), "--url", base, "--key", actors.station_key,
+                     "--chunk-mb", "0.05", "--state-file", str(state), "--no-progress", "--json"])
+        out = json.loads(capsys.readouterr().out)
+        assert code == 0 and out["sha256"] == expected_sha and out["duplicate"] is False
+        bad = make_bundle(tmp_path / "bad", station_id="station-a-1", drop_joints={"WristRight"})
+        code = main(["upload", str(bad), "--url", base, "--key", actors.station_key,
+                     "--state-file", str(state), "--no-progress"])
+        err = capsys.readouterr().err
+    assert code == 2 and "kinect/body.csv" in err and "WristRight" in err
+    assert _session_count(ingest_app) == 1
