@@ -17,7 +17,7 @@ from app.analysis.io.calibration import camera_to_color_px, read_calibration
 from app.analysis.io.frames import read_frames
 from app.analysis.io.manifest import Manifest
 from app.analysis.phantom import SimulationParams, simulate_bundle
-from app.analysis.phantom._simulate import build_scene
+from app.analysis.phantom._simulate import _streams, build_motion, build_scene
 from app.cli import main as tremor_main
 
 SMALL = dict(width=480, height=272, seconds=4.0, shake_start_s=0.3, shake_s=1.5)
@@ -133,12 +133,28 @@ def test_truth_tremor_and_shake(phantom):
     # the shake moves the wrist by > 10 cm within the first window; afterwards it is still
     d = np.array(truth["frames"]["wrist_perp_mm"])
     sh = truth["shake"]
-    first = (t >= 0) & (t < 4.0)
-    assert np.ptp(d[first]) > 100.0
+    during = (t >= sh["start_s"]) & (t <= sh["end_s"])
+    lo, hi = np.percentile(d[during], [5, 95])
+    assert hi - lo > 100.0 and np.ptp(d[during]) > 100.0
+    assert 100.0 < sh["peak_to_peak_mm"] < 300.0 and sh["peak_acceleration_g"] < 12.0
     after = t > sh["end_s"] + 0.1
     assert np.ptp(d[after]) < 2 * 4.0 * 1.1 + 2 * truth["drift_mm"] + 0.5
     assert truth["accelerometer"]["offset_s"] == 2.37
     assert truth["params"]["seed"] == 7
+
+
+def test_default_shake_makes_the_first_window_travel_over_10_cm():
+    """With the default 3 s shake, the first 4 s window moves > 10 cm by extremes and by
+    5-95 percentiles, for any seed; the window after the shake ends is still."""
+    t = np.arange(0.0, 8.0, 1 / 30)
+    for seed in range(12):
+        params = SimulationParams(seed=seed, amplitude_mm=2.0, drift_mm=0.0)
+        motion = build_motion(params, _streams(seed)["motion"])
+        d = motion.displacement_m(t) * 1e3
+        first = d[t < 4.0]
+        lo, hi = np.percentile(first, [5, 95])
+        assert hi - lo > 110.0, seed
+        assert np.ptp(d[(t >= 4.0)]) < 10.0, seed
 
 
 def test_skeleton_has_the_joints_noise_and_projection(phantom):

@@ -140,19 +140,26 @@ def drift_term(drift_m: float, rng: np.random.Generator) -> Term:
     return Term("drift", Sines(amps, freqs, rng.uniform(0, _TWO_PI, 2)))
 
 
-def shake_term(start_s: float, duration_s: float, peak_to_peak_m: float,
+def shake_term(start_s: float, duration_s: float, range_m: float,
                rng: np.random.Generator, n_components: int = 16) -> Term | None:
-    """Voluntary broadband (2-8 Hz) shake, scaled so the wrist's peak-to-peak travel
-    over the shake is exactly ``peak_to_peak_m``; amplitudes fall as 1/f (a hand shakes
-    with larger excursions at lower frequencies)."""
-    if duration_s <= 0 or peak_to_peak_m <= 0:
+    """Voluntary broadband (2-8 Hz) shake of the wrist.
+
+    Amplitudes fall as 1/f^2 (flat acceleration across the band: a hand shakes with
+    larger excursions at lower frequencies), Schroeder phases (plus jitter) keep the
+    crest factor low so the shake fills its interval evenly, and the result is scaled
+    so the 5-95 percentile range of the displacement over the shake's steady part is
+    ``range_m``: a 4 s window holding the shake then travels well over 10 cm however
+    the travel is measured (extremes or percentiles).
+    """
+    if duration_s <= 0 or range_m <= 0:
         return None
     freqs = np.sort(rng.uniform(2.0, 8.0, n_components))
-    amps = (1.0 / freqs) * rng.uniform(0.6, 1.4, n_components)
-    phases = rng.uniform(0, _TWO_PI, n_components)
-    env = Envelope(start_s=start_s, end_s=start_s + duration_s, ramp_s=min(0.3, duration_s / 4))
-    unit = Term("shake", Sines(amps, freqs, phases), env)
-    t = np.linspace(start_s, start_s + duration_s, int(duration_s * 2000) + 2)
-    d = unit.eval(t)
-    scale = peak_to_peak_m / float(d.max() - d.min())
-    return Term("shake", Sines(amps * scale, freqs, phases), env)
+    amps = rng.uniform(0.8, 1.2, n_components) / freqs ** 2
+    k = np.arange(1, n_components + 1)
+    phases = -np.pi * k * (k - 1) / n_components + rng.normal(0.0, 0.3, n_components)
+    ramp_s = min(0.3, duration_s / 4)
+    env = Envelope(start_s=start_s, end_s=start_s + duration_s, ramp_s=ramp_s)
+    unit = Sines(amps, freqs, phases)
+    steady = np.linspace(start_s + ramp_s, start_s + duration_s - ramp_s, int(duration_s * 2000) + 2)
+    lo, hi = np.percentile(unit.eval(steady), [5, 95])
+    return Term("shake", Sines(amps * (range_m / float(hi - lo)), freqs, phases), env)

@@ -62,8 +62,9 @@ class SimulationParams(BaseModel):
     accel_noise_g: float = Field(0.005, ge=0.0, le=0.5, description="white noise rms per axis")
     shake_s: float = Field(3.0, ge=0.0, le=10.0, description="voluntary shake duration at the start")
     shake_start_s: float = Field(0.5, ge=0.0, le=30.0)
-    shake_peak_to_peak_mm: float = Field(160.0, ge=0.0, le=300.0,
-                                         description="wrist peak-to-peak travel during the shake")
+    shake_range_mm: float = Field(150.0, ge=0.0, le=200.0,
+                                  description="5-95 percentile range of the wrist displacement "
+                                              "during the shake (its peak-to-peak is ~1.3-1.6x)")
     tremor_onset_s: float | None = Field(None, ge=0.0,
                                          description="tremor ramps in here (None: present throughout)")
     joint_noise_mm: float = Field(4.0, ge=0.0, le=50.0, description="Kinect joint noise std (x, y)")

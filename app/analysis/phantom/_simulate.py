@@ -70,7 +70,7 @@ def build_motion(params: SimulationParams, rng: np.random.Generator) -> WristMot
                          params.tremor_onset_s, rng)]
     if params.drift_mm > 0:
         terms.append(drift_term(params.drift_mm * 1e-3, rng))
-    shake = shake_term(params.shake_start_s, params.shake_s, params.shake_peak_to_peak_mm * 1e-3, rng)
+    shake = shake_term(params.shake_start_s, params.shake_s, params.shake_range_mm * 1e-3, rng)
     if shake is not None:
         terms.append(shake)
     return WristMotion(tuple(terms), FOREARM_LENGTH_M)
@@ -232,9 +232,14 @@ def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
     wrist_px = camera_to_color_px(wrist_m, intr)
     d_mm = motion.displacement_m(t_s) * 1e3
     shake = None
-    if params.shake_s > 0 and params.shake_peak_to_peak_mm > 0:
+    if params.shake_s > 0 and params.shake_range_mm > 0:
+        in_shake = (t_s >= params.shake_start_s) & (t_s <= params.shake_start_s + params.shake_s)
         shake = {"start_s": params.shake_start_s, "end_s": params.shake_start_s + params.shake_s,
-                 "peak_to_peak_mm": params.shake_peak_to_peak_mm, "band_hz": [2.0, 8.0]}
+                 "range_5_95_mm": params.shake_range_mm, "band_hz": [2.0, 8.0],
+                 "peak_to_peak_mm": float(np.ptp(d_mm[in_shake])) if in_shake.any() else None,
+                 "peak_acceleration_g": float(np.abs(motion.displacement_m(
+                     np.linspace(params.shake_start_s, params.shake_start_s + params.shake_s, 4000),
+                     2)).max() / 9.80665)}
     truth = {
         "kind": "tremor-phantom",
         "frequency_hz": params.freq_hz,
