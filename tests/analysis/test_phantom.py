@@ -296,12 +296,19 @@ def test_left_side_sleeve_wide_body_format(tmp_path):
     (dict(distance_m=5.0), "distance_m"),
     (dict(codec="h264", width=481), "even width"),
     (dict(freq_hz=14.0, fps=30.0), "freq_hz"),
+    (dict(freq_hz=9.0, harmonic_ratio=0.2), "2nd harmonic"),
     (dict(shake_s=5.0, seconds=4.0), "shake"),
     (dict(clothing="jacket"), "clothing"),
 ])
 def test_parameters_are_validated(bad, words):
     with pytest.raises(ValidationError, match=words):
         SimulationParams(**bad)
+
+
+def test_harmonic_defaults_to_none_above_nyquist():
+    assert SimulationParams(freq_hz=5.0).harmonic == 0.1
+    assert SimulationParams(freq_hz=9.0).harmonic == 0.0
+    assert SimulationParams(freq_hz=9.0, harmonic_ratio=0.0).harmonic == 0.0
 
 
 def test_cli_simulate_writes_bundle_truth_and_archive(tmp_path, capsys):

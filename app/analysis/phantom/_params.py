@@ -32,44 +32,58 @@ class SimulationParams(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     freq_hz: float = Field(5.0, ge=1.0, le=12.0, description="tremor frequency")
-    amplitude_mm: float = Field(3.0, ge=0.0, le=60.0,
-                                description="peak wrist amplitude of the fundamental, perpendicular to the forearm")
-    harmonic_ratio: float = Field(0.1, ge=0.0, le=0.5,
-                                  description="amplitude of the 2nd harmonic relative to the fundamental")
+    amplitude_mm: float = Field(
+        3.0, ge=0.0, le=60.0,
+        description="peak wrist amplitude of the fundamental, perpendicular to the forearm")
+    harmonic_ratio: float | None = Field(
+        None, ge=0.0, le=0.5,
+        description="2nd harmonic amplitude relative to the fundamental; None: 0.1 when the "
+                    "harmonic is below 0.9 x the video Nyquist frequency, else 0")
     drift_mm: float = Field(0.5, ge=0.0, le=20.0,
                             description="peak of a slow (0.05-0.2 Hz) postural drift of the wrist")
     distance_m: float = Field(3.0, ge=2.0, le=4.5, description="elbow depth from the camera")
     seconds: float = Field(20.0, ge=2.0, le=600.0, description="video duration")
     side: Literal["right", "left"] = "right"
     clothing: Literal["t-shirt", "sleeve"] = "t-shirt"
-    codec: Codec = Field("mjpg", description="mjpg (default: faithful to sub-pixel motion), "
-                         "h264 (CRF 18, realistic, erases weak sub-pixel motion), ffv1 (lossless), mp4v")
+    codec: Codec = Field(
+        "mjpg", description="mjpg (default: faithful to sub-pixel motion), h264 (CRF 18, "
+                            "realistic, erases weak sub-pixel motion), ffv1 (lossless), mp4v")
     seed: int = Field(0, ge=0, le=2**63 - 1)
     width: int = Field(REF_WIDTH_PX, ge=64, le=3840)
     height: int = Field(REF_HEIGHT_PX, ge=36, le=2160)
     fps: float = Field(30.0, ge=5.0, le=60.0)
     exposure_s: float = Field(0.010, ge=0.0, le=0.05, description="shutter time (motion blur)")
-    blur_subframes: int = Field(3, ge=1, le=16, description="sub-frame renders averaged over the exposure")
-    supersample: int = Field(2, ge=1, le=4, description="sprite rendering scale before area down-sampling")
-    read_noise_dn: float = Field(1.5, ge=0.0, le=20.0, description="Gaussian sensor noise, 8-bit DN")
-    shot_noise_gain: float = Field(0.02, ge=0.0, le=1.0, description="shot noise variance per DN of signal")
+    blur_subframes: int = Field(3, ge=1, le=16,
+                                description="sub-frame renders averaged over the exposure")
+    supersample: int = Field(2, ge=1, le=4,
+                             description="sprite rendering scale before area down-sampling")
+    read_noise_dn: float = Field(1.5, ge=0.0, le=20.0,
+                                 description="Gaussian sensor noise, 8-bit DN")
+    shot_noise_gain: float = Field(0.02, ge=0.0, le=1.0,
+                                   description="shot noise variance per DN of signal")
     accelerometer: bool = True
     accel_rate_hz: float = Field(200.0, ge=50.0, le=5000.0)
     accel_offset_s: float = Field(2.37, ge=0.0, le=60.0,
                                   description="accelerometer-clock time of the first color frame")
     accel_drift_ppm: float = Field(40.0, ge=-500.0, le=500.0)
-    accel_bias_g: float = Field(0.02, ge=0.0, le=0.5, description="std of the per-axis constant bias")
+    accel_bias_g: float = Field(0.02, ge=0.0, le=0.5,
+                                description="std of the per-axis constant bias")
     accel_noise_g: float = Field(0.005, ge=0.0, le=0.5, description="white noise rms per axis")
-    shake_s: float = Field(3.0, ge=0.0, le=10.0, description="voluntary shake duration at the start")
+    shake_s: float = Field(3.0, ge=0.0, le=10.0,
+                           description="voluntary shake duration at the start")
     shake_start_s: float = Field(0.5, ge=0.0, le=30.0)
-    shake_range_mm: float = Field(150.0, ge=0.0, le=200.0,
-                                  description="5-95 percentile range of the wrist displacement "
-                                              "during the shake (its peak-to-peak is ~1.3-1.6x)")
-    tremor_onset_s: float | None = Field(None, ge=0.0,
-                                         description="tremor ramps in here (None: present throughout)")
-    joint_noise_mm: float = Field(4.0, ge=0.0, le=50.0, description="Kinect joint noise std (x, y)")
-    joint_noise_tau_s: float = Field(0.3, gt=0.0, le=5.0, description="joint noise correlation time")
-    inferred_fraction: float = Field(0.03, ge=0.0, le=0.5, description="fraction of Inferred wrist frames")
+    shake_range_mm: float = Field(
+        150.0, ge=0.0, le=200.0,
+        description="5-95 percentile range of the wrist displacement during the shake "
+                    "(its peak-to-peak is about 1.3-1.6 times more)")
+    tremor_onset_s: float | None = Field(
+        None, ge=0.0, description="tremor ramps in here (None: present throughout)")
+    joint_noise_mm: float = Field(4.0, ge=0.0, le=50.0,
+                                  description="Kinect joint noise std (x, y; z 1.5x)")
+    joint_noise_tau_s: float = Field(0.3, gt=0.0, le=5.0,
+                                     description="joint noise correlation time")
+    inferred_fraction: float = Field(0.03, ge=0.0, le=0.5,
+                                     description="fraction of Inferred wrist frames")
     body_format: Literal["long", "labanotation_wide"] = "long"
     patient_external_id: str = Field("PHANTOM-0001", min_length=1, max_length=128)
     station_id: str = Field("phantom-station", min_length=1, max_length=128)
@@ -77,21 +91,32 @@ class SimulationParams(BaseModel):
 
     @model_validator(mode="after")
     def _consistent(self) -> "SimulationParams":
-        if self.harmonic_ratio > 0 and 2 * self.freq_hz >= self.fps / 2:
-            raise ValueError(f"2nd harmonic {2 * self.freq_hz:g} Hz must stay below the video "
-                             f"Nyquist frequency fps/2 = {self.fps / 2:g} Hz (lower freq_hz or set harmonic_ratio=0)")
-        if self.freq_hz >= self.fps / 2:
-            raise ValueError(f"freq_hz must be < fps/2 = {self.fps / 2:g} Hz")
+        nyquist = self.fps / 2
+        if self.freq_hz >= nyquist:
+            raise ValueError(f"freq_hz must be < fps/2 = {nyquist:g} Hz")
+        if self.harmonic_ratio and 2 * self.freq_hz >= nyquist:
+            raise ValueError(f"the 2nd harmonic ({2 * self.freq_hz:g} Hz) must stay below the "
+                             f"video Nyquist frequency fps/2 = {nyquist:g} Hz: lower freq_hz "
+                             "or set harmonic_ratio=0")
         if self.codec == "h264" and (self.width % 2 or self.height % 2):
-            raise ValueError(f"h264 (yuv420p) needs an even width and height, got {self.width}x{self.height}")
+            raise ValueError("h264 (yuv420p) needs an even width and height, got "
+                             f"{self.width}x{self.height}")
         if self.shake_s > 0 and self.shake_start_s + self.shake_s > self.seconds:
-            raise ValueError(f"the shake ({self.shake_start_s:g} s + {self.shake_s:g} s) must end before "
-                             f"the recording ends ({self.seconds:g} s)")
+            raise ValueError(f"the shake ({self.shake_start_s:g} s + {self.shake_s:g} s) must "
+                             f"end before the recording ends ({self.seconds:g} s)")
         if self.tremor_onset_s is not None and self.tremor_onset_s >= self.seconds:
-            raise ValueError(f"tremor_onset_s ({self.tremor_onset_s:g}) must be < seconds ({self.seconds:g})")
+            raise ValueError(f"tremor_onset_s ({self.tremor_onset_s:g}) must be < seconds "
+                             f"({self.seconds:g})")
         if self.acquired_at.tzinfo is None:
             raise ValueError("acquired_at must carry a time zone")
         return self
+
+    @property
+    def harmonic(self) -> float:
+        """The 2nd harmonic's relative amplitude actually simulated."""
+        if self.harmonic_ratio is not None:
+            return self.harmonic_ratio
+        return 0.1 if 2 * self.freq_hz < 0.9 * self.fps / 2 else 0.0
 
     @property
     def video_suffix(self) -> str:

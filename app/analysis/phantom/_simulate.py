@@ -21,8 +21,8 @@ from app.analysis.phantom._params import (FOREARM_LENGTH_M, HAND_LENGTH_M, REF_F
 from app.analysis.phantom._render import ArmRenderer
 from app.analysis.phantom._skeleton import (body_frame_times_us, simulate_skeleton,
                                             write_body_long, write_body_wide)
-from app.analysis.recording import CameraIntrinsics
 from app.analysis.phantom._video import H264_CRF, H264_PRESET, MJPEG_QUALITY, VideoSink
+from app.analysis.recording import CameraIntrinsics
 
 Progress = Callable[[str, float], None]
 
@@ -66,7 +66,7 @@ def _streams(seed: int) -> dict[str, np.random.Generator]:
 
 
 def build_motion(params: SimulationParams, rng: np.random.Generator) -> WristMotion:
-    terms = [tremor_term(params.freq_hz, params.amplitude_mm * 1e-3, params.harmonic_ratio,
+    terms = [tremor_term(params.freq_hz, params.amplitude_mm * 1e-3, params.harmonic,
                          params.tremor_onset_s, rng)]
     if params.drift_mm > 0:
         terms.append(drift_term(params.drift_mm * 1e-3, rng))
@@ -246,7 +246,7 @@ def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
         "amplitude_mm": params.amplitude_mm,
         "amplitude_definition": "peak amplitude of the fundamental of the wrist displacement "
                                 "perpendicular to the forearm (in the image plane)",
-        "harmonic_ratio": params.harmonic_ratio,
+        "harmonic_ratio": params.harmonic,
         "drift_mm": params.drift_mm,
         "tremor_onset_s": params.tremor_onset_s,
         "distance_m": float(arm.elbow_m[2]),
