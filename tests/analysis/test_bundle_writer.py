@@ -4,6 +4,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import stat
 import tarfile
 import zipfile
 from pathlib import Path
@@ -68,6 +69,8 @@ def test_zip_stores_video_deflates_text_manifest_first(bundle, tmp_path):
         assert by_name["kinect/color.mp4"].compress_type == zipfile.ZIP_STORED
         assert by_name["kinect/frames.csv"].compress_type == zipfile.ZIP_DEFLATED
         assert by_name["kinect/frames.csv"].compress_size < by_name["kinect/frames.csv"].file_size
+        for info in infos:  # regular files by their Unix mode, as archive checks require
+            assert stat.S_ISREG(info.external_attr >> 16)
         for rel in bundle_files(bundle):
             assert zf.read(rel) == (bundle / rel).read_bytes()
     assert not list(tmp_path.glob("*.part"))

@@ -12,7 +12,8 @@ import pytest
 from pydantic import ValidationError
 
 from app.analysis.io.body import read_body
-from app.analysis.io.bundle import check_bundle
+from app.analysis.io.bundle import check_bundle, open_bundle
+from app.analysis.io.bundle_writer import pack_bundle
 from app.analysis.io.calibration import camera_to_color_px, read_calibration
 from app.analysis.io.frames import read_frames
 from app.analysis.io.manifest import Manifest
@@ -106,6 +107,15 @@ def test_bundle_is_complete_and_hashes_match(phantom):
     assert not any("truth" in rel for rel in manifest.files)
     # and the readers' own full check (hashes, CSVs, video frame count, limb joints) agrees
     assert check_bundle(b, expected_station_id="phantom-station") == []
+
+
+@pytest.mark.parametrize("fmt", ["zip", "tar.gz"])
+def test_packed_phantom_opens_through_the_reader(phantom, tmp_path, fmt):
+    archive = pack_bundle(phantom.bundle_dir, tmp_path / f"session.{fmt}", fmt)
+    with open_bundle(archive) as rec:
+        assert rec.video.n_frames == phantom.n_frames
+        assert rec.side == "Right" and rec.accelerometer is not None
+        assert rec.accelerometer.rate_hz == pytest.approx(200.0)
 
 
 def test_frames_match_decoded_video_and_truth(phantom):

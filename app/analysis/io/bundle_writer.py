@@ -14,6 +14,7 @@ import gzip
 import hashlib
 import json
 import os
+import stat
 import tarfile
 import zipfile
 from pathlib import Path
@@ -133,7 +134,8 @@ def _write_zip(root: Path, paths: list[str], out: Path) -> None:
             stored = Path(rel).suffix.lower() in _STORED_SUFFIXES
             info = zipfile.ZipInfo(rel, date_time=_FIXED_DATE_TIME)
             info.compress_type = zipfile.ZIP_STORED if stored else zipfile.ZIP_DEFLATED
-            info.external_attr = 0o644 << 16
+            info.create_system = 3  # Unix: external_attr holds the st_mode
+            info.external_attr = (stat.S_IFREG | 0o644) << 16
             size = (root / rel).stat().st_size
             with open(root / rel, "rb") as src, \
                     zf.open(info, "w", force_zip64=size >= 0x7FFFFFFF) as dst:
