@@ -82,8 +82,8 @@ def phantom_params(visit: DemoVisit, *, station_id: str, external_id: str, acqui
 
     extra: dict = dict(shake_start_s=0.3, shake_s=visit.shake_s)
     if visit.restless:
-        # The wrist is shaken (30 cm peak to peak) for almost the whole recording.
-        extra = dict(shake_start_s=0.2, shake_s=visit.seconds - 0.4, shake_peak_to_peak_mm=300.0)
+        # The wrist is shaken (20 cm 5-95 % range) for almost the whole recording.
+        extra = dict(shake_start_s=0.2, shake_s=visit.seconds - 0.4, shake_range_mm=200.0)
     return SimulationParams(
         freq_hz=visit.freq_hz, amplitude_mm=visit.amplitude_mm, seconds=visit.seconds,
         distance_m=visit.distance_m,

@@ -52,6 +52,8 @@ AMPLITUDE_RANGE_PP_MM: tuple[float, float] = (0.5, 200.0)
 AMPLITUDE_TICKS_MM: tuple[float, ...] = (0.2, 0.5, 1, 2, 5, 10, 20, 30, 50, 100, 200, 500, 1000)
 #: Frequency axis of the PSD overlay (Hz): the analysis band 1-10 Hz with a margin.
 PSD_RANGE_HZ: tuple[float, float] = (0.0, 12.0)
+#: The displacement axis spans 1.5 × this percentile of |displacement| (the tremor, not the shake).
+DISPLACEMENT_RANGE_PERCENTILE = 95.0
 #: Largest number of samples drawn per displacement trace (browsers stay responsive).
 MAX_TRACE_POINTS = 6000
 
@@ -141,6 +143,7 @@ def psd_figure(report: Report) -> go.Figure:
     figure = go.Figure()
     low_hz, high_hz = report.parameters.band_hz
     peaks: list[float] = []
+    labels: list[dict[str, Any]] = []
     for name, result in _present_methods(report):
         psd = method_psd(result)
         if psd is None:
@@ -152,31 +155,43 @@ def psd_figure(report: Report) -> go.Figure:
             hovertemplate=f"{METHOD_SHORT[name]}<br>%{{x:.2f}} Hz<br>%{{y:.3g}} mm²/Hz<extra></extra>",
         ))
         f0 = result.summary.dominant_frequency_hz
-        if f0 is None:
-            usable = [w.dominant_frequency_hz for w in result.windows if w.dominant_frequency_hz is not None]
-            f0 = float(np.median(usable)) if usable else None
+        caveat = ""
+        if f0 is None:  # no usable window: still show where its windows peaked, and say so
+            found = [w.dominant_frequency_hz for w in result.windows if w.dominant_frequency_hz is not None]
+            f0 = float(np.median(found)) if found else None
+            caveat = " (no usable window)"
         if f0 is None:
             continue
         p0 = _peak_power(psd, f0)
         if p0 > 0:
             peaks.append(p0)
+        label = f"{METHOD_SHORT[name]} {f0:.2f} Hz{caveat}"
         figure.add_trace(go.Scatter(
-            x=[f0], y=[p0], mode="markers+text", name=f"{METHOD_SHORT[name]} peak {f0:.2f} Hz",
+            x=[f0], y=[p0], mode="markers", name=f"{METHOD_SHORT[name]} peak",
             legendgroup=name, showlegend=False, meta={"role": "peak", "method": name, "frequency_hz": f0},
-            text=[f"{METHOD_SHORT[name]} {f0:.2f} Hz"], textposition="top center",
-            textfont=dict(color=METHOD_COLOURS[name]),
+            text=[label],
             marker=dict(symbol=METHOD_SYMBOLS[name], size=11, color=METHOD_COLOURS[name],
                         line=dict(color=INK, width=1)),
             hovertemplate=f"{METHOD_SHORT[name]} peak<br>%{{x:.3f}} Hz<extra></extra>",
         ))
-    yaxis = _axis("PSD (mm²/Hz, log scale)", type="log", exponentformat="power")
+        if p0 > 0:
+            # Labels stacked above their peaks (peaks of agreeing methods coincide);
+            # annotations on a log axis take log10 coordinates.
+            labels.append(dict(x=f0, y=math.log10(p0), xref="x", yref="y", text=label, showarrow=True,
+                               arrowhead=0, arrowwidth=1, arrowcolor=METHOD_COLOURS[name],
+                               ax=45, ay=-22 - 20 * len(labels), xanchor="left",
+                               font=dict(color=METHOD_COLOURS[name], size=12),
+                               bgcolor="rgba(255,255,255,0.85)"))
+    # One label per decade: the minor log labels crowd a 360 px plot.
+    yaxis = _axis("PSD (mm²/Hz, log scale)", type="log", exponentformat="power", dtick=1)
     if peaks:
         top = max(peaks)
-        yaxis["range"] = [math.log10(min(peaks)) - 3.0, math.log10(top) + 0.6]
+        yaxis["range"] = [math.log10(min(peaks)) - 3.0, math.log10(top) + 1.0]
     figure.update_layout(**_base_layout(
         "Power spectrum of the wrist displacement",
         xaxis=_axis("Frequency (Hz)", range=list(PSD_RANGE_HZ), dtick=1),
         yaxis=yaxis,
+        annotations=labels,
         shapes=[dict(type="rect", xref="x", yref="paper", x0=low_hz, x1=high_hz, y0=0, y1=1,
                      fillcolor=OKABE_ITO["sky_blue"], opacity=0.08, line=dict(width=0), layer="below")],
     ))
@@ -209,10 +224,17 @@ def displacement_figure(report: Report, max_points: int = MAX_TRACE_POINTS) -> g
             opacity=0.9 if name != "kinect" else 0.7,
             hovertemplate=f"{METHOD_SHORT[name]}<br>%{{x:.2f}} s<br>%{{y:.2f}} mm<extra></extra>",
         ))
+    yaxis = _axis("Displacement (mm)", zeroline=True, zerolinecolor="#999")
+    spans = [np.percentile(np.abs(np.asarray(t.y, dtype=float)), DISPLACEMENT_RANGE_PERCENTILE)
+             for t in figure.data if len(t.y)]
+    if spans and max(spans) > 0:
+        # The tremor, not the voluntary shake at the start, sets the scale (zoom out to see it).
+        half = 1.5 * max(spans)
+        yaxis["range"] = [-half, half]
     figure.update_layout(**_base_layout(
         "Wrist displacement ⟂ forearm (band-passed 1-10 Hz)",
         xaxis=_axis("Time from the first color frame (s)"),
-        yaxis=_axis("Displacement (mm)", zeroline=True, zerolinecolor="#999"),
+        yaxis=yaxis,
     ))
     if not figure.data:
         _empty(figure, "No displacement trace in this report")

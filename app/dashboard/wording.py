@@ -6,7 +6,7 @@ short sentences; the pages show them as they are.
 """
 from __future__ import annotations
 
-from collections import Counter
+import re
 from statistics import median
 
 from app.analysis.report import MethodResult, Report, WindowResult
@@ -74,10 +74,36 @@ def _method_flags(name: str, result: MethodResult, max_travel_mm: float) -> list
                 if w.quality.wrist_inferred_fraction is not None]
     if inferred and (share := sum(inferred) / len(inferred)) >= INFERRED_FLAG_FRACTION:
         words.append(f"{label}: wrist inferred in {_percent(share)} of frames")
-    reasons = Counter(r for w in result.windows for r in w.quality.reasons)
-    for reason, count in reasons.most_common():
+    for reason, count in merge_similar([r for w in result.windows for r in w.quality.reasons]):
         words.append(f"{label}: {reason} ({count} of {n_total} windows)")
     return words
+
+
+_NUMBER = re.compile(r"[-+]?\d+(?:\.\d+)?")
+
+
+def merge_similar(reasons: list[str]) -> list[tuple[str, int]]:
+    """Reasons that differ only in their numbers, merged into one with ranges.
+
+    ``["peak SNR 4.0 dB below 6 dB", "peak SNR 5.6 dB below 6 dB"]`` →
+    ``[("peak SNR 4.0-5.6 dB below 6 dB", 2)]``; most frequent first.
+    """
+    groups: dict[str, list[str]] = {}
+    for reason in reasons:
+        groups.setdefault(_NUMBER.sub("#", reason), []).append(reason)
+    merged = []
+    for pattern, members in groups.items():
+        numbers = [_NUMBER.findall(m) for m in members]
+        parts = pattern.split("#")
+        text = parts[0]
+        for i, tail in enumerate(parts[1:]):
+            values = [n[i] for n in numbers]
+            lo, hi = min(values, key=float), max(values, key=float)
+            text += lo if float(lo) == float(hi) else f"{lo}-{hi}"
+            text += tail
+        merged.append((text, len(members)))
+    merged.sort(key=lambda item: -item[1])
+    return merged
 
 
 def quality_flags_in_words(report: Report) -> list[str]:

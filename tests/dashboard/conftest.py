@@ -51,7 +51,7 @@ TEST_VISITS = (
     DemoVisit(days_ago=42, limb_side="right", freq_hz=5.8, amplitude_mm=7.0, seconds=10.0),
     DemoVisit(days_ago=21, limb_side="right", freq_hz=5.5, amplitude_mm=8.0, seconds=10.0,
               accelerometer=False),
-    DemoVisit(days_ago=7, limb_side="right", freq_hz=5.2, amplitude_mm=9.0, seconds=10.0),
+    DemoVisit(days_ago=7, limb_side="right", freq_hz=5.3, amplitude_mm=9.0, seconds=10.0),
     DemoVisit(days_ago=3, limb_side="right", freq_hz=5.2, amplitude_mm=8.0, seconds=5.0,
               accelerometer=False, restless=True),
 )

@@ -69,7 +69,9 @@ def test_patient_page_has_both_trend_plots_with_points(page, live_server):
     # the points are drawn, not only present in the data
     assert page.locator("#trend-frequency-right_forearm .scatterlayer .point").count() >= 3
     assert page.locator("#trend-amplitude-right_forearm .scatterlayer .point").count() >= 3
-    assert "peak to peak" in page.locator("#trend-amplitude-right_forearm .ytitle").inner_text()
+    assert "peak to peak" in page.locator("#trend-amplitude-right_forearm .ytitle").text_content()
+    bands = page.locator("#trend-amplitude-right_forearm .annotation-text").all_text_contents()
+    assert bands == ["1 slight: < 1 cm", "2 mild: 1-3 cm", "3 moderate: 3-10 cm", "4 severe: > 10 cm"]
     rows = page.locator("#sessions tbody tr")
     assert rows.count() == 5
     assert page.locator("#sessions tbody tr[data-status='failed']").count() == 1
@@ -90,7 +92,9 @@ def test_session_report_psd_overlay_three_traces_and_marked_peaks(page, live_ser
     # drawn: three lines and the peak markers with their labels
     assert page.locator("#psd .scatterlayer .trace .js-line").count() == 3
     assert page.locator("#psd .scatterlayer .point").count() == 3
-    assert page.locator("#psd .textpoint", has_text="POFF").count() == 1
+    labels = page.locator("#psd .annotation-text").all_text_contents()
+    assert [label.split()[0] for label in labels] == ["POFF", "Kinect", "Accelerometer"]
+    assert all(" Hz" in label for label in labels)
     colours = page.evaluate("document.querySelector('#psd').data.filter(t => (t.meta||{}).role === 'psd')"
                             ".map(t => t.line.color)")
     assert colours == [METHOD_COLOURS[m] for m in ("poff", "kinect", "accelerometer")]
@@ -98,7 +102,8 @@ def test_session_report_psd_overlay_three_traces_and_marked_peaks(page, live_ser
     assert {t["meta"]["method"] for t in displacement} == {"poff", "kinect", "accelerometer"}
     alignment = _plot_data(page, "#alignment")
     assert any(t["meta"].get("role") == "offset" for t in alignment)
-    assert "ppm" in page.locator("#alignment .annotation-text").first.inner_text()
+    note = page.locator("#alignment .annotation-text").first.text_content()
+    assert "offset" in note and "NCC peak" in note and "clock drift" in note
     # summary, quality in words and the per-window table
     assert page.locator("#summary tbody tr").count() == 3
     assert page.locator("#quality li").count() >= 1

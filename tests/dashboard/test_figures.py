@@ -33,10 +33,15 @@ def test_psd_overlay_has_three_methods_and_their_peaks():
         method = getattr(report.methods, peak.meta["method"])
         assert peak.x[0] == pytest.approx(method.summary.dominant_frequency_hz)
         assert abs(peak.x[0] - 5.3) < 0.3
-        assert "Hz" in peak.text[0]
+        assert peak.text[0] == f"{ {'poff': 'POFF', 'kinect': 'Kinect', 'accelerometer': 'Accelerometer'}[peak.meta['method']]} {peak.x[0]:.2f} Hz"
         line = next(t for t in lines if t.meta["method"] == peak.meta["method"])
         # the marker sits on its own PSD line
         assert peak.y[0] == pytest.approx(np.interp(peak.x[0], line.x, line.y))
+    # one label per peak, stacked so that coinciding peaks stay readable
+    notes = fig.layout.annotations
+    assert [a.text for a in notes] == [p.text[0] for p in peaks]
+    assert len({a.ay for a in notes}) == 3
+    assert [a.y for a in notes] == pytest.approx([math.log10(p.y[0]) for p in peaks])
     x_title, y_title = _axis_titles(fig)
     assert "(Hz)" in x_title and "mm²/Hz" in y_title
     assert fig.layout.yaxis.type == "log"
@@ -51,6 +56,16 @@ def test_psd_uses_mean_of_usable_windows_when_summary_has_none():
     assert psd.power == pytest.approx(np.mean(usable, axis=0).tolist())
     # an unusable window's PSD does not enter the mean
     assert len(usable) == len(poff.windows) - 1
+
+
+def test_psd_peak_of_a_method_without_usable_window_says_so():
+    report = synthetic_report()
+    for w in report.methods.kinect.windows:
+        w.usable = False
+    report.methods.kinect.summary.dominant_frequency_hz = None
+    fig = figures.psd_figure(report)
+    kinect = next(t for t in _by_role(fig, "peak") if t.meta["method"] == "kinect")
+    assert kinect.text[0].endswith("(no usable window)")
 
 
 def test_psd_without_accelerometer_has_two_methods():
@@ -76,6 +91,9 @@ def test_displacement_on_one_time_base_with_units_and_decimation():
     assert len(acc.x) <= 1000
     assert acc.x[0] == 0.0 and acc.x[-1] == pytest.approx(16.0, abs=0.05)
     assert traces[0].x[-1] == pytest.approx(16.0, abs=0.05)
+    # the axis is set by the tremor: the noisy Kinect trace's 95th percentile, with room
+    kinect_p95 = np.percentile(np.abs(traces[1].y), 95)
+    assert fig.layout.yaxis.range[1] == pytest.approx(1.5 * kinect_p95)
     x_title, y_title = _axis_titles(fig)
     assert "(s)" in x_title and "(mm)" in y_title
 

@@ -47,3 +47,10 @@ def test_status_in_words():
         "Analysis failed: The recording could not be analysed: no wrist"
     assert wording.status_in_words("failed") == "Analysis failed: no reason was recorded"
     assert wording.failure_in_words(" no wrist joint ") == "no wrist joint"
+
+
+def test_similar_reasons_merge_into_ranges():
+    merged = wording.merge_similar(["peak SNR 5.0 dB below 6 dB", "wrist moved 11 cm: not stationary (limit 10 cm)",
+                                    "peak SNR 4.0 dB below 6 dB", "peak SNR 5.6 dB below 6 dB"])
+    assert merged == [("peak SNR 4.0-5.6 dB below 6 dB", 3),
+                      ("wrist moved 11 cm: not stationary (limit 10 cm)", 1)]
