@@ -61,7 +61,8 @@ class ForearmMotionProbe:
         rel = np.stack([xx - e[0], yy - e[1]], -1)
         along_px = rel @ u_img
         px_per_m = fx / z
-        field = (along_px / (truth["forearm"]["length_m"] * px_per_m) * px_per_m * 1e-3)[..., None] * n_img
+        lever_ratio = along_px / (truth["forearm"]["length_m"] * px_per_m)
+        field = (lever_ratio * px_per_m * 1e-3)[..., None] * n_img
         self.mask = ((along_px > 0.03 * px_per_m) & (along_px < 0.42 * px_per_m)
                      & (np.abs(rel @ n_img) < 0.07 * px_per_m))
         gy, gx = np.gradient(ref_gray)
@@ -186,7 +187,8 @@ def test_skeleton_has_the_joints_noise_and_projection(phantom):
     x = err_mm[:, 1] - err_mm[:, 1].mean()
     assert np.dot(x[1:], x[:-1]) / np.dot(x, x) > 0.5
     # color pixels are the projection of the (noisy) joint
-    np.testing.assert_allclose(elbow.color_px, camera_to_color_px(elbow.position_m, cal.color), atol=0.01)
+    np.testing.assert_allclose(elbow.color_px, camera_to_color_px(elbow.position_m, cal.color),
+                               atol=0.01)
     wrist = sk.joint("WristRight")
     frac_inferred = float(np.mean(wrist.state == 1))
     assert 0.0 < frac_inferred < 0.12
@@ -324,7 +326,8 @@ def test_harmonic_defaults_to_none_above_nyquist():
 def test_cli_simulate_writes_bundle_truth_and_archive(tmp_path, capsys):
     out = tmp_path / "ph"
     rc = tremor_main(["simulate", str(out), "--seconds", "2", "--width", "192", "--height", "108",
-                      "--amplitude-mm", "2", "--freq-hz", "6", "--no-accelerometer", "--shake-s", "1",
+                      "--amplitude-mm", "2", "--freq-hz", "6", "--no-accelerometer",
+                      "--shake-s", "1",
                       "--archive", "zip", "--seed", "4"])
     assert rc == 0
     captured = capsys.readouterr()

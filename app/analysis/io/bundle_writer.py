@@ -62,7 +62,8 @@ def bundle_files(root: Path) -> list[str]:
         for name in list(dirnames) + filenames:
             p = base / name
             if p.is_symlink():
-                raise ValueError(f"{p.relative_to(root).as_posix()}: a bundle must not contain links")
+                rel = p.relative_to(root).as_posix()
+                raise ValueError(f"{rel}: a bundle must not contain links")
         for name in filenames:
             p = base / name
             if not p.is_file():

@@ -100,7 +100,8 @@ class WristMotion:
     terms: tuple[Term, ...]
     forearm_length_m: float
 
-    def displacement_m(self, t_s: np.ndarray, order: int = 0, only: str | None = None) -> np.ndarray:
+    def displacement_m(self, t_s: np.ndarray, order: int = 0,
+                       only: str | None = None) -> np.ndarray:
         t = np.asarray(t_s, dtype=np.float64)
         total = np.zeros_like(t)
         for term in self.terms:
@@ -160,6 +161,7 @@ def shake_term(start_s: float, duration_s: float, range_m: float,
     ramp_s = min(0.3, duration_s / 4)
     env = Envelope(start_s=start_s, end_s=start_s + duration_s, ramp_s=ramp_s)
     unit = Sines(amps, freqs, phases)
-    steady = np.linspace(start_s + ramp_s, start_s + duration_s - ramp_s, int(duration_s * 2000) + 2)
+    steady = np.linspace(start_s + ramp_s, start_s + duration_s - ramp_s,
+                         int(duration_s * 2000) + 2)
     lo, hi = np.percentile(unit.eval(steady), [5, 95])
     return Term("shake", Sines(amps * (range_m / float(hi - lo)), freqs, phases), env)

@@ -112,7 +112,8 @@ def arm_texture(clothing: str, palette: Palette, rng: np.random.Generator
     area_m2 = (HAND_TIP_M + 0.05) * 0.09
     for _ in range(int(2500 * area_m2)):                                      # freckles
         c = (int(rng.integers(0, ns)), int(rng.integers(0, nr)))
-        cv2.circle(dark, c, int(rng.uniform(1.5, 4.0)), float(rng.uniform(0.15, 0.35)), -1, cv2.LINE_AA)
+        cv2.circle(dark, c, int(rng.uniform(1.5, 4.0)), float(rng.uniform(0.15, 0.35)), -1,
+                   cv2.LINE_AA)
     for _ in range(int(9000 * area_m2)):                                      # hairs
         x0, y0 = rng.uniform(0, ns), rng.uniform(0, nr)
         ang = rng.normal(0.0, 0.4)
@@ -127,14 +128,17 @@ def arm_texture(clothing: str, palette: Palette, rng: np.random.Generator
     if clothing == "sleeve":
         cloth_bgr = palette.shirt_bgr
         period = 0.0018 / TEXEL_M
-        weave = 0.5 * (np.sin(2 * np.pi * S / TEXEL_M / period) * np.sin(2 * np.pi * R / TEXEL_M / period))
+        weave = 0.5 * (np.sin(2 * np.pi * S / TEXEL_M / period)
+                       * np.sin(2 * np.pi * R / TEXEL_M / period))
         folds = np.zeros(S.shape, np.float32)
         for _ in range(5):
             wl = rng.uniform(0.02, 0.05)
             ang = rng.uniform(-0.5, 0.5)
-            folds += np.sin(2 * np.pi * (S * np.cos(ang) + R * np.sin(ang)) / wl + rng.uniform(0, 6.3))
+            folds += np.sin(2 * np.pi * (S * np.cos(ang) + R * np.sin(ang)) / wl
+                            + rng.uniform(0, 6.3))
         folds /= 5.0
-        cgain = 1.0 + 0.03 * weave + 0.06 * folds + 0.02 * _lowpass_noise(rng, S.shape, 0.008 / TEXEL_M)
+        cgain = (1.0 + 0.03 * weave + 0.06 * folds
+                 + 0.02 * _lowpass_noise(rng, S.shape, 0.008 / TEXEL_M))
         seam_r = -0.5 * _half_width_m(S)
         cgain -= 0.12 * (np.abs(R - seam_r) < 0.0006)
         cloth = cloth_bgr[None, None, :] * cgain[..., None]
@@ -168,7 +172,8 @@ def background(params: SimulationParams, intr: CameraIntrinsics, arm: ArmGeometr
     wall = np.array([175, 185, 190], np.float32) + rng.uniform(-25, 25, 3).astype(np.float32)
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     light = 1.0 - 0.25 * (((xx - w * 0.4) / w) ** 2 + ((yy - h * 0.3) / h) ** 2)
-    tex = (0.06 * _lowpass_noise(rng, (h, w), 60 * scale) + 0.04 * _lowpass_noise(rng, (h, w), 8 * scale)
+    tex = (0.06 * _lowpass_noise(rng, (h, w), 60 * scale)
+           + 0.04 * _lowpass_noise(rng, (h, w), 8 * scale)
            + 0.02 * _lowpass_noise(rng, (h, w), max(1.0, 1.5 * scale)))
     img = wall[None, None, :] * (light * (1.0 + tex))[..., None]
     for _ in range(6):  # posters, a door frame, a cupboard
@@ -191,19 +196,22 @@ def background(params: SimulationParams, intr: CameraIntrinsics, arm: ArmGeometr
     for s_name in ("Left", "Right"):
         _capsule(img, px[f"Hip{s_name}"], px[f"Knee{s_name}"], 0.075 * m_to_px, trousers)
         _capsule(img, px[f"Knee{s_name}"], px[f"Ankle{s_name}"], 0.06 * m_to_px, trousers)
-    torso = np.array([px[f"Shoulder{me}"], px[f"Shoulder{other}"], px[f"Hip{other}"], px[f"Hip{me}"]])
+    torso = np.array([px[f"Shoulder{me}"], px[f"Shoulder{other}"],
+                      px[f"Hip{other}"], px[f"Hip{me}"]])
     centre = torso.mean(axis=0)
     torso = centre + (torso - centre) * np.array([1.15, 1.05])
     cv2.fillConvexPoly(img, np.round(torso * 16).astype(np.int32), shirt, cv2.LINE_AA, 4)
     _capsule(img, px["Neck"], px["SpineShoulder"], 0.06 * m_to_px, skin)
     cv2.ellipse(img, (int(px["Head"][0] * 16), int(px["Head"][1] * 16)),
-                (int(0.085 * m_to_px * 16), int(0.11 * m_to_px * 16)), 0, 0, 360, skin, -1, cv2.LINE_AA, 4)
+                (int(0.085 * m_to_px * 16), int(0.11 * m_to_px * 16)), 0, 0, 360, skin, -1,
+                cv2.LINE_AA, 4)
     sleeve_all = params.clothing == "sleeve"
     # hanging arm
     mid = 0.5 * (px[f"Shoulder{other}"] + px[f"Elbow{other}"])
     _capsule(img, px[f"Shoulder{other}"], mid, 0.05 * m_to_px, shirt)
     _capsule(img, mid, px[f"Elbow{other}"], 0.045 * m_to_px, shirt if sleeve_all else skin)
-    _capsule(img, px[f"Elbow{other}"], px[f"Wrist{other}"], 0.04 * m_to_px, shirt if sleeve_all else skin)
+    _capsule(img, px[f"Elbow{other}"], px[f"Wrist{other}"], 0.04 * m_to_px,
+             shirt if sleeve_all else skin)
     _capsule(img, px[f"Wrist{other}"], px[f"HandTip{other}"], 0.035 * m_to_px, skin)
     # the analysed side's upper arm, held out
     mid = 0.5 * (px[f"Shoulder{me}"] + px[f"Elbow{me}"])

@@ -161,7 +161,8 @@ def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
     (bundle / "kinect").mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     scene = build_scene(params)
-    rng, intr, arm, motion, renderer = scene.rng, scene.intr, scene.arm, scene.motion, scene.renderer
+    rng, intr, arm, motion = scene.rng, scene.intr, scene.arm, scene.motion
+    renderer = scene.renderer
     ts_us = color_timestamps_us(params, rng["frames"])
     t_s = (ts_us - ts_us[0]) * 1e-6
     n = ts_us.size
@@ -173,7 +174,8 @@ def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
              "depth": _DEPTH_INTRINSICS}
     (bundle / CALIBRATION_PATH).write_text(json.dumps(calib, indent=2) + "\n", encoding="utf-8")
     (bundle / FRAMES_PATH).write_text(
-        "frame,timestamp_us\n" + "".join(f"{i},{t}\n" for i, t in enumerate(ts_us)), encoding="utf-8")
+        "frame,timestamp_us\n" + "".join(f"{i},{t}\n" for i, t in enumerate(ts_us)),
+        encoding="utf-8")
 
     # --- video
     video_rel = VIDEO_PATH + params.video_suffix
@@ -222,7 +224,8 @@ def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
             "orientation_in_forearm_frame": [_round_list(row, 9) for row in acc.orientation],
             "position_along_forearm_m": SENSOR_ALONG_M, "position_off_axis_m": SENSOR_OFF_M,
             "perpendicular_amplitude_ratio": SENSOR_ALONG_M / FOREARM_LENGTH_M,
-            "total_amplitude_ratio": float(np.hypot(SENSOR_ALONG_M, SENSOR_OFF_M) / FOREARM_LENGTH_M),
+            "total_amplitude_ratio": float(np.hypot(SENSOR_ALONG_M, SENSOR_OFF_M)
+                                           / FOREARM_LENGTH_M),
         }
 
     manifest = write_manifest_hashes(bundle, _manifest(params, video_rel))

@@ -108,7 +108,8 @@ class VideoSink:
                 if self._writer is not None:
                     self._writer.write(frame)
                 else:
-                    ok, jpeg = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, MJPEG_QUALITY])
+                    ok, jpeg = cv2.imencode(".jpg", frame,
+                                            [cv2.IMWRITE_JPEG_QUALITY, MJPEG_QUALITY])
                     if not ok:
                         raise RuntimeError("JPEG encoding failed")
                     self._pipe(jpeg.data)

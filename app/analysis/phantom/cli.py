@@ -47,7 +47,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--shake-s", type=float, default=d.shake_s,
                    help="voluntary shake at the start (s; 0: none)")
     p.add_argument("--body-format", choices=["long", "labanotation_wide"], default=d.body_format)
-    p.add_argument("--no-accelerometer", action="store_true", help="a routine (contactless) session")
+    p.add_argument("--no-accelerometer", action="store_true",
+                   help="a routine (contactless) session")
     p.add_argument("--archive", choices=["zip", "tar", "tar.gz"], default=None,
                    help="also pack the bundle as OUT/bundle.<fmt>")
     p.set_defaults(func=_run)
@@ -58,8 +59,8 @@ def _run(args: argparse.Namespace) -> int:
         params = SimulationParams(freq_hz=args.freq_hz, amplitude_mm=args.amplitude_mm,
                                   distance_m=args.distance_m, seconds=args.seconds, side=args.side,
                                   clothing=args.clothing, codec=args.codec, seed=args.seed,
-                                  width=args.width, height=args.height, body_format=args.body_format,
-                                  shake_s=args.shake_s,
+                                  width=args.width, height=args.height,
+                                  body_format=args.body_format, shake_s=args.shake_s,
                                   accelerometer=not args.no_accelerometer)
     except ValidationError as exc:
         for err in exc.errors():
@@ -74,5 +75,6 @@ def _run(args: argparse.Namespace) -> int:
     print(f"rendered {result.n_frames} frames at {result.render_fps:.1f} fps "
           f"({result.total_fps:.1f} fps with encoding)", file=sys.stderr)
     print(json.dumps({"bundle": str(result.bundle_dir), "truth": str(result.truth_path),
-                      "archive": None if result.archive_path is None else str(result.archive_path)}))
+                      "archive": (None if result.archive_path is None
+                                  else str(result.archive_path))}))
     return 0
