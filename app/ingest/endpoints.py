@@ -10,22 +10,30 @@ from __future__ import annotations
 
 import uuid
 from datetime import date, datetime
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import APIRouter, Depends, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from pydantic import BaseModel
+from sqlalchemy.orm import Session
 from starlette.requests import ClientDisconnect
 
 from app.api.deps import STATION, Principal, SessionDep, SettingsDep, allow
 from app.audit.service import record_event
-from app.core.errors import PROBLEM_MEDIA_TYPE, PROBLEM_RESPONSES, BadRequest, NotFound, ProblemDetail
-from app.core.errors import PayloadTooLarge
+from app.analysis.errors import Problem
+from app.core.errors import (
+    PROBLEM_MEDIA_TYPE,
+    PROBLEM_RESPONSES,
+    BadRequest,
+    NotFound,
+    PayloadTooLarge,
+    ProblemDetail,
+)
 from app.ingest import tus
 from app.ingest.service import ingest_bundle
 from app.ingest.storage import HashingWriter, ObjectStore, TooLarge
 from app.ingest.streaming import MultipartError, ThreadedSink, spool_multipart_file
-from app.models import Outcome, RecordingSession, Role, SessionStatus
+from app.models import Outcome, Patient, RecordingSession, Role, SessionStatus
 from app.patients import repository
 
 router = APIRouter(tags=["sessions"], responses=PROBLEM_RESPONSES)
@@ -76,10 +84,8 @@ class SessionOut(BaseModel):
     files: list[StoredFileOut] = []
 
 
-def session_view(session: RecordingSession, principal: Principal, db: Any) -> SessionOut:
+def session_view(session: RecordingSession, principal: Principal, db: Session) -> SessionOut:
     """The view of ``session`` that ``principal`` may see."""
-    from app.models import Patient
-
     patient = db.get(Patient, session.patient_id)
     identified = principal.role is not Role.researcher
     return SessionOut(
@@ -146,7 +152,7 @@ async def upload_session(request: Request, response: Response, db: SessionDep,
                                   "/api/v1/uploads/") from exc
         except MultipartError as exc:
             await sink.abandon()
-            raise BadRequest(str(exc), errors=[_problem("bundle", str(exc))]) from exc
+            raise BadRequest(str(exc), errors=[Problem("bundle", str(exc))]) from exc
         except ClientDisconnect:  # nobody to answer; the spool is removed below
             await sink.abandon()
             return Response(status_code=400)  # type: ignore[return-value]
@@ -161,12 +167,6 @@ async def upload_session(request: Request, response: Response, db: SessionDep,
     if duplicate:
         response.status_code = 200
     return SessionAccepted(id=session.id, status=session.status, duplicate=duplicate)
-
-
-def _problem(path: str, message: str):
-    from app.analysis.errors import Problem
-
-    return Problem(path, message)
 
 
 @router.get("/sessions/{session_id}", response_model=SessionOut)

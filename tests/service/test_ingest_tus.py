@@ -15,7 +15,6 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 from tusclient.client import TusClient
-from tusclient.exceptions import TusCommunicationError
 
 from app.client.upload import UploadStateFile, upload_bundle
 from app.models import RecordingSession
