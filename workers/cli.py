@@ -20,6 +20,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="seconds between recovery sweeps (default TREMOR_PIPELINE_SWEEP_EVERY_S; "
                         "0: only at start)")
     p.add_argument("--hostname", "-n", default=None, help="worker node name")
+    p.add_argument("--nice", type=int, default=0, metavar="N",
+                   help="lower the worker's CPU priority by N (0-19): on a machine shared with "
+                        "the API, analyses then yield the CPU to interactive requests")
     p.add_argument("--loglevel", "-l", default="INFO")
     p.set_defaults(func=run)
 
@@ -30,6 +33,10 @@ def run(args: argparse.Namespace) -> int:
     if not get_settings().broker_url:
         raise SystemExit("tremor worker: TREMOR_BROKER_URL is not set (without a broker, "
                          "`tremor serve` analyses sessions in-process)")
+    if not 0 <= args.nice <= 19:
+        raise SystemExit(f"--nice must be within 0..19, got {args.nice}")
+    if args.nice:
+        os.nice(args.nice)
     if args.sweep_every is not None:
         if args.sweep_every < 0:
             raise SystemExit("--sweep-every must be >= 0 seconds")
