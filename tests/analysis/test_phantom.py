@@ -303,6 +303,20 @@ def test_left_side_sleeve_wide_body_format(tmp_path):
     assert len(_decode_gray(result.video_path)) == len(ts_us)
 
 
+def test_low_light_and_dropped_frames_give_uneven_intervals(tmp_path):
+    params = SimulationParams(width=192, height=108, seconds=4.0, shake_s=1.0, seed=8,
+                              low_light_after_s=2.0, dropped_frame_fraction=0.05)
+    result = simulate_bundle(tmp_path, params)
+    assert check_bundle(result.bundle_dir) == []
+    ts_us = read_frames(result.bundle_dir / "kinect/frames.csv")
+    steps_ms = np.diff(ts_us) / 1e3
+    t_s = (ts_us[1:] - ts_us[0]) / 1e6
+    assert np.all(np.round(steps_ms[t_s > 2.1] / 33.33) % 2 == 0)  # 15 fps (or a drop on top)
+    assert np.any(np.round(steps_ms[t_s < 2.0] / 33.33) == 2)  # a dropped frame at 30 fps
+    assert len(_decode_gray(result.video_path)) == len(ts_us) == result.truth["frames"]["n"]
+    assert len(ts_us) < 0.8 * 4.0 * 30
+
+
 @pytest.mark.parametrize("bad, words", [
     (dict(distance_m=1.5), "distance_m"),
     (dict(distance_m=5.0), "distance_m"),

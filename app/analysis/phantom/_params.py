@@ -52,6 +52,11 @@ class SimulationParams(BaseModel):
     width: int = Field(REF_WIDTH_PX, ge=64, le=3840)
     height: int = Field(REF_HEIGHT_PX, ge=36, le=2160)
     fps: float = Field(30.0, ge=5.0, le=60.0)
+    low_light_after_s: float | None = Field(
+        None, ge=0.0, description="from here on the camera delivers every other frame "
+                                  "(the Kinect v2 drops to 15 fps in low light)")
+    dropped_frame_fraction: float = Field(0.0, ge=0.0, le=0.2,
+                                          description="single frames missing at random")
     exposure_s: float = Field(0.010, ge=0.0, le=0.05, description="shutter time (motion blur)")
     blur_subframes: int = Field(3, ge=1, le=16,
                                 description="sub-frame renders averaged over the exposure")

@@ -99,12 +99,23 @@ def build_scene(params: SimulationParams) -> Scene:
 
 
 def color_timestamps_us(params: SimulationParams, rng: np.random.Generator) -> np.ndarray:
-    """Device RelativeTime of each color frame: nominal rate, 40 us jitter, random origin."""
+    """Device RelativeTime of each color frame: nominal rate, 40 us jitter, random origin;
+    every other frame missing after ``low_light_after_s`` (15 fps), and single frames
+    missing at random with ``dropped_frame_fraction``. The first frame is always kept."""
     n = int(round(params.seconds * params.fps))
     t0 = int(rng.integers(50_000_000, 900_000_000))
     jitter = rng.normal(0.0, 40.0, n)
     jitter[0] = 0.0
     ts = t0 + np.round(np.arange(n) * 1e6 / params.fps + jitter).astype(np.int64)
+    keep = np.ones(n, bool)
+    if params.low_light_after_s is not None:
+        k0 = int(np.ceil(params.low_light_after_s * params.fps))
+        if k0 < n:
+            keep[k0:] = (np.arange(n - k0) % 2) == 0
+    if params.dropped_frame_fraction > 0:
+        keep &= rng.random(n) >= params.dropped_frame_fraction
+    keep[0] = True
+    ts = ts[keep]
     if np.any(np.diff(ts) <= 0):  # pragma: no cover - jitter is far below a frame
         raise RuntimeError("non-increasing frame timestamps")
     return ts
