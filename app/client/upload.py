@@ -161,7 +161,9 @@ class _Session:
                 self.state.remove(self.sha256)
         uploader = self._uploader(None)
         uploader.set_url(uploader.create_url())
-        uploader.offset = 0
+        # 0 for a new upload; the whole length when the service already has this
+        # bundle (creation with the sha256 metadata is born finished): nothing to send
+        uploader.offset = uploader.get_offset()
         self.state.set(self.sha256, uploader.url)
         return uploader
 

@@ -2,9 +2,11 @@
 
 Protocol (https://tus.io/protocols/resumable-upload): core (``HEAD``, ``PATCH`` with
 ``Upload-Offset``), and the extensions ``creation`` (``POST`` with ``Upload-Length`` and
-``Upload-Metadata``, answered with ``Location``), ``termination`` (``DELETE``) and
+``Upload-Metadata``, answered with ``Location``), ``termination`` (``DELETE``),
 ``checksum`` (``Upload-Checksum: <algorithm> <base64 digest>`` per PATCH; sha256,
-sha1 and md5; a mismatch answers 460 and the chunk is discarded). ``OPTIONS``
+sha1 and md5; a mismatch answers 460 and the chunk is discarded) and ``expiration``
+(``Upload-Expires``: an upload is forgotten :data:`UPLOAD_EXPIRY` after its creation,
+then answers 410; expired uploads are purged when a new one is created). ``OPTIONS``
 advertises ``Tus-Version``, ``Tus-Extension``, ``Tus-Max-Size`` and
 ``Tus-Checksum-Algorithm``.
 
@@ -27,8 +29,10 @@ from ``GET /api/v1/uploads/{id}``); a bad bundle answers 422 problem+json with e
 problem. The sidecar records the outcome only after the session commits, so a failed
 ingest (database down) can be retried with an empty PATCH at the final offset.
 
-Not implemented: the ``expiration``, ``concatenation`` and ``creation-defer-length``
-extensions; finished sidecars (a few hundred bytes) stay until ``DELETE``d.
+A creation whose ``Upload-Metadata`` carries ``sha256`` of a bundle the station already
+uploaded is born finished, naming the existing session: a re-run sends nothing.
+
+Not implemented: the ``concatenation`` and ``creation-defer-length`` extensions.
 """
 from __future__ import annotations
 
@@ -42,7 +46,8 @@ import threading
 import uuid
 from collections import OrderedDict
 from dataclasses import dataclass
-from datetime import datetime
+from datetime import datetime, timedelta
+from email.utils import format_datetime
 from pathlib import Path
 from typing import Annotated
 
@@ -50,6 +55,7 @@ from fastapi import APIRouter, Depends, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
+from sqlalchemy import select
 from starlette.requests import ClientDisconnect
 
 from app.api.deps import STATION, Principal, SessionDep, SettingsDep, allow
@@ -58,10 +64,14 @@ from app.core.errors import PROBLEM_RESPONSES, AppError, ErrorItem, problem_resp
 from app.ingest.service import BundleRejected, ingest_bundle
 from app.ingest.storage import ObjectStore, TooLarge, sha256_file
 from app.ingest.streaming import ThreadedSink, spool_body
-from app.models import RecordingSession, SessionStatus, utcnow
+from app.analysis.io.manifest import SHA256_RE
+from app.audit.service import record_event
+from app.models import Outcome, RecordingSession, SessionStatus, utcnow
 
 TUS_VERSION = "1.0.0"
-TUS_EXTENSIONS = "creation,termination,checksum"
+TUS_EXTENSIONS = "creation,termination,checksum,expiration"
+#: An upload (finished or not) is forgotten this long after its creation.
+UPLOAD_EXPIRY = timedelta(days=7)
 CHECKSUM_ALGORITHMS = {"sha256": hashlib.sha256, "sha1": hashlib.sha1, "md5": hashlib.md5}
 OFFSET_CONTENT_TYPE = "application/offset+octet-stream"
 _ID_RE = re.compile(r"^[0-9a-f]{32}$")
@@ -114,6 +124,10 @@ class UploadState(BaseModel):
     def finished(self) -> bool:
         return self.session_id is not None or self.errors is not None
 
+    @property
+    def expires_at(self) -> datetime:
+        return self.created_at + UPLOAD_EXPIRY
+
 
 class UploadOut(BaseModel):
     """``GET /uploads/{id}``: progress and outcome of a resumable upload."""
@@ -157,7 +171,35 @@ def _load(paths: _Paths, principal: Principal, upload_id: str) -> UploadState:
         raise _not_found(upload_id) from None
     if state.station_id != principal.id:  # another station's upload does not exist for you
         raise _not_found(upload_id)
+    if state.expires_at <= utcnow():
+        raise TusError(410, "Gone", f"upload {upload_id} expired at {state.expires_at.isoformat()}")
     return state
+
+
+def purge_expired(store: ObjectStore, now: datetime | None = None) -> int:
+    """Delete uploads past :data:`UPLOAD_EXPIRY` that no request holds; returns how many."""
+    now = now or utcnow()
+    removed = 0
+    for sidecar in store.uploads_dir.glob("*.json"):
+        try:
+            state = UploadState.model_validate_json(sidecar.read_bytes())
+        except (OSError, ValueError):
+            continue
+        if state.expires_at > now:
+            continue
+        paths = _Paths.of(store, state.id)
+        try:
+            lock = _Lock(paths.lock, state.id)
+        except TusError:  # busy, or already gone
+            continue
+        try:
+            for path in (paths.data, paths.sidecar, paths.lock):
+                path.unlink(missing_ok=True)
+            _drop_hash(state.id)
+            removed += 1
+        finally:
+            lock.release()
+    return removed
 
 
 class _Lock:
@@ -220,7 +262,8 @@ def _truncate(path: Path, size: int) -> None:
 
 def _base_headers(state: UploadState, offset: int) -> dict[str, str]:
     headers = {"Tus-Resumable": TUS_VERSION, "Upload-Offset": str(offset),
-               "Upload-Length": str(state.length), "Cache-Control": "no-store"}
+               "Upload-Length": str(state.length), "Cache-Control": "no-store",
+               "Upload-Expires": format_datetime(state.expires_at, usegmt=True)}
     if state.metadata_header:
         headers["Upload-Metadata"] = state.metadata_header
     if state.session_id is not None:
@@ -311,9 +354,15 @@ def tus_options(settings: SettingsDep) -> Response:
 
 @router.post("/", status_code=201)
 @router.post("", status_code=201, include_in_schema=False)
-def create_upload(request: Request, settings: SettingsDep, principal: StationUploader,
-                  _tus: TusResumable) -> Response:
-    """Create an upload (tus ``creation``): ``Upload-Length`` bytes, ``Upload-Metadata``."""
+def create_upload(request: Request, db: SessionDep, settings: SettingsDep,
+                  principal: StationUploader, _tus: TusResumable) -> Response:
+    """Create an upload (tus ``creation``): ``Upload-Length`` bytes, ``Upload-Metadata``.
+
+    With ``sha256`` in the metadata naming a bundle this station already uploaded, the
+    upload is created finished (``Upload-Offset`` = ``Upload-Length``, the existing
+    session in ``Tremor-Session-Id``, ``Tremor-Duplicate: true``): nothing is sent
+    again. The claim only ever reveals the station's own sessions.
+    """
     if request.headers.get("upload-defer-length") is not None:
         raise TusError(400, "Bad Request", "Upload-Defer-Length is not supported: send Upload-Length")
     length = _int_header(request, "upload-length")
@@ -326,16 +375,30 @@ def create_upload(request: Request, settings: SettingsDep, principal: StationUpl
     header = request.headers.get("upload-metadata", "")
     metadata = parse_metadata(header)
     store = ObjectStore(settings.data_dir)
+    purge_expired(store)
     upload_id = uuid.uuid4().hex
     paths = _Paths.of(store, upload_id)
-    paths.data.touch(exist_ok=False)
+    state = UploadState(id=upload_id, station_id=principal.id, length=length,
+                        metadata_header=header.strip(), metadata=metadata, created_at=utcnow())
+    claimed = metadata.get("sha256", "").strip().lower()
+    existing = db.scalar(select(RecordingSession).where(
+        RecordingSession.bundle_sha256 == claimed, RecordingSession.station_id == principal.id,
+        RecordingSession.bundle_size_bytes == length)) if SHA256_RE.match(claimed) else None
     paths.lock.touch(exist_ok=False)
-    _save(paths, UploadState(id=upload_id, station_id=principal.id, length=length,
-                             metadata_header=header.strip(), metadata=metadata,
-                             created_at=utcnow()))
+    if existing is not None:
+        state = state.model_copy(update={"sha256": claimed, "session_id": existing.id,
+                                         "duplicate": True})
+        record_event(db, request, principal, "session.upload", Outcome.allowed,
+                     patient_id=existing.patient_id, session_id=existing.id,
+                     detail="duplicate upload announced by its sha256 (tus creation)")
+    else:
+        paths.data.touch(exist_ok=False)
+    _save(paths, state)
     location = f"{request.url.path.rstrip('/')}/{upload_id}"
-    return Response(status_code=201, headers={"Location": location, "Tus-Resumable": TUS_VERSION,
-                                              "Upload-Offset": "0"})
+    headers = _base_headers(state, length if existing is not None else 0)
+    if existing is not None:
+        headers["Tremor-Session-Status"] = existing.status.value
+    return Response(status_code=201, headers={"Location": location, **headers})
 
 
 @router.head("/{upload_id}")

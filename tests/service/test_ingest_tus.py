@@ -67,7 +67,8 @@ def test_options_advertise_the_server(tc: TestClient) -> None:
     r = tc.options("/api/v1/uploads/")
     assert r.status_code == 204
     assert r.headers["Tus-Version"] == "1.0.0"
-    assert set(r.headers["Tus-Extension"].split(",")) == {"creation", "termination", "checksum"}
+    assert set(r.headers["Tus-Extension"].split(",")) == {"creation", "termination", "checksum",
+                                                          "expiration"}
     assert "sha256" in r.headers["Tus-Checksum-Algorithm"].split(",")
     assert int(r.headers["Tus-Max-Size"]) == 64 << 20
 
@@ -302,4 +303,53 @@ def test_tremor_upload_command_packs_a_directory_and_prints_the_session(
                      "--state-file", str(state), "--no-progress"])
         err = capsys.readouterr().err
     assert code == 2 and "kinect/body.csv" in err and "WristRight" in err
+    assert _session_count(ingest_app) == 1
+
+
+def test_uploads_expire_and_are_purged(ingest_app: FastAPI, tc: TestClient, actors) -> None:
+    from email.utils import parsedate_to_datetime
+
+    from app.ingest import tus
+    from app.models import utcnow
+
+    st = actors.headers("station")
+    loc = _create(tc, st, 10)
+    expires = parsedate_to_datetime(tc.head(loc, headers=st | TUS).headers["Upload-Expires"])
+    assert abs((expires - utcnow()) - tus.UPLOAD_EXPIRY).total_seconds() < 60
+    uploads = ingest_app.state.settings.data_dir / "uploads"
+    sidecar = uploads / (loc.rsplit("/", 1)[1] + ".json")
+    state = tus.UploadState.model_validate_json(sidecar.read_bytes())
+    sidecar.write_text(state.model_copy(update={
+        "created_at": state.created_at - tus.UPLOAD_EXPIRY}).model_dump_json())
+    assert tc.head(loc, headers=st | TUS).status_code == 410
+    _create(tc, st, 10)  # a creation purges what expired
+    assert tc.head(loc, headers=st | TUS).status_code == 404
+    assert len(list(uploads.glob("*.json"))) == 1
+
+
+def test_creation_announcing_a_known_sha256_is_born_finished(
+        ingest_app: FastAPI, actors, bundle_zip: bytes, tmp_path: Path) -> None:
+    import requests
+
+    archive = tmp_path / "bundle.zip"
+    archive.write_bytes(bundle_zip)
+    with live_server(ingest_app) as base:
+        first = upload_bundle(archive, base, actors.station_key, state_file=tmp_path / "s.json",
+                              progress=False)
+        sent: list[int] = []
+        real_patch = requests.patch
+        requests.patch = lambda *a, **k: sent.append(1) or real_patch(*a, **k)
+        try:
+            again = upload_bundle(archive, base, actors.station_key,
+                                  state_file=tmp_path / "s.json", progress=False)
+        finally:
+            requests.patch = real_patch
+        # another station announcing the same sha256 is not told anything
+        r = requests.post(base + "/api/v1/uploads/", timeout=10, headers=actors.headers(
+            "other_station") | TUS | {"Upload-Length": str(len(bundle_zip)),
+                                      "Upload-Metadata": "sha256 " + __import__("base64")
+                                      .b64encode(first.sha256.encode()).decode()})
+        assert r.status_code == 201 and r.headers["Upload-Offset"] == "0"
+        assert "Tremor-Session-Id" not in r.headers
+    assert again.duplicate and again.session_id == first.session_id and sent == []
     assert _session_count(ingest_app) == 1
