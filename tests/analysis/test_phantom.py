@@ -317,6 +317,26 @@ def test_low_light_and_dropped_frames_give_uneven_intervals(tmp_path):
     assert len(ts_us) < 0.8 * 4.0 * 30
 
 
+def test_passer_by_is_a_second_shorter_body(tmp_path):
+    params = SimulationParams(width=192, height=108, seconds=3.0, shake_s=1.0, seed=9,
+                              passer_by_s=1.0)
+    result = simulate_bundle(tmp_path, params)
+    assert check_bundle(result.bundle_dir) == []
+    rows = (result.bundle_dir / "kinect/body.csv").read_text().splitlines()[1:]
+    per_body: dict[str, set[str]] = {}
+    for row in rows:
+        t, body = row.split(",")[:2]
+        per_body.setdefault(body, set()).add(t)
+    assert len(per_body) == 2
+    patient = result.truth["skeleton"]["body_id"]
+    other = next(b for b in per_body if b != patient)
+    assert 20 <= len(per_body[other]) <= 40 and per_body[other] < per_body[patient]
+    ts_us = read_frames(result.bundle_dir / "kinect/frames.csv")
+    sk = read_body(result.bundle_dir / "kinect/body.csv", "long", t0_us=float(ts_us[0]),
+                   calibration=read_calibration(result.bundle_dir / "kinect/calibration.json"))
+    assert str(sk.body_id) == patient  # the body tracked longest
+
+
 @pytest.mark.parametrize("bad, words", [
     (dict(distance_m=1.5), "distance_m"),
     (dict(distance_m=5.0), "distance_m"),
@@ -325,6 +345,7 @@ def test_low_light_and_dropped_frames_give_uneven_intervals(tmp_path):
     (dict(freq_hz=9.0, harmonic_ratio=0.2), "2nd harmonic"),
     (dict(shake_s=5.0, seconds=4.0), "shake"),
     (dict(clothing="jacket"), "clothing"),
+    (dict(passer_by_s=2.0, body_format="labanotation_wide"), "passer_by_s"),
 ])
 def test_parameters_are_validated(bad, words):
     with pytest.raises(ValidationError, match=words):

@@ -90,6 +90,8 @@ class SimulationParams(BaseModel):
     inferred_fraction: float = Field(0.03, ge=0.0, le=0.5,
                                      description="fraction of Inferred wrist frames")
     body_format: Literal["long", "labanotation_wide"] = "long"
+    passer_by_s: float = Field(0.0, ge=0.0, le=600.0,
+                               description="a second body tracked this long (long layout only)")
     patient_external_id: str = Field("PHANTOM-0001", min_length=1, max_length=128)
     station_id: str = Field("phantom-station", min_length=1, max_length=128)
     acquired_at: datetime = datetime(2026, 12, 1, 10, 0, 0, tzinfo=timezone.utc)
@@ -112,6 +114,12 @@ class SimulationParams(BaseModel):
         if self.tremor_onset_s is not None and self.tremor_onset_s >= self.seconds:
             raise ValueError(f"tremor_onset_s ({self.tremor_onset_s:g}) must be < seconds "
                              f"({self.seconds:g})")
+        if self.passer_by_s > 0 and self.body_format != "long":
+            raise ValueError("passer_by_s needs body_format 'long' "
+                             "(the wide layout holds one body)")
+        if self.passer_by_s >= self.seconds:
+            raise ValueError(f"passer_by_s ({self.passer_by_s:g}) must be < seconds "
+                             f"({self.seconds:g}): the patient is the body tracked longest")
         if self.acquired_at.tzinfo is None:
             raise ValueError("acquired_at must carry a time zone")
         return self

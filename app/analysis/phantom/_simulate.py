@@ -19,7 +19,7 @@ from app.analysis.phantom._motion import WristMotion, drift_term, shake_term, tr
 from app.analysis.phantom._params import (FOREARM_LENGTH_M, HAND_LENGTH_M, REF_FX_PX,
                                           SimulationParams)
 from app.analysis.phantom._render import ArmRenderer
-from app.analysis.phantom._skeleton import (body_frame_times_us, simulate_skeleton,
+from app.analysis.phantom._skeleton import (body_frame_times_us, passer_by, simulate_skeleton,
                                             write_body_long, write_body_wide)
 from app.analysis.phantom._video import H264_CRF, H264_PRESET, MJPEG_QUALITY, VideoSink
 from app.analysis.recording import CameraIntrinsics
@@ -60,7 +60,7 @@ class SimulationResult:
 
 def _streams(seed: int) -> dict[str, np.random.Generator]:
     """Independent random streams per component (adding one never shifts the others)."""
-    names = ("geometry", "motion", "frames", "render", "noise", "skeleton", "accel")
+    names = ("geometry", "motion", "frames", "render", "noise", "skeleton", "accel", "passer_by")
     seqs = np.random.SeedSequence(seed).spawn(len(names))
     return {n: np.random.default_rng(s) for n, s in zip(names, seqs)}
 
@@ -212,8 +212,11 @@ def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
     truth_joints = body_joints_m(arm, params.side, body_theta)
     sk = simulate_skeleton(body_us, truth_joints, params.side, params.joint_noise_mm,
                            params.joint_noise_tau_s, params.inferred_fraction, rng["skeleton"])
+    others = ()
+    if params.passer_by_s > 0:
+        others = (passer_by(body_us, sk, arm.elbow_m, params.passer_by_s, rng["passer_by"]),)
     if params.body_format == "long":
-        write_body_long(bundle / BODY_PATH, sk, intr)
+        write_body_long(bundle / BODY_PATH, sk, intr, others)
     else:
         write_body_wide(bundle / BODY_PATH, sk)
 

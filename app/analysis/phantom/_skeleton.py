@@ -104,18 +104,58 @@ def simulate_skeleton(times_us: np.ndarray, truth_m: dict[str, np.ndarray], side
                              states=states, body_id=body_id)
 
 
-def write_body_long(path: Path, sk: SimulatedSkeleton, intr: CameraIntrinsics) -> None:
-    """``body.csv`` in the long layout; color pixels from the noisy joint's projection."""
-    px = {name: camera_to_color_px(sk.positions_m[name], intr) for name in JOINT_NAMES}
+def write_body_long(path: Path, sk: SimulatedSkeleton, intr: CameraIntrinsics,
+                    others: tuple[SimulatedSkeleton, ...] = ()) -> None:
+    """``body.csv`` in the long layout; color pixels from the noisy joint's projection.
+    ``others``: more bodies (their frames must be a subset of ``sk``'s), written in the
+    same body frames, as the Kinect lists every tracked body per frame."""
+    bodies = (sk, *others)
+    px = [{name: camera_to_color_px(b.positions_m[name], intr) for name in JOINT_NAMES}
+          for b in bodies]
+    index = [{int(t): k for k, t in enumerate(b.times_us)} for b in bodies]
     lines = ["timestamp_us,body_id,joint,state,x_m,y_m,z_m,color_u,color_v"]
-    for k, t in enumerate(sk.times_us):
-        for name in JOINT_NAMES:
-            x, y, z = sk.positions_m[name][k]
-            u, v = px[name][k]
-            uv = ("", "") if not (np.isfinite(u) and np.isfinite(v)) else (f"{u:.2f}", f"{v:.2f}")
-            lines.append(f"{t},{sk.body_id},{name},{STATE_NAMES[int(sk.states[name][k])]},"
-                         f"{x:.5f},{y:.5f},{z:.5f},{uv[0]},{uv[1]}")
+    for t in sk.times_us:
+        for b, b_px, b_index in zip(bodies, px, index):
+            k = b_index.get(int(t))
+            if k is None:
+                continue
+            for name in JOINT_NAMES:
+                x, y, z = b.positions_m[name][k]
+                u, v = b_px[name][k]
+                uv = (("", "") if not (np.isfinite(u) and np.isfinite(v))
+                      else (f"{u:.2f}", f"{v:.2f}"))
+                lines.append(f"{t},{b.body_id},{name},{STATE_NAMES[int(b.states[name][k])]},"
+                             f"{x:.5f},{y:.5f},{z:.5f},{uv[0]},{uv[1]}")
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def passer_by(times_us: np.ndarray, sk: SimulatedSkeleton, arm_elbow_m: np.ndarray,
+              duration_s: float, rng: np.random.Generator) -> SimulatedSkeleton:
+    """A second person tracked briefly (``duration_s``) behind and beside the patient,
+    standing with arms down: the reader must pick the body tracked longest."""
+    n_keep = max(2, min(times_us.size - 1, int(round(duration_s * 30.0))))
+    start = int(rng.integers(0, times_us.size - n_keep + 1))
+    sel = slice(start, start + n_keep)
+    # shoulders' middle: 0.9 m to the side away from the arm, 1.2 m further back
+    centre = arm_elbow_m + np.array([-0.9 if arm_elbow_m[0] > 0 else 0.9, -0.05, 1.2])
+    positions = {name: centre + _standing_pose(name) + rng.normal(0.0, 0.004, (n_keep, 3))
+                 for name in JOINT_NAMES}
+    states = {name: np.full(n_keep, TRACKED, np.int8) for name in JOINT_NAMES}
+    return SimulatedSkeleton(times_us=np.asarray(times_us[sel], np.int64), positions_m=positions,
+                             states=states, body_id=sk.body_id + 7)
+
+
+def _standing_pose(name: str) -> np.ndarray:
+    """Joint offset (m) of a person standing with arms down, from the shoulders' middle."""
+    side = 1.0 if name.endswith("Right") else -1.0 if name.endswith("Left") else 0.0
+    heights = {"Head": 0.24, "Neck": 0.07, "SpineShoulder": 0.0, "SpineMid": -0.27,
+               "SpineBase": -0.52, "Shoulder": 0.0, "Elbow": -0.28, "Wrist": -0.53,
+               "Hand": -0.61, "HandTip": -0.71, "Thumb": -0.60, "Hip": -0.55, "Knee": -0.99,
+               "Ankle": -1.41, "Foot": -1.45}
+    base = name.removesuffix("Right").removesuffix("Left")
+    width = {"Shoulder": 0.18, "Elbow": 0.2, "Wrist": 0.21, "Hand": 0.21, "HandTip": 0.21,
+             "Thumb": 0.19, "Hip": 0.09, "Knee": 0.09, "Ankle": 0.09, "Foot": 0.09}.get(base, 0.0)
+    return np.array([side * width, heights[base], 0.0])
 
 
 def write_body_wide(path: Path, sk: SimulatedSkeleton) -> None:
