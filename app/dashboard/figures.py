@@ -50,6 +50,8 @@ AMPLITUDE_BAND_LABELS: tuple[str, str, str, str] = (
 AMPLITUDE_RANGE_PP_MM: tuple[float, float] = (0.5, 200.0)
 #: Tick marks of the amplitude axis (mm, log scale).
 AMPLITUDE_TICKS_MM: tuple[float, ...] = (0.2, 0.5, 1, 2, 5, 10, 20, 30, 50, 100, 200, 500, 1000)
+#: Smallest span of the frequency trend's axis (Hz).
+FREQUENCY_MIN_SPAN_HZ = 4.0
 #: Frequency axis of the PSD overlay (Hz): the analysis band 1-10 Hz with a margin.
 PSD_RANGE_HZ: tuple[float, float] = (0.0, 12.0)
 #: The displacement axis spans 1.5 × this percentile of |displacement| (the tremor, not the shake).
@@ -175,18 +177,22 @@ def psd_figure(report: Report) -> go.Figure:
             hovertemplate=f"{METHOD_SHORT[name]} peak<br>%{{x:.3f}} Hz<extra></extra>",
         ))
         if p0 > 0:
-            # Labels stacked above their peaks (peaks of agreeing methods coincide);
-            # annotations on a log axis take log10 coordinates.
             labels.append(dict(x=f0, y=math.log10(p0), xref="x", yref="y", text=label, showarrow=True,
                                arrowhead=0, arrowwidth=1, arrowcolor=METHOD_COLOURS[name],
-                               ax=45, ay=-22 - 20 * len(labels), xanchor="left",
+                               axref="x", ayref="y", xanchor="left",
                                font=dict(color=METHOD_COLOURS[name], size=12),
                                bgcolor="rgba(255,255,255,0.85)"))
-    # One label per decade: the minor log labels crowd a 360 px plot.
+    # One tick label per decade: the minor log labels crowd a 360 px plot.
     yaxis = _axis("PSD (mm²/Hz, log scale)", type="log", exponentformat="power", dtick=1)
     if peaks:
-        top = max(peaks)
-        yaxis["range"] = [math.log10(min(peaks)) - 3.0, math.log10(top) + 1.0]
+        top = math.log10(max(peaks))
+        yaxis["range"] = [math.log10(min(peaks)) - 3.0, top + 1.0]
+        # Labels in a column right of the highest peak, one every 0.55 decade (agreeing
+        # methods' peaks coincide, their labels must not); on a log axis annotations
+        # take log10 coordinates, for the text (ax, ay) as for the point (x, y).
+        for k, note in enumerate(labels):
+            note["ax"] = min(note["x"] + 1.2, PSD_RANGE_HZ[1] - 3.0)
+            note["ay"] = top + 0.55 - 0.55 * k
     figure.update_layout(**_base_layout(
         "Power spectrum of the wrist displacement",
         xaxis=_axis("Frequency (Hz)", range=list(PSD_RANGE_HZ), dtick=1),
@@ -355,11 +361,20 @@ def frequency_trend_figure(points: Sequence[TrendPoint], limb: str) -> go.Figure
     POFF: session median with the interquartile range of its usable windows as error
     bars; Kinect baseline faint; accelerometer ground truth as points.
     """
-    figure = go.Figure(data=_trend_traces([p for p in points if p.limb == limb], "frequency", 1.0))
+    limb_points = [p for p in points if p.limb == limb]
+    figure = go.Figure(data=_trend_traces(limb_points, "frequency", 1.0))
+    values = [v for p in limb_points for v in (p.frequency_hz, p.frequency_q1_hz, p.frequency_q3_hz)
+              if v is not None]
+    yaxis = _axis("Dominant frequency (Hz)")
+    if values:
+        # At least FREQUENCY_MIN_SPAN_HZ around the data: a 0.3 Hz drift must not fill the plot.
+        middle = (min(values) + max(values)) / 2.0
+        half = max(FREQUENCY_MIN_SPAN_HZ, max(values) - min(values) + 1.0) / 2.0
+        yaxis["range"] = [max(0.0, middle - half), middle + half]
     figure.update_layout(**_base_layout(
         f"Dominant frequency · {limb_label(limb)}",
         xaxis=_axis("Session date", type="date"),
-        yaxis=_axis("Dominant frequency (Hz)", rangemode="tozero"),
+        yaxis=yaxis,
     ))
     if not figure.data:
         _empty(figure, "No analysed session for this limb yet")
@@ -389,7 +404,8 @@ def amplitude_trend_figure(points: Sequence[TrendPoint], limb: str) -> go.Figure
         shapes.append(dict(type="rect", xref="paper", yref="y", x0=0, x1=1,
                            y0=y0, y1=y1, fillcolor=BAND_FILLS[i],
                            line=dict(width=0), layer="below"))
-        annotations.append(dict(text=label, xref="paper", yref="y", x=1.0, xanchor="right",
+        annotations.append(dict(text=label.replace(": ", "<br>"), xref="paper", yref="y", x=1.01, xanchor="left",
+                                align="left",
                                 y=math.log10(math.sqrt(y0 * y1)), showarrow=False,
                                 font=dict(size=11, color="#444")))
     ticks = [v for v in AMPLITUDE_TICKS_MM if low <= v <= high]
@@ -400,6 +416,7 @@ def amplitude_trend_figure(points: Sequence[TrendPoint], limb: str) -> go.Figure
                     tickvals=ticks, ticktext=[f"{v:g}" for v in ticks]),
         shapes=shapes, annotations=annotations,
     )
+    layout["margin"] = dict(l=70, r=95, t=78, b=50)  # the band labels sit right of the plot
     figure.update_layout(**layout)
     if not figure.data:
         _empty(figure, "No analysed session for this limb yet")

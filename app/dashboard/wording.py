@@ -132,7 +132,7 @@ def status_in_words(status: str, stage: str | None = None, progress_pct: float |
                     error: str | None = None) -> str:
     """One sentence for a session's processing status."""
     if status == "queued":
-        return "New: waiting to be analysed"
+        return "Uploaded: waiting to be analysed"
     if status == "processing":
         doing = STAGE_WORDS.get(stage or "", stage or "starting")
         pct = "" if progress_pct is None else f" ({progress_pct:.0f} %)"

@@ -71,7 +71,7 @@ def test_patient_page_has_both_trend_plots_with_points(page, live_server):
     assert page.locator("#trend-amplitude-right_forearm .scatterlayer .point").count() >= 3
     assert "peak to peak" in page.locator("#trend-amplitude-right_forearm .ytitle").text_content()
     bands = page.locator("#trend-amplitude-right_forearm .annotation-text").all_text_contents()
-    assert bands == ["1 slight: < 1 cm", "2 mild: 1-3 cm", "3 moderate: 3-10 cm", "4 severe: > 10 cm"]
+    assert bands == ["1 slight< 1 cm", "2 mild1-3 cm", "3 moderate3-10 cm", "4 severe> 10 cm"]
     rows = page.locator("#sessions tbody tr")
     assert rows.count() == 5
     assert page.locator("#sessions tbody tr[data-status='failed']").count() == 1
@@ -129,7 +129,7 @@ def test_queued_session_shows_progress_and_keeps_polling(page, live_server):
     queued = live_server.sessions["queued"]
     login(page, live_server.base_url, next_path=f"/sessions/{queued.id}")
     page.wait_for_selector("#progress")
-    assert page.locator("#status-words").inner_text() == "New: waiting to be analysed"
+    assert page.locator("#status-words").inner_text() == "Uploaded: waiting to be analysed"
     with page.expect_response(lambda r: r.url.endswith(f"/api/v1/dashboard/sessions/{queued.id}"),
                               timeout=10_000):
         pass  # the page asks again by itself

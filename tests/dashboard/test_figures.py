@@ -40,7 +40,7 @@ def test_psd_overlay_has_three_methods_and_their_peaks():
     # one label per peak, stacked so that coinciding peaks stay readable
     notes = fig.layout.annotations
     assert [a.text for a in notes] == [p.text[0] for p in peaks]
-    assert len({a.ay for a in notes}) == 3
+    assert len({a.ay for a in notes}) == 3 and all(a.ax > a.x for a in notes)
     assert [a.y for a in notes] == pytest.approx([math.log10(p.y[0]) for p in peaks])
     x_title, y_title = _axis_titles(fig)
     assert "(Hz)" in x_title and "mm²/Hz" in y_title
@@ -146,6 +146,8 @@ def test_frequency_trend_poff_iqr_error_bars_kinect_faint_accel_points():
     assert traces["kinect"].opacity < 0.5
     assert traces["accelerometer"].mode == "markers" and len(traces["accelerometer"].x) == 3
     assert list(poff.customdata[0]) == ["s0", 6]
+    low, high = fig.layout.yaxis.range
+    assert low < 4.9 and high > 5.6 and high - low >= 4.0
     x_title, y_title = _axis_titles(fig)
     assert "date" in x_title.lower() and "(Hz)" in y_title
 
@@ -163,7 +165,7 @@ def test_amplitude_trend_is_peak_to_peak_with_clinical_bands():
     edges = sorted({s.y0 for s in fig.layout.shapes} | {s.y1 for s in fig.layout.shapes})
     assert edges[1:-1] == [10.0, 30.0, 100.0]  # 1 cm, 3 cm, 10 cm
     labels = [a.text for a in fig.layout.annotations]
-    assert labels == ["1 slight: < 1 cm", "2 mild: 1-3 cm", "3 moderate: 3-10 cm", "4 severe: > 10 cm"]
+    assert labels == ["1 slight<br>< 1 cm", "2 mild<br>1-3 cm", "3 moderate<br>3-10 cm", "4 severe<br>> 10 cm"]
     # annotations on a log axis are placed in log10 units, inside their band
     for shape, note in zip(fig.layout.shapes, fig.layout.annotations):
         assert math.log10(shape.y0) < note.y < math.log10(shape.y1)

@@ -40,7 +40,7 @@ def test_window_flags_word_numbers_the_analysis_did_not_explain():
 
 
 def test_status_in_words():
-    assert wording.status_in_words("queued") == "New: waiting to be analysed"
+    assert wording.status_in_words("queued") == "Uploaded: waiting to be analysed"
     assert wording.status_in_words("processing", "flow", 42.4) == "Analysing: computing the optical flow (42 %)"
     assert wording.status_in_words("done") == "Analysed"
     assert wording.status_in_words("failed", error="The recording could not be analysed: no wrist") == \
