@@ -137,6 +137,9 @@ async def upload_session(request: Request, response: Response, db: SessionDep,
         raise PayloadTooLarge(f"the body has {declared} bytes; POST /sessions accepts bundles "
                               f"up to {limit} bytes (TREMOR_MAX_BUNDLE_BYTES): use the resumable "
                               "upload /api/v1/uploads/ for larger ones")
+    # Authenticated: end the read transaction so that no pooled database connection is
+    # held while a large body arrives (the station row is re-read by the ingest).
+    await run_in_threadpool(db.rollback)
     store = ObjectStore(settings.data_dir)
     spool = store.scratch_file(".upload")
     writer = HashingWriter(spool)

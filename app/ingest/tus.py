@@ -488,6 +488,7 @@ async def upload_patch(upload_id: str, request: Request, db: SessionDep, setting
                                             f"offset {offset}: HEAD it and resume from there",
                            {"Upload-Offset": str(offset)})
         remaining = state.length - offset
+        await run_in_threadpool(db.rollback)  # hold no DB connection while the chunk arrives
         writer = _ChunkWriter(paths.data, checksum, _take_hash(upload_id, offset))
         sink = ThreadedSink(*writer.writers())
         try:
