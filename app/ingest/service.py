@@ -214,6 +214,9 @@ def ingest_bundle(
             existing = _find_duplicate(db, sha256)
             if existing is None or existing.station_id != station.id:
                 raise
+            record_event(db, request, principal, UPLOAD_ACTION, Outcome.allowed,
+                         patient_id=existing.patient_id, session_id=existing.id,
+                         detail="duplicate upload: same bundle SHA-256 (parallel upload)")
             return existing, True
 
         for path, size in files:
