@@ -120,6 +120,8 @@ def main() -> int:
     ap.add_argument("--height", type=int, default=360)
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--poll-interval-s", type=float, default=0.1)
+    ap.add_argument("--worker-nice", type=int, default=0,
+                    help="`tremor worker --nice N` (workers yield the CPU to the API)")
     ap.add_argument("--database-server", default=os.environ.get(
         "TREMOR_TEST_DATABASE_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/postgres"))
     ap.add_argument("--broker", default=os.environ.get("TREMOR_TEST_BROKER_URL",
@@ -167,7 +169,7 @@ def main() -> int:
         for i in range(args.workers):
             procs.append(subprocess.Popen(
                 [str(tremor), "worker", "--pool", "solo", "--loglevel", "WARNING",
-                 "--hostname", f"bench{i}@%h"],
+                 "--hostname", f"bench{i}@%h", "--nice", str(args.worker_nice)],
                 env=env, cwd=REPO, stdout=logs, stderr=subprocess.STDOUT))
         base = f"http://127.0.0.1:{port}/api/v1"
         http = httpx.Client(timeout=30)
@@ -183,6 +185,7 @@ def main() -> int:
             time.sleep(0.2)
 
         uploaded: dict[uuid.UUID, float] = {}
+        load_before = os.getloadavg()[0]
         t0 = time.perf_counter()
         for archive in archives:
             with open(archive, "rb") as f:
@@ -227,6 +230,15 @@ def main() -> int:
             time.sleep(0.2)
         stop.set()
         poller.join(timeout=30)
+        busy_ms = list(latencies_ms)
+        load_after = os.getloadavg()[0]
+        # The same request with the workers idle: the query's own cost, without contention.
+        idle_ms: list[float] = []
+        for _ in range(50):
+            t = time.perf_counter()
+            http.get(f"{base}/patients/{patient_id}/history",
+                     headers={"Authorization": f"Bearer {token}"}).raise_for_status()
+            idle_ms.append((time.perf_counter() - t) * 1000)
         points = http.get(f"{base}/patients/{patient_id}/history",
                           headers={"Authorization": f"Bearer {token}"}).json()
         n_points = sum(len(v) for limb in points["limbs"].values() for v in limb.values())
@@ -252,13 +264,18 @@ def main() -> int:
         ("sessions per minute", f"{60 * len(finished) / span_s:.1f}" if span_s else "n/a"),
         ("upload-to-done p50 / max", f"{statistics.median(per_session_s):.1f} s / "
                                      f"{max(per_session_s):.1f} s" if per_session_s else "n/a"),
-        ("history requests while running", f"{len(latencies_ms)}"),
-        ("history latency p50 / p95 / max",
-         f"{_percentile(latencies_ms, .5):.1f} / {_percentile(latencies_ms, .95):.1f} / "
-         f"{max(latencies_ms, default=float('nan')):.1f} ms"),
+        ("worker CPU priority", f"nice {args.worker_nice}"),
+        ("machine load average (1 min) at start / end",
+         f"{load_before:.1f} / {load_after:.1f} (other processes included)"),
+        ("history requests while running", f"{len(busy_ms)}"),
+        ("history latency while running p50 / p95 / max",
+         f"{_percentile(busy_ms, .5):.1f} / {_percentile(busy_ms, .95):.1f} / "
+         f"{max(busy_ms, default=float('nan')):.1f} ms"),
+        ("history latency, workers idle, p50 / p95",
+         f"{_percentile(idle_ms, .5):.1f} / {_percentile(idle_ms, .95):.1f} ms"),
         ("history points at the end", f"{n_points} (sessions x methods)"),
-        ("goal: history p95 < 50 ms",
-         "met" if _percentile(latencies_ms, .95) < 50 else "NOT met"),
+        ("goal: history p95 < 50 ms while running",
+         "met" if _percentile(busy_ms, .95) < 50 else "NOT met"),
     ]
     table = "| measure | value |\n|---|---|\n" + "\n".join(f"| {a} | {b} |" for a, b in rows)
     print(table)
@@ -276,11 +293,17 @@ def write_docs(table: str, args: argparse.Namespace) -> None:
     text_ = path.read_text() if path.exists() else "# Benchmarks\n"
     section = (
         "## Pipeline\n\n"
-        f"`bench/pipeline.py --sessions {args.sessions} --workers {args.workers}` "
+        f"`bench/pipeline.py --sessions {args.sessions} --workers {args.workers} "
+        f"--worker-nice {args.worker_nice}` "
         f"({datetime.now(UTC):%Y-%m-%d}): phantom sessions uploaded through "
         "`POST /api/v1/sessions`, analysed by real `tremor worker` processes on Redis and "
         "PostgreSQL, while a clinician polls `GET /api/v1/patients/{id}/history`.\n\n"
-        f"{table}\n"
+        f"{table}\n\n"
+        "How to read it: \"while running\" includes waiting for a CPU held by the analyses "
+        "(two CPU-bound workers on the same cores as the API, plus whatever else the machine "
+        "runs: see the load average row); \"workers idle\" is the request's own cost "
+        "(token check, user lookup, one indexed query on `session_summaries`, no report JSON, "
+        "and the audit event's commit).\n"
     )
     start = text_.find("## Pipeline")
     if start < 0:
