@@ -274,3 +274,30 @@ def test_who_reads_a_session_and_every_read_is_audited(
     assert outcomes.count("allowed") == 3
     assert outcomes.count("not_found") == 3  # other station, other site's clinician, missing id
     assert outcomes.count("denied") == 3  # admin (role), no credentials, expired token
+
+
+def test_a_parallel_duplicate_caught_by_the_unique_constraint_is_a_duplicate(
+        ingest_app: FastAPI, ingest_client: TestClient, actors, tmp_path: Path,
+        monkeypatch) -> None:
+    """Two uploads of one bundle at once: the second one's duplicate check ran before the
+    first committed, so its insert hits ``bundle_sha256``'s unique constraint."""
+    import app.ingest.service as service
+
+    data = bundle(tmp_path)
+    first = post_bundle(ingest_client, actors.headers("station"), data)
+    files = data_files(ingest_app.state.settings.data_dir)
+    real_find = service._find_duplicate
+    calls: list[int] = []
+
+    def not_yet_committed(db, sha256):
+        calls.append(1)
+        return None if len(calls) == 1 else real_find(db, sha256)
+
+    monkeypatch.setattr(service, "_find_duplicate", not_yet_committed)
+    second = post_bundle(ingest_client, actors.headers("station"), data)
+    assert len(calls) == 2  # the check, then the re-read after the IntegrityError
+    assert second.status_code == 200
+    assert second.json() == {"id": first.json()["id"], "status": "queued", "duplicate": True}
+    with ingest_app.state.sessionmaker() as s:
+        assert row_counts(s) == {"patients": 1, "sessions": 1, "stored_files": 5}
+    assert data_files(ingest_app.state.settings.data_dir) == files
