@@ -131,7 +131,7 @@ class AnalysisParameters(_Model):
     band_hz: tuple[float, float] = (1.0, 10.0)
     trim_s: float = 1.0
     max_travel_mm: float = 100.0
-    flow: str = "dis"
+    flow: Literal["farneback", "dis"] = "farneback"  # chosen in docs/benchmarks.md
     default_estimator: Literal["burg", "lsq"] = "lsq"
     burg_order: int = 12
     nfft: int = 1024
