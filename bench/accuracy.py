@@ -152,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=14.0)
     ap.add_argument("--width", type=int, default=1920)
     ap.add_argument("--height", type=int, default=1080)
-    ap.add_argument("--flow", nargs="+", default=["dis"], choices=["dis", "farneback"])
+    ap.add_argument("--flow", nargs="+", default=["farneback"], choices=["dis", "farneback"])
     ap.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1))
     ap.add_argument("--cache", type=Path, default=Path("var/bench"))
     ap.add_argument("--no-imu", action="store_true", help="skip the real IMU section")

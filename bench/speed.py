@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--height", type=int, default=1080)
     ap.add_argument("--codec", default="h264", choices=["h264", "mjpg", "ffv1", "mp4v"])
     ap.add_argument("--modes", nargs="+", default=["roi", "full"], choices=["roi", "full"])
-    ap.add_argument("--flow", nargs="+", default=["dis"], choices=["dis", "farneback"])
+    ap.add_argument("--flow", nargs="+", default=["farneback"], choices=["dis", "farneback"])
     ap.add_argument("--cache", type=Path, default=Path("var/bench"))
     ap.add_argument("--json", action="store_true", help="also print the figures as JSON")
     args = ap.parse_args(argv)

@@ -155,7 +155,7 @@ def _start_points(limb: LimbAtFrames, span: WindowSpan):
 
 
 def track_forearm(rec: SessionRecording, limb: LimbAtFrames, spans: list[WindowSpan],
-                  mode: str = "roi", flow_method: str = "dis",
+                  mode: str = "roi", flow_method: str = "farneback",
                   progress: Progress = _noop, band_hz: tuple[float, float] = (1.0, 10.0)
                   ) -> dict[int, RigidFit]:
     """POFF steps 2-4 for the given windows in one pass over the video.

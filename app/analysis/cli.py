@@ -98,7 +98,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("bundle", help="bundle directory or archive")
     p.add_argument("--mode", choices=["roi", "full"], default=None,
                    help="optical flow inside the forearm ROIs (default) or on whole frames")
-    p.add_argument("--flow", choices=["dis", "farneback"], default=None, help="flow algorithm")
+    p.add_argument("--flow", choices=["dis", "farneback"], default=None, help="optical flow algorithm (default farneback)")
     _window_options(p)
     p.set_defaults(func=_run_analyze)
 

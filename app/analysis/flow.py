@@ -1,11 +1,19 @@
 """Dense optical flow between consecutive gray frames, and its sampling at points.
 
 POFF needs the motion of the forearm to a small fraction of a pixel: a 1 mm tremor at
-3 m moves the wrist by about 0.36 px in a 1080p Kinect v2 color frame. OpenCV's DIS
-(Dense Inverse Search, Kroeger et al. 2016) is used by default, tuned for accuracy rather
-than speed: patches are matched down to the finest pyramid level (``finest_scale=0``) and
-the field is refined variationally. Farneback is kept as the alternative; the choice is
-made by ``bench/accuracy.py`` and ``bench/speed.py`` (see ``docs/benchmarks.md``).
+3 m moves the wrist by about 0.36 px in a 1080p Kinect v2 color frame. Two OpenCV
+methods are offered:
+
+* Farneback (polynomial expansion, the default): on the 1080p phantoms it recovers the
+  wrist amplitude within 1-2 % (DIS: 2-7 %, its variational smoothing leaks the static
+  background into the thin forearm) with the same frequency error, and costs about a
+  quarter of DIS's time on a forearm ROI (5 ms against 20 ms per frame here);
+* DIS (Dense Inverse Search, Kroeger et al. 2016), tuned for accuracy rather than speed:
+  patches matched down to the finest pyramid level (``finest_scale=0``; OpenCV's presets
+  stop one or two levels above, which loses sub-pixel motion) and variational refinement.
+
+The figures and the commands behind the choice are in ``docs/benchmarks.md``
+(``bench/accuracy.py --flow dis farneback``, ``bench/speed.py``).
 
 Flow arrays are ``float32`` of shape ``(H, W, 2)``: ``flow[y, x] = (dx, dy)`` in pixels
 per frame, from the earlier frame to the later one.
@@ -19,7 +27,8 @@ import cv2
 import numpy as np
 
 FlowMethod = Literal["dis", "farneback"]
-FLOW_METHODS: tuple[str, ...] = ("dis", "farneback")
+FLOW_METHODS: tuple[str, ...] = ("farneback", "dis")
+DEFAULT_FLOW_METHOD = "farneback"
 
 
 @dataclass(frozen=True)
@@ -62,7 +71,7 @@ class DenseFlow:
     thread-safe, so use one per thread.
     """
 
-    def __init__(self, method: str = "dis", dis: DisSettings | None = None,
+    def __init__(self, method: str = "farneback", dis: DisSettings | None = None,
                  farneback: FarnebackSettings | None = None):
         if method not in FLOW_METHODS:
             raise ValueError(f"flow method {method!r} is not one of {', '.join(FLOW_METHODS)}")

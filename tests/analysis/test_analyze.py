@@ -177,3 +177,83 @@ def test_error_accelerometer_below_50_hz():
 def test_error_recording_shorter_than_a_window():
     with pytest.raises(NothingToAnalyse, match="shorter than one 4 s window"):
         analyze_session(_recording(seconds=3.0))
+
+
+# --------------------------------------------------------------------------- end to end
+import json  # noqa: E402
+
+from app.analysis import AnalysisParameters, analyze_bundle  # noqa: E402
+from app.analysis.phantom import SimulationParams, simulate_bundle  # noqa: E402
+from app.analysis.report import Report  # noqa: E402
+
+PHANTOM = SimulationParams(seconds=10.0, width=640, height=360, distance_m=2.0, amplitude_mm=3.0,
+                           freq_hz=4.7, seed=3)
+
+
+@pytest.fixture(scope="module")
+def phantom(tmp_path_factory):
+    out = tmp_path_factory.mktemp("phantom")
+    simulate_bundle(out, PHANTOM)
+    return out / "bundle", json.loads((out / "truth.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def roi_report(phantom):
+    stages = []
+    report = analyze_bundle(phantom[0], AnalysisParameters(mode="roi"),
+                            progress=lambda stage, fraction: stages.append((stage, fraction)))
+    return report, stages
+
+
+@pytest.mark.slow
+def test_poff_recovers_the_phantom_tremor(phantom, roi_report):
+    _, truth = phantom
+    report, _ = roi_report
+    poff = report.methods.poff
+    assert poff.summary.n_windows >= 1
+    assert poff.summary.dominant_frequency_hz == pytest.approx(truth["frequency_hz"], abs=0.1)
+    assert poff.summary.amplitude_mm == pytest.approx(truth["amplitude_mm"], rel=0.25)
+    # the shake at the start is not a stationary window, and says so
+    first = poff.windows[0]
+    assert not first.usable and any("not stationary" in r for r in first.quality.reasons)
+    usable = [w for w in poff.windows if w.usable]
+    assert all(w.quality.flow_consistency > 0.5 and w.quality.n_points >= 6 for w in usable)
+    assert all(w.psd is not None and max(w.psd.frequency_hz) <= 20.0 for w in usable)
+    assert poff.trace is not None and len(poff.trace.time_s) == len(poff.trace.displacement_mm)
+
+
+@pytest.mark.slow
+def test_report_has_the_baseline_the_accelerometer_and_the_alignment(phantom, roi_report):
+    _, truth = phantom
+    report, stages = roi_report
+    assert report.algorithm_version.startswith("poff-")
+    assert report.session.n_frames == truth["frames"]["n"]
+    assert len(report.methods.kinect.windows) == len(report.methods.poff.windows)
+    acc = report.methods.accelerometer
+    assert acc is not None and len(acc.windows) == len(report.methods.poff.windows)
+    assert [w.start_s for w in acc.windows] == [w.start_s for w in report.methods.poff.windows]
+    assert acc.summary.dominant_frequency_hz == pytest.approx(truth["frequency_hz"], abs=0.1)
+    assert report.alignment.reference == "kinect"
+    assert report.alignment.offset_s == pytest.approx(truth["accelerometer"]["offset_s"], abs=0.01)
+    seen = {s for s, _ in stages}
+    assert {"decode", "flow", "spectra", "accelerometer", "alignment"} <= seen
+    assert all(0.0 <= f <= 1.0 for _, f in stages)
+    again = Report.model_validate_json(report.model_dump_json())
+    assert again.methods.poff.summary == report.methods.poff.summary
+
+
+@pytest.mark.slow
+def test_full_mode_computes_flow_on_whole_frames(tmp_path):
+    # full mode costs a whole-frame flow per frame: a tiny phantom keeps the test short
+    simulate_bundle(tmp_path, SimulationParams(seconds=6.0, width=320, height=180, distance_m=2.0,
+                                               amplitude_mm=6.0, freq_hz=5.5, shake_s=0.0,
+                                               accelerometer=False, seed=9))
+    truth = json.loads((tmp_path / "truth.json").read_text())
+    full = analyze_bundle(tmp_path / "bundle", AnalysisParameters(mode="full"))
+    roi = analyze_bundle(tmp_path / "bundle", AnalysisParameters(mode="roi"))
+    assert full.parameters.mode == "full" and full.methods.accelerometer is None
+    for report in (full, roi):
+        assert report.methods.poff.summary.dominant_frequency_hz == pytest.approx(
+            truth["frequency_hz"], abs=0.1)
+    assert full.methods.poff.summary.amplitude_mm == pytest.approx(
+        roi.methods.poff.summary.amplitude_mm, rel=0.1)
