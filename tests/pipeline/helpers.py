@@ -151,11 +151,13 @@ def tremor_executable() -> list[str]:
 class WorkerProcess:
     """A real ``tremor worker --pool solo`` subprocess with its own log file."""
 
-    def __init__(self, env: dict[str, str], log_path: Path, *, name: str,
+    def __init__(self, env: dict[str, str], log_path: Path, *, name: str, pool: str = "solo",
                  extra_args: tuple[str, ...] = ()):
         self.log_path = log_path
         self._log = open(log_path, "ab")
-        args = [*tremor_executable(), "worker", "--pool", "solo", "--loglevel", "INFO",
+        if pool == "prefork":
+            extra_args = ("--concurrency", "1", *extra_args)
+        args = [*tremor_executable(), "worker", "--pool", pool, "--loglevel", "INFO",
                 "--hostname", f"{name}@%h", *extra_args]
         self.proc = subprocess.Popen(args, env=env, cwd=REPO_DIR, stdout=self._log,
                                      stderr=subprocess.STDOUT)
@@ -166,6 +168,13 @@ class WorkerProcess:
     def kill9(self) -> None:
         self.proc.send_signal(signal.SIGKILL)
         self.proc.wait(timeout=10)
+
+    def kill_children(self) -> None:
+        """SIGKILL the prefork children (a killed pool process leaves any orphan)."""
+        import psutil
+
+        for child in psutil.Process(self.proc.pid).children(recursive=True):
+            child.kill()
 
     def stop(self) -> None:
         if self.proc.poll() is None:

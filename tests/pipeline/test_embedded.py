@@ -1,12 +1,18 @@
 """The embedded default: the same pipeline in a thread pool on SQLite, no broker."""
 from __future__ import annotations
 
+from datetime import timedelta
+
 import pytest
+from fastapi.testclient import TestClient
 from sqlalchemy import select
 
 from app.analysis.analyze import ALGORITHM_VERSION
 from app.analysis.report import Report
 from app.core.db import session_scope
+from app.core.security import create_access_token
+from app.main import create_app
+from app.models import Role, User
 from app.models.analysis import AnalysisAlignment, AnalysisRun, SessionSummary
 
 from app.core.db import make_engine, make_sessionmaker
@@ -16,6 +22,7 @@ from app.pipeline import embedded
 from app.pipeline.config import PipelineSettings
 from app.pipeline.hooks import PAUSE_AT_ENV, PAUSE_DIR_ENV
 from app.processing import request_processing
+from tests.service.conftest import TEST_PASSWORD_HASH, make_test_settings
 from tests.pipeline.helpers import (make_clinic, requests_of, run_count, session_state,
                                     store_session, wait_for, wait_terminal)
 
@@ -23,10 +30,15 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture
-def sqlite_factory(tmp_path):
+def sqlite_url(tmp_path) -> str:
     url = f"sqlite:///{tmp_path / 'tremor.db'}"
     upgrade_head(url)
-    engine = make_engine(url)
+    return url
+
+
+@pytest.fixture
+def sqlite_factory(sqlite_url):
+    engine = make_engine(sqlite_url)
     yield make_sessionmaker(engine)
     engine.dispose()
 
@@ -42,8 +54,21 @@ def executor(sqlite_factory, tmp_path):
     ex.shutdown(wait=True)
 
 
+def _clinician_client(url: str, factory, clinic, data_dir):
+    """The API on the same database, and a clinician of the clinic's site."""
+    settings = make_test_settings(url, data_dir)
+    with session_scope(factory) as db:
+        user = User(email="clinician@embedded.example", password_hash=TEST_PASSWORD_HASH,
+                    role=Role.clinician, site_id=clinic.site_id)
+        db.add(user)
+        db.flush()
+        token = create_access_token(user.id, secret=settings.secret_key.get_secret_value(),
+                                    lifetime=timedelta(minutes=5))
+    return TestClient(create_app(settings)), {"Authorization": f"Bearer {token}"}
+
+
 def test_embedded_executor_analyses_through_request_processing(
-        sqlite_factory, executor, phantom_bundle, bad_bundle, tmp_path, monkeypatch):
+        sqlite_url, sqlite_factory, executor, phantom_bundle, bad_bundle, tmp_path, monkeypatch):
     pause = tmp_path / "pause"
     pause.mkdir()
     monkeypatch.setenv(PAUSE_AT_ENV, "spectra")
@@ -56,6 +81,10 @@ def test_embedded_executor_analyses_through_request_processing(
     wait_for((pause / "spectra.reached").exists, 90, "the analysis to reach spectra")
     status, _, stage, pct = session_state(sqlite_factory, good)
     assert (status, stage) == (SessionStatus.processing, "spectra") and pct >= 60
+    client, headers = _clinician_client(sqlite_url, sqlite_factory, clinic, tmp_path / "data")
+    shown = client.get(f"/api/v1/sessions/{good}", headers=headers).json()
+    assert (shown["status"], shown["stage"], shown["progress_pct"]) == ("processing", "spectra",
+                                                                        pct)
     request_processing(good)  # a repeated hand-off while it runs
     request_processing(bad)
     (pause / "spectra.go").touch()
@@ -78,6 +107,10 @@ def test_embedded_executor_analyses_through_request_processing(
     assert methods == {"poff", "kinect", "accelerometer"}
     assert alignment is not None and alignment.offset_s == report.alignment.offset_s
     assert {"materialise_s", "analysis_s"} <= set(run.timings_s)
+    served = client.get(f"/api/v1/sessions/{good}/report", headers=headers)
+    assert served.status_code == 200 and Report.model_validate(served.json()) == report
+    failed = client.get(f"/api/v1/sessions/{bad}/report", headers=headers)
+    assert failed.status_code == 404 and "Wrist" in failed.json()["detail"]
 
 
 def test_embedded_sweep_at_start_picks_up_what_a_stopped_process_left_queued(

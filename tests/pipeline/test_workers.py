@@ -39,14 +39,16 @@ pytestmark = [pytest.mark.postgres, pytest.mark.redis, pytest.mark.slow]
 def workers(tmp_path: Path):
     started: list[WorkerProcess] = []
 
-    def start(env: dict[str, str], name: str) -> WorkerProcess:
-        w = WorkerProcess(env, tmp_path / f"{name}-{len(started)}.log", name=name)
+    def start(env: dict[str, str], name: str, pool: str = "solo") -> WorkerProcess:
+        w = WorkerProcess(env, tmp_path / f"{name}-{len(started)}.log", name=name, pool=pool)
         started.append(w)
         return w
 
     start.all = started  # type: ignore[attr-defined]
     yield start
     for w in started:
+        if w.proc.poll() is None:
+            w.kill_children()
         w.stop()
 
 
@@ -219,3 +221,23 @@ def test_a_bundle_that_fails_analysis_is_failed_with_a_reason_and_others_go_on(
     assert run_count(pg_factory, bad) == 0
     (req,) = requests_of(pg_factory, bad)
     assert req.claims == 1, "invalid data is not retried"
+
+
+def test_soft_time_limit_fails_the_session_with_the_limit_in_words(
+        pg_url, pg_factory, broker_url, queue_name, sender, phantom_bundle, tmp_path, workers):
+    """Prefork pool (time limits need it): the analysis is held at flow past the soft
+    limit; the task stops and the session fails, not retried."""
+    data_dir, pause = tmp_path / "data", tmp_path / "pause"
+    pause.mkdir()
+    sid = store_session(pg_factory, data_dir, phantom_bundle, make_clinic(pg_factory))
+    workers(worker_env(database_url=pg_url, broker_url=broker_url, data_dir=data_dir,
+                       queue=queue_name, pause_at="flow", pause_dir=pause,
+                       soft_time_limit_s="4", hard_time_limit_s="30"), "w", pool="prefork")
+    send(sender, queue_name, sid)
+    states = wait_terminal(pg_factory, [sid], 120, lambda: _logs(workers.all))
+    status, error, _, _ = states[sid]
+    assert status is SessionStatus.failed
+    assert error == "The analysis took longer than the time limit of 4 s and was stopped."
+    assert run_count(pg_factory, sid) == 0
+    (req,) = requests_of(pg_factory, sid)
+    assert req.claims == 1 and req.state.value == "failed"
