@@ -17,7 +17,7 @@ from sqlalchemy import create_engine, func, select, text
 
 from app.core.db import session_scope
 from app.models import SessionStatus
-from app.models.analysis import AnalysisRun, AnalysisWindow, ProcessingRequest, SessionSummary
+from app.models.analysis import AnalysisRun, AnalysisWindow, SessionSummary
 from tests.pipeline.helpers import (
     WorkerProcess,
     free_port,
