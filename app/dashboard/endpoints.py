@@ -26,7 +26,6 @@ from app.core.errors import PROBLEM_RESPONSES, NotFound
 from app.dashboard import service
 from app.dashboard.figures import figure_json
 from app.dashboard.schemas import PatientList, PatientPage, SessionPage, TrendFigures
-from app.dashboard.service import SessionFigure
 from app.models import Outcome, Role
 
 #: The dashboard's static files (pages, scripts, styles).
@@ -53,7 +52,16 @@ _STATIC_TYPES = {".js": "text/javascript", ".css": "text/css", ".html": "text/ht
 router = APIRouter()
 api = APIRouter(prefix="/api/v1", tags=["dashboard"], responses=PROBLEM_RESPONSES)
 
-Clinician = Annotated[Principal, Depends(allow(Role.clinician, audit_action="dashboard.read"))]
+def _clinician(action: str):
+    """Clinicians only; a refusal is audited under the route's own action."""
+    return Annotated[Principal, Depends(allow(Role.clinician, audit_action=action))]
+
+
+PatientsReader = _clinician("dashboard.patients")
+PatientReader = _clinician("dashboard.patient")
+SessionReader = _clinician("dashboard.session")
+TrendsReader = _clinician("figure.trends")
+FigureReader = _clinician("figure.session")
 
 
 # --------------------------------------------------------------------------- pages and files
@@ -113,7 +121,7 @@ def _not_found(db, request: Request, principal: Principal, action: str, *,
 
 @api.get("/dashboard/patients", response_model=PatientList)
 def dashboard_patients(
-    request: Request, db: SessionDep, principal: Clinician,
+    request: Request, db: SessionDep, principal: PatientsReader,
     q: Annotated[str | None, Query(max_length=128, description="search by hospital id (substring)")] = None,
 ) -> PatientList:
     """The site's patients: last session, latest POFF per limb, sessions needing a look."""
@@ -125,7 +133,7 @@ def dashboard_patients(
 
 @api.get("/dashboard/patients/{patient_id}", response_model=PatientPage)
 def dashboard_patient(request: Request, patient_id: uuid.UUID, db: SessionDep,
-                      principal: Clinician) -> PatientPage:
+                      principal: PatientReader) -> PatientPage:
     """One patient's sessions with status in words and their POFF summary."""
     page = service.patient_page(db, principal, patient_id)
     if page is None:
@@ -136,7 +144,7 @@ def dashboard_patient(request: Request, patient_id: uuid.UUID, db: SessionDep,
 
 @api.get("/dashboard/sessions/{session_id}", response_model=SessionPage)
 def dashboard_session(request: Request, session_id: uuid.UUID, db: SessionDep,
-                      principal: Clinician) -> SessionPage:
+                      principal: SessionReader) -> SessionPage:
     """A session: progress while processing, the reason in words when failed, the report view."""
     page = service.session_page(db, principal, session_id)
     if page is None:
@@ -150,7 +158,7 @@ def dashboard_session(request: Request, session_id: uuid.UUID, db: SessionDep,
 
 @api.get("/figures/patients/{patient_id}/trends", response_model=TrendFigures)
 def trend_figures(request: Request, patient_id: uuid.UUID, db: SessionDep,
-                  principal: Clinician) -> TrendFigures:
+                  principal: TrendsReader) -> TrendFigures:
     """Per limb: dominant frequency and peak-to-peak amplitude over time (Plotly JSON)."""
     result = service.patient_trends(db, principal, patient_id)
     if result is None:
@@ -160,7 +168,8 @@ def trend_figures(request: Request, patient_id: uuid.UUID, db: SessionDep,
 
 
 @api.get("/figures/sessions/{session_id}", responses={200: {"description": "{psd, displacement, alignment}: Plotly figure JSON each"}})
-def session_figures(request: Request, session_id: uuid.UUID, db: SessionDep, principal: Clinician) -> Response:
+def session_figures(request: Request, session_id: uuid.UUID, db: SessionDep,
+                    principal: FigureReader) -> Response:
     """All figures of a session report in one answer (one report read, one audit event).
 
     404 when the session is out of scope or not analysed yet.
@@ -178,26 +187,6 @@ def session_figures(request: Request, session_id: uuid.UUID, db: SessionDep, pri
     record_event(db, request, principal, "figure.session", Outcome.allowed,
                  patient_id=session.patient_id, session_id=session.id)
     return Response(body, media_type="application/json")
-
-
-@api.get("/figures/sessions/{session_id}/{kind}", responses={200: {"description": "Plotly figure JSON"}})
-def session_figure(request: Request, session_id: uuid.UUID, kind: SessionFigure, db: SessionDep,
-                   principal: Clinician) -> Response:
-    """One figure of a session report: ``psd``, ``displacement`` or ``alignment`` (Plotly JSON).
-
-    404 when the session is out of scope or not analysed yet.
-    """
-    found = service.session_figure(db, principal, session_id, kind)
-    if found is None:
-        raise _not_found(db, request, principal, f"figure.{kind}", session_id=session_id)
-    session, figure = found
-    if figure is None:
-        record_event(db, request, principal, f"figure.{kind}", Outcome.not_found,
-                     patient_id=session.patient_id, session_id=session.id, detail="not analysed yet")
-        raise NotFound(f"session {session_id} has no report yet")
-    record_event(db, request, principal, f"figure.{kind}", Outcome.allowed,
-                 patient_id=session.patient_id, session_id=session.id)
-    return Response(figure_json(figure), media_type="application/json")
 
 
 router.include_router(api)

@@ -79,6 +79,7 @@ def _base_layout(title: str, **extra: Any) -> dict[str, Any]:
         # Between the title and the plot, so it covers neither the axis titles nor the data.
         legend=dict(orientation="h", yanchor="bottom", y=1.01, xanchor="left", x=0.0, font=dict(size=12)),
         hovermode="closest",
+        showlegend=True,  # also for a single method: say what the marks are
     )
     layout.update(extra)
     return layout

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import uuid
 from collections import defaultdict
-from typing import Literal
 
 from sqlalchemy.orm import Session
 
@@ -38,7 +37,7 @@ from app.models import Patient, RecordingSession, SessionStatus
 from app.patients import repository as patients
 from app.pipeline import repository as pipeline
 
-SessionFigure = Literal["psd", "displacement", "alignment"]
+#: The figures of a session report, by name (one builder each, in :mod:`app.dashboard.figures`).
 SESSION_FIGURES = {"psd": figures.psd_figure, "displacement": figures.displacement_figure,
                     "alignment": figures.alignment_figure}
 
@@ -206,13 +205,3 @@ def session_page(db: Session, principal: Principal, session_id: uuid.UUID) -> Se
         failure_words=failure_in_words(session.error) if status is SessionStatus.failed else None,
         report=_report_view(report, run_number or 0) if report is not None and status is SessionStatus.done else None,
     )
-
-
-def session_figure(db: Session, principal: Principal, session_id: uuid.UUID, kind: SessionFigure):
-    """``(session, figure)`` for one session figure; the figure is ``None`` before analysis;
-    ``None`` altogether if the session is out of scope."""
-    found = session_report(db, principal, session_id)
-    if found is None:
-        return None
-    session, report, _ = found
-    return session, None if report is None else SESSION_FIGURES[kind](report)
