@@ -117,9 +117,9 @@ async def spool_multipart_file(
     A small RFC 7578 splitter: part bodies are delimited by ``CRLF--boundary``, found
     with ``bytes.find`` (C speed) in each received chunk plus the few bytes kept from
     the previous one; part headers are parsed with ``python-multipart``'s
-    ``parse_options_header``. (``python-multipart``'s byte-by-byte push parser reached
-    about 390 MB/s of a core on incompressible data, this about 3 GB/s: see
-    ``bench/ingest.py``.)
+    ``parse_options_header``. (``python-multipart``'s byte-by-byte push parser ran at
+    390-790 MB/s of a core on incompressible data, this splitter at about 730 MB/s of
+    a heavily loaded core: see ``docs/benchmarks.md``.)
 
     Returns the part's ``filename`` (``None`` when absent). Raises
     :class:`MultipartError` when the body is malformed or has no such field and
