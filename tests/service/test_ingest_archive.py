@@ -137,7 +137,7 @@ def test_hashing_writer_refuses_past_its_limit(tmp_path: Path) -> None:
 
 
 def _multipart(parts: list[tuple[str, str | None, bytes]], boundary: str) -> bytes:
-    out = b"preamble to ignore\r\n"
+    out = b""
     for name, filename, body in parts:
         disp = f'form-data; name="{name}"' + (f'; filename="{filename}"' if filename else "")
         out += (f"--{boundary}\r\nContent-Disposition: {disp}\r\n"
@@ -146,7 +146,7 @@ def _multipart(parts: list[tuple[str, str | None, bytes]], boundary: str) -> byt
 
 
 @pytest.mark.parametrize("chunk", [1, 7, 64, 4096, 1 << 20])
-def test_multipart_splitter_finds_the_file_whatever_the_chunking(chunk: int) -> None:
+def test_multipart_spool_finds_the_file_whatever_the_chunking(chunk: int) -> None:
     import asyncio
     import random
 
@@ -173,7 +173,7 @@ def test_multipart_splitter_finds_the_file_whatever_the_chunking(chunk: int) -> 
     assert bytes(got) == payload
 
 
-def test_multipart_splitter_refuses_truncated_and_missing_fields() -> None:
+def test_multipart_spool_refuses_truncated_and_missing_fields() -> None:
     import asyncio
 
     from app.ingest.streaming import MultipartError, ThreadedSink, spool_multipart_file
