@@ -49,21 +49,39 @@ async function loadTrends() {
   }
 }
 
+const REFRESH_MS = 3000;
+let analysed = -1;
+let shown = "";
+
+// While a session is waiting or being analysed the table follows it, and the trends
+// are drawn again when an analysis ends.
 async function load() {
   try {
     const patient = await api(`/api/v1/dashboard/patients/${patientId}`);
     title.textContent = `Patient ${patient.external_id}`;
     document.title = `${patient.external_id} · Tremor clinic`;
-    tbody.replaceChildren(...patient.sessions.map(sessionRow));
+    const snapshot = JSON.stringify(patient.sessions);
+    if (snapshot !== shown) {  // redraw only on change: keyboard focus stays where it is
+      shown = snapshot;
+      tbody.replaceChildren(...patient.sessions.map(sessionRow));
+    }
     const n = patient.sessions.length;
-    status.textContent = `${n} session${n === 1 ? "" : "s"}.`;
-    await loadTrends();
+    const busy = patient.sessions.filter((s) => s.status === "queued" || s.status === "processing").length;
+    status.textContent = `${n} session${n === 1 ? "" : "s"}` + (busy ? `, ${busy} being analysed (this page updates by itself).` : ".");
+    const done = patient.sessions.filter((s) => s.status === "done").length;
+    if (done !== analysed) {
+      analysed = done;
+      await loadTrends();
+    }
+    if (busy) setTimeout(load, REFRESH_MS);
   } catch (e) {
     if (e.status === 404) {
       title.textContent = "Patient not found";
       status.textContent = "There is no such patient at your site.";
       trends.replaceChildren();
       document.querySelector("section[aria-labelledby='sessions-heading']").hidden = true;
+    } else if (analysed >= 0 && e.status !== 401) {
+      setTimeout(load, REFRESH_MS);  // a missed refresh: try again
     } else {
       showError(status, e);
     }

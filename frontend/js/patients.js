@@ -32,23 +32,41 @@ function latest(rows) {
   return list;
 }
 
-async function load(query) {
-  status.textContent = "Loading…";
+function patientRow(p) {
+  return el("tr", { "data-patient": p.id },
+    el("th", { scope: "row" }, el("a", { href: `/patients/${p.id}` }, p.external_id)),
+    el("td", { class: "nowrap" }, fmtDate(p.last_session_at)),
+    el("td", {}, latest(p.latest)),
+    el("td", { class: "num" }, String(p.n_sessions)),
+    el("td", {}, marks(p.marks)));
+}
+
+const REFRESH_MS = 5000;
+let refresh = null;
+let shown = "";
+
+// While any session is waiting or being analysed the list refreshes itself.
+async function load(query, quiet = false) {
+  clearTimeout(refresh);
+  if (!quiet) status.textContent = "Loading…";
   const url = "/api/v1/dashboard/patients" + (query ? "?q=" + encodeURIComponent(query) : "");
   try {
     const body = await api(url);
-    tbody.replaceChildren(...body.patients.map((p) => el("tr", { "data-patient": p.id },
-      el("th", { scope: "row" }, el("a", { href: `/patients/${p.id}` }, p.external_id)),
-      el("td", { class: "nowrap" }, fmtDate(p.last_session_at)),
-      el("td", {}, latest(p.latest)),
-      el("td", { class: "num" }, String(p.n_sessions)),
-      el("td", {}, marks(p.marks)))));
+    const snapshot = JSON.stringify(body.patients);
+    if (snapshot !== shown) {  // redraw only on change: keyboard focus stays where it is
+      shown = snapshot;
+      tbody.replaceChildren(...body.patients.map(patientRow));
+    }
     const n = body.patients.length;
     status.textContent = query
       ? `${n} patient${n === 1 ? "" : "s"} matching “${query}”.`
       : `${n} patient${n === 1 ? "" : "s"}.`;
+    if (body.patients.some((p) => p.marks.queued + p.marks.processing > 0)) {
+      refresh = setTimeout(() => load(query, true), REFRESH_MS);
+    }
   } catch (e) {
-    showError(status, e);
+    if (quiet && e.status !== 401) refresh = setTimeout(() => load(query, true), REFRESH_MS);
+    else showError(status, e);
   }
 }
 
