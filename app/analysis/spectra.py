@@ -102,7 +102,11 @@ def burg_psd(
     ar_phi, sigma2 = burg_ar(x, order)
     a = np.concatenate(([1.0], -ar_phi))
     big_a = np.fft.rfft(a, n=nfft)
-    psd = float(sigma2) / (fs * np.abs(big_a) ** 2)
+    # A nearly noise-free oversampled tone drives a reflection coefficient to |k| = 1:
+    # sigma2 -> 0 and A(e^jw) -> 0 at the tone, and 0/0 would make the PSD NaN.
+    # Floor both at round-off level so the peak stays finite and in place.
+    sigma2 = max(float(sigma2), np.finfo(float).eps * float(np.dot(x, x)) / x.size)
+    psd = sigma2 / (fs * np.maximum(np.abs(big_a) ** 2, np.finfo(float).tiny))
     if nfft % 2 == 0:
         psd[1:-1] *= 2.0
     else:

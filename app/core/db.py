@@ -49,7 +49,12 @@ def make_engine(url: str, **kwargs: Any) -> Engine:
 
         @event.listens_for(engine, "begin")
         def _sqlite_begin(connection: Any) -> None:
-            connection.exec_driver_sql("BEGIN")
+            # IMMEDIATE takes the write lock up front, so a transaction that reads and
+            # then writes (every audited read does) waits for the busy timeout instead
+            # of failing with "database is locked" when another connection wrote in
+            # between (a deferred BEGIN cannot upgrade its snapshot). SQLite is the
+            # embedded single-machine default: serialised transactions are acceptable.
+            connection.exec_driver_sql("BEGIN IMMEDIATE")
 
         return engine
     kwargs.setdefault("pool_pre_ping", True)

@@ -157,3 +157,16 @@ def test_spectral_snr_orders_clean_noisy_and_pure_noise():
     values.append(spectral_snr_db(f, p, peak_frequency_hz(f, p), (1, 10)))
     assert values[0] > values[1] > values[2]
     assert values[0] > 15 and values[2] < 0
+
+
+def test_burg_psd_stays_finite_on_a_noise_free_oversampled_tone() -> None:
+    """|k| reaches 1 on a pure tone at 200 Hz; the PSD must stay finite with its peak near
+    the tone (Burg's known phase-dependent bias on a pure tone is a few tenths of a Hz)."""
+    from app.analysis.spectra import burg_psd, peak_frequency_hz
+
+    fs_hz = 200.0
+    t = np.arange(400) / fs_hz
+    x = np.sin(2 * np.pi * 5.2 * t)
+    f, p = burg_psd(x, fs_hz, order=20, nfft=1024)
+    assert np.all(np.isfinite(p)) and np.all(p >= 0)
+    assert abs(peak_frequency_hz(f, p, (1.0, 10.0)) - 5.2) < 0.3
