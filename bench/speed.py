@@ -1,7 +1,7 @@
 """POFF speed on one core: frames per second of ``roi`` and ``full`` mode, decoding included,
 beside the decode-only rate measured in the same run.
 
-    nice .venv/bin/python bench/speed.py                # 60 s 1080p30 H.264 phantom
+    nice .venv/bin/python bench/speed.py                # 60 s 1080p30 MJPEG phantom
     nice .venv/bin/python bench/speed.py --seconds 10   # quicker look
 
 One core means: the process is pinned to CPU 0 (``sched_setaffinity``), OpenCV runs one
@@ -43,12 +43,14 @@ def _pin_one_core() -> str:
 def _phantom(cache: Path, seconds: float, width: int, height: int, codec: str) -> Path:
     from app.analysis.phantom import SimulationParams, simulate_bundle
 
+    short = seconds < 12  # a short clip has no room for the voluntary shake
     out = cache / f"speed_{width}x{height}_{seconds:g}s_{codec}"
     if not (out / "bundle" / "manifest.json").is_file():
         print(f"rendering the phantom into {out} ...", file=sys.stderr, flush=True)
         simulate_bundle(out, SimulationParams(seconds=seconds, width=width, height=height,
                                               codec=codec, amplitude_mm=2.0, distance_m=3.0,
-                                              accelerometer=False, seed=7))
+                                              accelerometer=False, seed=7,
+                                              shake_s=0.0 if short else 3.0))
     return out / "bundle"
 
 
@@ -78,8 +80,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--width", type=int, default=1920)
     ap.add_argument("--height", type=int, default=1080)
-    ap.add_argument("--codec", default="h264", choices=["h264", "mjpg", "ffv1", "mp4v"])
+    ap.add_argument("--codec", default="mjpg", choices=["mjpg", "h264", "ffv1", "mp4v"],
+                    help="phantom codec (default: the phantom's own default, mjpg)")
     ap.add_argument("--modes", nargs="+", default=["roi", "full"], choices=["roi", "full"])
+    ap.add_argument("--full-seconds", type=float, default=None,
+                    help="measure full mode on a separate phantom this long (whole-frame flow "
+                         "at 1080p runs near 1 fps on one core; default: the same recording)")
     ap.add_argument("--flow", nargs="+", default=["farneback"], choices=["dis", "farneback"])
     ap.add_argument("--cache", type=Path, default=Path("var/bench"))
     ap.add_argument("--json", action="store_true", help="also print the figures as JSON")
@@ -91,9 +97,14 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     dec_fps, n = decode_only_fps(bundle)
     rows.append(("decode only (gray)", "-", dec_fps, n, ""))
+    full_bundle = bundle
+    if "full" in args.modes and args.full_seconds:
+        full_bundle = _phantom(args.cache, args.full_seconds, args.width, args.height, args.codec)
+        fps_full_dec, n_full = decode_only_fps(full_bundle)
+        rows.append((f"decode only (gray), {args.full_seconds:g} s clip", "-", fps_full_dec, n_full, ""))
     for flow in args.flow:
         for mode in args.modes:
-            fps, n, extra = poff_fps(bundle, mode, flow)
+            fps, n, extra = poff_fps(full_bundle if mode == "full" else bundle, mode, flow)
             note = (f"POFF {extra['poff_hz']:.3f} Hz over {extra['poff_windows']} windows"
                     if extra["poff_hz"] is not None else "no usable window")
             rows.append((f"POFF {mode}", flow, fps, n, note))
