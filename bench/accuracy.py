@@ -73,7 +73,13 @@ def run_cell(args: tuple) -> list[dict]:
     rows = []
     for flow in flows:
         t0 = time.perf_counter()
-        report = analyze_bundle(bundle, AnalysisParameters(flow=flow))
+        try:
+            report = analyze_bundle(bundle, AnalysisParameters(flow=flow))
+        except Exception as exc:  # a failed cell is a result too: report it, keep going
+            rows.extend(dict(amplitude_mm=amp, distance_m=dist, clothing=cloth, flow=flow,
+                             method=name, missing=True, error=f"{type(exc).__name__}: {exc}")
+                        for name in METHODS)
+            continue
         elapsed = time.perf_counter() - t0
         f_true, a_true = truth["frequency_hz"], truth["amplitude_mm"]
         for name in METHODS:
@@ -170,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         for k, cell_rows in enumerate(pool.map(run_cell, cells), 1):
             rows.extend(cell_rows)
+            if args.json:  # keep what is done if the run is cut short
+                args.json.write_text(json.dumps(rows, indent=1))
             print(f"cell {k}/{len(cells)} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr,
                   flush=True)
     if args.json:
@@ -183,6 +191,10 @@ def main(argv: list[str] | None = None) -> int:
         print("\n".join(table(rows, flow, "distance_m")))
         print(f"\n## flow {flow}: by clothing\n")
         print("\n".join(table(rows, flow, "clothing")))
+    errors = sorted({(r["amplitude_mm"], r["distance_m"], r["clothing"], r["flow"], r["error"])
+                     for r in rows if r.get("error")})
+    for amp, dist, cloth, flow, err in errors:
+        print(f"\nfailed cell {amp:g} mm, {dist:g} m, {cloth}, {flow}: {err}")
     if not args.no_imu:
         try:
             from bench.accuracy_imu import TOLERANCE_HZ, imu_rows

@@ -283,7 +283,7 @@ def _analyse_method(facts: list[_SpanFacts], limb: LimbAtFrames, fs_hz: float,
 # --------------------------------------------------------------------------- accelerometer
 def _accel_method(metrics: list[WindowMetrics | None], spans: list[WindowSpan],
                   travel_mm: list[float] | None, params: AnalysisParameters,
-                  to_report_time_s=lambda t: t) -> MethodResult:
+                  failures: list[str | None] | None = None) -> MethodResult:
     """Accelerometer windows as a :class:`MethodResult` (the twins of POFF's windows).
 
     A window is usable when the record covers it, the peak stands out (SNR) and, where
@@ -297,12 +297,12 @@ def _accel_method(metrics: list[WindowMetrics | None], spans: list[WindowSpan],
             reasons.append(f"wrist moved {travel / 10:.0f} cm: not stationary "
                            f"(limit {params.max_travel_mm / 10:.0f} cm)")
         if m is None:
-            reasons.append("the accelerometer record does not cover this window")
+            reasons.append((failures[k] if failures else None)
+                           or "the accelerometer record does not cover this window")
         elif m.snr_db < MIN_SNR_DB:
             reasons.append(f"peak SNR {m.snr_db:.1f} dB below {MIN_SNR_DB:.0f} dB")
         if m is not None:
-            pieces.append((to_report_time_s(span.start_s) + m.trimmed_time_offset_s, m.filtered,
-                           m.fs_hz))
+            pieces.append((span.start_s + m.trimmed_time_offset_s, m.filtered, m.fs_hz))
         q = WindowQuality(wrist_travel_mm=None if travel is None or not np.isfinite(travel)
                           else float(travel),
                           snr_db=None if m is None else float(np.clip(m.snr_db, -200, 200)),
@@ -326,7 +326,7 @@ def _accelerometer(rec: SessionRecording, limb: LimbAtFrames, facts: list[_SpanF
     acc = rec.accelerometer
     if acc is None:
         return None, None
-    from app.analysis.accelerometer import accelerometer_displacement_mm, accelerometer_windows
+    from app.analysis.accelerometer import accelerometer_displacement_mm
     from app.analysis.alignment import align_clocks
 
     progress("alignment", 0.0)
@@ -350,11 +350,31 @@ def _accelerometer(rec: SessionRecording, limb: LimbAtFrames, facts: list[_SpanF
     disp = accelerometer_displacement_mm(acc, band_hz=params.band_hz, trim_s=params.trim_s)
     progress("accelerometer", 0.5)
     spans = [f.span for f in facts]
-    metrics = accelerometer_windows(disp, [s.start_s for s in spans], params.window_s,
-                                    offset_s=alignment.offset_s, drift_ppm=alignment.drift_ppm,
-                                    **_accel_kwargs(params))
+    metrics, failures = _accel_windows(disp, spans, params, alignment.offset_s, alignment.drift_ppm)
     progress("accelerometer", 1.0)
-    return _accel_method(metrics, spans, [f.travel_mm for f in facts], params), alignment
+    return (_accel_method(metrics, spans, [f.travel_mm for f in facts], params, failures=failures),
+            alignment)
+
+
+def _accel_windows(disp, spans: list[WindowSpan], params: AnalysisParameters, offset_s: float,
+                   drift_ppm: float | None) -> tuple[list[WindowMetrics | None], list[str | None]]:
+    """:func:`accelerometer_windows` one window at a time, so that one window the spectral
+    chain refuses (e.g. a clipped or motionless stretch) is reported, not fatal."""
+    from app.analysis.accelerometer import accelerometer_windows
+
+    metrics: list[WindowMetrics | None] = []
+    failures: list[str | None] = []
+    for span in spans:
+        try:
+            m = accelerometer_windows(disp, [span.start_s], params.window_s, offset_s=offset_s,
+                                      drift_ppm=drift_ppm, **_accel_kwargs(params))[0]
+            metrics.append(m)
+            failures.append(None if m is not None
+                            else "the accelerometer record does not cover this window")
+        except AnalysisError as exc:
+            metrics.append(None)
+            failures.append(f"not analysed: {exc}")
+    return metrics, failures
 
 
 def analyze_accelerometer_file(path: Path | str, format: str, units: str | None = None,
@@ -370,7 +390,7 @@ def analyze_accelerometer_file(path: Path | str, format: str, units: str | None 
     Raises :class:`InvalidRecording` for an unreadable file, a rate below 50 Hz, or a
     record too short for one window.
     """
-    from app.analysis.accelerometer import accelerometer_displacement_mm, accelerometer_windows
+    from app.analysis.accelerometer import accelerometer_displacement_mm
     from app.analysis.io.accel import read_accel
 
     params = params or AnalysisParameters()
@@ -389,11 +409,10 @@ def analyze_accelerometer_file(path: Path | str, format: str, units: str | None 
         raise NothingToAnalyse(f"the accelerometer record covers {t1 - t0:.1f} s after trimming, "
                                f"shorter than one {params.window_s:g} s window")
     progress("spectra", 0.0)
-    metrics = accelerometer_windows(disp, [s.start_s for s in spans], params.window_s,
-                                    **_accel_kwargs(params))
+    metrics, failures = _accel_windows(disp, spans, params, 0.0, None)
     progress("spectra", 1.0)
     progress("accelerometer", 1.0)
-    return _accel_method(metrics, spans, None, params)
+    return _accel_method(metrics, spans, None, params, failures=failures)
 
 
 # --------------------------------------------------------------------------- session
