@@ -12,7 +12,9 @@ from app.analysis.phantom._params import SimulationParams
 from app.analysis.phantom._simulate import simulate_bundle
 
 
-def _progress_printer(stream=sys.stderr):
+def _progress_printer(stream=None):
+    """Progress on ``stream`` (default: whatever ``sys.stderr`` is when called)."""
+    stream = stream if stream is not None else sys.stderr
     last = {"pct": -1}
 
     def progress(stage: str, fraction: float) -> None:
