@@ -4,10 +4,12 @@ POFF needs the motion of the forearm to a small fraction of a pixel: a 1 mm trem
 3 m moves the wrist by about 0.36 px in a 1080p Kinect v2 color frame. Two OpenCV
 methods are offered:
 
-* Farneback (polynomial expansion, the default): on the 1080p phantoms it recovers the
-  wrist amplitude within 1-2 % (DIS: 2-7 %, its variational smoothing leaks the static
-  background into the thin forearm) with the same frequency error, and costs about a
-  quarter of DIS's time on a forearm ROI (5 ms against 20 ms per frame here);
+* Farneback (polynomial expansion, the default): on the 1080p phantom grid it recovers
+  the wrist amplitude within 2-3 % from 0.5 to 4 mm (DIS: 2-11 %, its variational
+  smoothing leaks the static background into the thin forearm) with a lower frequency
+  error at 0.5-1 mm, and costs about a quarter of DIS's time on a forearm ROI (5 ms
+  against 20 ms per frame here); it under-reads some large tremors (8-15 mm) on a finely
+  woven sleeve, where DIS holds up;
 * DIS (Dense Inverse Search, Kroeger et al. 2016), tuned for accuracy rather than speed:
   patches matched down to the finest pyramid level (``finest_scale=0``; OpenCV's presets
   stop one or two levels above, which loses sub-pixel motion) and variational refinement.
