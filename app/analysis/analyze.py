@@ -197,7 +197,8 @@ def track_forearm(rec: SessionRecording, limb: LimbAtFrames, spans: list[WindowS
     fits = {}
     for w in windows:
         try:
-            fits[w.span.index] = fit_rigid_limb(w.tracker.perpendicular_px(), w.tracker.points.along,
+            fits[w.span.index] = fit_rigid_limb(w.tracker.perpendicular_px(),
+                                                w.tracker.points.along,
                                                 fs_hz=float(video.fps), band_hz=band_hz)
         except ValueError:
             continue
@@ -469,7 +470,8 @@ def analyze_session(rec: SessionRecording, params: AnalysisParameters | None = N
         facts.append(_SpanFacts(s, travel, bool(ok)))
     still = [f.span for f in facts if f.stationary]
     if not still:
-        least = np.nanmin([f.travel_mm for f in facts]) if any(np.isfinite(f.travel_mm) for f in facts) else float("nan")
+        travels = [f.travel_mm for f in facts if np.isfinite(f.travel_mm)]
+        least = min(travels) if travels else float("nan")
         raise NothingToAnalyse(f"no stationary window: the wrist moved at least {least / 10:.1f} cm "
                                f"in every {params.window_s:g} s window (limit "
                                f"{params.max_travel_mm / 10:.0f} cm)")
@@ -493,7 +495,8 @@ def analyze_session(rec: SessionRecording, params: AnalysisParameters | None = N
 
     def kinect_signal(span: WindowSpan):
         sl = slice(span.i0, span.i1)
-        return wrist_perpendicular_mm(limb.elbow_m[sl], limb.wrist_m[sl]), limb.times_s[sl], None, None
+        x_mm = wrist_perpendicular_mm(limb.elbow_m[sl], limb.wrist_m[sl])
+        return x_mm, limb.times_s[sl], None, None
 
     t0 = time.perf_counter()
     progress("spectra", 0.0)

@@ -92,13 +92,14 @@ def _window_options(p: argparse.ArgumentParser) -> None:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``analyze`` and ``analyze-accel`` to the ``tremor`` command tree."""
-    p = subparsers.add_parser("analyze", help="analyse a session bundle (POFF, Kinect, accelerometer)",
-                              description="Analyse a session bundle (directory, .zip, .tar, .tar.gz) "
-                                          "and print its report.")
+    p = subparsers.add_parser(
+        "analyze", help="analyse a session bundle (POFF, Kinect, accelerometer)",
+        description="Analyse a session bundle (directory, .zip, .tar, .tar.gz) and print its report.")
     p.add_argument("bundle", help="bundle directory or archive")
     p.add_argument("--mode", choices=["roi", "full"], default=None,
                    help="optical flow inside the forearm ROIs (default) or on whole frames")
-    p.add_argument("--flow", choices=["dis", "farneback"], default=None, help="optical flow algorithm (default farneback)")
+    p.add_argument("--flow", choices=["farneback", "dis"], default=None,
+                   help="optical flow algorithm (default farneback)")
     _window_options(p)
     p.set_defaults(func=_run_analyze)
 

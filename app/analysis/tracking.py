@@ -189,7 +189,8 @@ def fit_rigid_limb(perpendicular_px: np.ndarray, along: np.ndarray, at: float = 
         from app.analysis.filters import bandpass
 
         judged = np.where(finite, d, 0.0)
-        judged = np.column_stack([bandpass(judged[:, k], fs_hz, band_hz) for k in range(d.shape[1])])
+        judged = np.column_stack([bandpass(judged[:, k], fs_hz, band_hz)
+                                  for k in range(d.shape[1])])
     for _ in range(max_iterations):
         a, b, res = _line_fit(judged[:, kept], along[kept])
         rms = np.sqrt(np.mean(res ** 2, axis=0))
