@@ -37,24 +37,11 @@ from sqlalchemy import (
 from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.orm import Mapped, mapped_column
 
-from app.models.base import Base, Timestamps, UUIDPk, utcnow
+from app.models.base import Base, Timestamps, UUIDPk, portable_enum, utcnow
 
 #: JSON documents: JSONB on PostgreSQL, JSON text on SQLite.
 JSONDoc = JSON().with_variant(JSONB(), "postgresql")
 _BigId = BigInteger().with_variant(Integer, "sqlite")
-
-
-def _enum(cls: type[enum.Enum], name: str) -> Enum:
-    """VARCHAR plus CHECK, like the core tables (no native PostgreSQL enum type)."""
-    return Enum(
-        cls,
-        name=name,
-        native_enum=False,
-        create_constraint=True,
-        length=max(len(m.value) for m in cls),
-        values_callable=lambda members: [m.value for m in members],
-        validate_strings=True,
-    )
 
 
 class RequestState(enum.StrEnum):
@@ -80,13 +67,13 @@ class ProcessingRequest(UUIDPk, Timestamps, Base):
     )
 
     session_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"))
-    reason: Mapped[RequestReason] = mapped_column(_enum(RequestReason, "request_reason"))
+    reason: Mapped[RequestReason] = mapped_column(portable_enum(RequestReason, "request_reason"))
     #: The user who asked for a reprocess (plain column: users are never deleted).
     requested_by_id: Mapped[uuid.UUID | None]
     #: Analysis parameters (``AnalysisParameters`` as JSON); null means the defaults.
     parameters: Mapped[dict[str, Any] | None] = mapped_column(JSONDoc)
     state: Mapped[RequestState] = mapped_column(
-        _enum(RequestState, "request_state"), default=RequestState.pending
+        portable_enum(RequestState, "request_state"), default=RequestState.pending
     )
     #: Last time a message for this request was sent (the sweep re-sends stale ones).
     enqueued_at: Mapped[datetime | None]

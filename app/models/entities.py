@@ -8,20 +8,7 @@ from datetime import datetime
 from sqlalchemy import BigInteger, Enum, ForeignKey, Index, Integer, String, Text, UniqueConstraint
 from sqlalchemy.orm import Mapped, mapped_column, relationship
 
-from app.models.base import Base, Timestamps, UUIDPk, utcnow
-
-
-def _enum(cls: type[enum.Enum], name: str) -> Enum:
-    """A portable enum column: VARCHAR plus a CHECK constraint (no native PG type to migrate)."""
-    return Enum(
-        cls,
-        name=name,
-        native_enum=False,
-        create_constraint=True,
-        length=max(len(m.value) for m in cls),
-        values_callable=lambda members: [m.value for m in members],
-        validate_strings=True,
-    )
+from app.models.base import Base, Timestamps, UUIDPk, portable_enum, utcnow
 
 
 class Role(enum.StrEnum):
@@ -64,7 +51,7 @@ class User(UUIDPk, Timestamps, Base):
     full_name: Mapped[str | None] = mapped_column(String(200))
     #: Argon2id hash (PHC string); rehashed on login when the parameters change.
     password_hash: Mapped[str] = mapped_column(String(255))
-    role: Mapped[Role] = mapped_column(_enum(Role, "role"))
+    role: Mapped[Role] = mapped_column(portable_enum(Role, "role"))
     site_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("sites.id", ondelete="RESTRICT"), index=True)
     is_active: Mapped[bool] = mapped_column(default=True)
 
@@ -121,7 +108,7 @@ class RecordingSession(UUIDPk, Timestamps, Base):
     bundle_sha256: Mapped[str] = mapped_column(String(64), unique=True)
     bundle_size_bytes: Mapped[int] = mapped_column(BigInteger)
     status: Mapped[SessionStatus] = mapped_column(
-        _enum(SessionStatus, "session_status"), default=SessionStatus.queued, index=True
+        portable_enum(SessionStatus, "session_status"), default=SessionStatus.queued, index=True
     )
     #: Why processing failed, in words a clinician can read.
     error: Mapped[str | None] = mapped_column(Text)
@@ -169,12 +156,12 @@ class AuditEvent(Base):
 
     id: Mapped[int] = mapped_column(BigInteger().with_variant(Integer, "sqlite"), primary_key=True)
     at: Mapped[datetime] = mapped_column(default=utcnow, index=True)
-    actor_type: Mapped[ActorType] = mapped_column(_enum(ActorType, "actor_type"))
+    actor_type: Mapped[ActorType] = mapped_column(portable_enum(ActorType, "actor_type"))
     actor_id: Mapped[uuid.UUID | None]
     actor_role: Mapped[str | None] = mapped_column(String(32))
     action: Mapped[str] = mapped_column(String(64))
     patient_id: Mapped[uuid.UUID | None]
     session_id: Mapped[uuid.UUID | None]
-    outcome: Mapped[Outcome] = mapped_column(_enum(Outcome, "outcome"), index=True)
+    outcome: Mapped[Outcome] = mapped_column(portable_enum(Outcome, "outcome"), index=True)
     client_addr: Mapped[str | None] = mapped_column(String(64))
     detail: Mapped[str | None] = mapped_column(String(500))

@@ -17,17 +17,9 @@ import numpy as np
 from app.analysis.phantom._params import (FOREARM_LENGTH_M, HAND_LENGTH_M, REF_CX_PX, REF_CY_PX,
                                           REF_FX_PX, REF_FY_PX, REF_HEIGHT_PX, REF_WIDTH_PX,
                                           UPPER_ARM_LENGTH_M, SimulationParams)
+from app.analysis.io.body import JOINT_NAMES  # Kinect v2 JointType order: one definition
 from app.analysis.recording import CameraIntrinsics
 
-# Kinect v2 JointType order (the labanotation_wide layout writes them in this order).
-JOINT_NAMES: tuple[str, ...] = (
-    "SpineBase", "SpineMid", "Neck", "Head",
-    "ShoulderLeft", "ElbowLeft", "WristLeft", "HandLeft",
-    "ShoulderRight", "ElbowRight", "WristRight", "HandRight",
-    "HipLeft", "KneeLeft", "AnkleLeft", "FootLeft",
-    "HipRight", "KneeRight", "AnkleRight", "FootRight",
-    "SpineShoulder", "HandTipLeft", "ThumbLeft", "HandTipRight", "ThumbRight",
-)
 
 # Distances of hand joints from the elbow along the forearm axis (m).
 HAND_CENTRE_M = FOREARM_LENGTH_M + 0.08
