@@ -45,7 +45,6 @@ def window_quality(wrist_state: np.ndarray, elbow_state: np.ndarray, travel_mm: 
     elbow_state = np.asarray(elbow_state)
     reasons: list[str] = []
     wrist_inferred = _fraction(wrist_state < TRACKED)
-    elbow_inferred = _fraction(elbow_state < TRACKED)
     if not np.isfinite(travel_mm):
         reasons.append("wrist position unknown in this window")
     elif travel_mm >= max_travel_mm:
