@@ -17,6 +17,10 @@ checked as the stream goes. Sizes that cannot be known in advance (tar.gz) are e
 while decompressing, so a bomb stops after at most one chunk past the bound. Data is
 copied in bounded chunks (stored zip entries and plain tar members with
 ``os.copy_file_range``, in the kernel), so memory stays flat whatever the archive size.
+Each file's SHA-256 comes out of the extraction when it costs no extra read: members
+that pass through Python (decompressed) are hashed as they are written, and a plain
+tar member copied from a byte range hashed while the upload arrived
+(:mod:`app.ingest.tarstream`) takes that digest (:attr:`ExtractedFile.sha256`).
 
 Extraction writes only regular files and directories under ``dest`` and never
 follows a link (none is ever created). When problems are returned, the caller must
@@ -24,12 +28,14 @@ discard ``dest`` as a whole.
 """
 from __future__ import annotations
 
+import hashlib
 import os
 import stat
 import struct
 import tarfile
 import zipfile
 import zlib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO, Literal
@@ -69,10 +75,16 @@ class ArchiveLimits:
 
 @dataclass(frozen=True)
 class ExtractedFile:
-    """A regular file written under the extraction root: its bundle path and size in bytes."""
+    """A regular file written under the extraction root: its bundle path and size in bytes.
+
+    ``sha256`` is the hex digest of the bytes written, when known without a second read:
+    hashed as they were decompressed, or given for the exact archive range copied
+    (``range_digests`` of :func:`extract_archive`). ``None`` otherwise.
+    """
 
     path: str
     size: int
+    sha256: str | None = None
 
 
 @dataclass
@@ -136,7 +148,9 @@ def entry_name_problem(raw: str) -> str | None:
 class _Extractor:
     """Shared bookkeeping: entry count, total bytes, ratio, duplicates, safe file creation."""
 
-    def __init__(self, dest: Path, limits: ArchiveLimits, compressed_bytes: int):
+    def __init__(self, dest: Path, limits: ArchiveLimits, compressed_bytes: int,
+                 range_digests: Mapping[tuple[int, int], str] | None = None):
+        self.range_digests = range_digests or {}
         self.dest = dest.resolve()
         self.limits = limits
         self.compressed_bytes = max(compressed_bytes, 1)
@@ -262,7 +276,10 @@ def _copy_range(src_fd: int, dst_fd: int, offset: int, size: int) -> None:
         done += got
 
 
-def _write_all(fd: int, data: bytes) -> None:
+def _write_all(fd: int, data: bytes, digest: "hashlib._Hash | None" = None) -> None:
+    """Write all of ``data`` (and feed it to ``digest``: the bytes as written)."""
+    if digest is not None:
+        digest.update(data)
     view = memoryview(data)
     while view:
         view = view[os.write(fd, view):]
@@ -316,6 +333,7 @@ def _extract_zip(path: Path, ex: _Extractor) -> None:
                 return
             for name, info in plan:  # phase 2: copy
                 fd = ex.open_target(name)
+                digest = None
                 try:
                     if info.compress_type == zipfile.ZIP_STORED and info.file_size > CHUNK_BYTES:
                         raw.seek(info.header_offset)
@@ -327,15 +345,17 @@ def _extract_zip(path: Path, ex: _Extractor) -> None:
                                    + header[9] + header[10])
                         _copy_range(raw.fileno(), fd, data_at, info.file_size)
                     else:
+                        digest = hashlib.sha256()
                         with zf.open(info) as src:
                             while chunk := src.read(CHUNK_BYTES):
-                                _write_all(fd, chunk)
+                                _write_all(fd, chunk, digest)
                 except (zipfile.BadZipFile, EOFError, NotImplementedError, RuntimeError) as exc:
                     ex.problem(name, f"corrupt zip entry: {exc}")
                     raise _Abort from None
                 finally:
                     os.close(fd)
-                ex.result.files.append(ExtractedFile(name, info.file_size))
+                ex.result.files.append(ExtractedFile(
+                    name, info.file_size, digest.hexdigest() if digest is not None else None))
 
 
 class _CountingReader:
@@ -382,21 +402,25 @@ def _extract_tar(path: Path, ex: _Extractor, compressed: bool) -> None:
                 if not ex.declare(name, member.size, None) or ex.result.problems:
                     continue  # keep reading headers to report every problem, write nothing
                 fd = ex.open_target(name)
+                sha256 = None
                 try:
                     if compressed:
                         src = tf.extractfile(member)
                         assert src is not None
+                        digest = hashlib.sha256()
                         written = 0
                         while chunk := src.read(CHUNK_BYTES):
-                            _write_all(fd, chunk)
+                            _write_all(fd, chunk, digest)
                             written += len(chunk)
                             ex.check_stream_ratio(name, member.offset_data + written,
                                                   counter.bytes_read)
-                    else:
+                        sha256 = digest.hexdigest()
+                    else:  # the file is exactly this range of the archive
                         _copy_range(raw.fileno(), fd, member.offset_data, member.size)
+                        sha256 = ex.range_digests.get((member.offset_data, member.size))
                 finally:
                     os.close(fd)
-                ex.result.files.append(ExtractedFile(name, member.size))
+                ex.result.files.append(ExtractedFile(name, member.size, sha256))
         except (tarfile.TarError, EOFError, zlib.error) as exc:
             ex.problem("", f"corrupt archive: {exc}")
             raise _Abort from None
@@ -404,7 +428,8 @@ def _extract_tar(path: Path, ex: _Extractor, compressed: bool) -> None:
             tf.close()
 
 
-def extract_archive(archive: Path, dest: Path, limits: ArchiveLimits | None = None) -> Extraction:
+def extract_archive(archive: Path, dest: Path, limits: ArchiveLimits | None = None, *,
+                    range_digests: Mapping[tuple[int, int], str] | None = None) -> Extraction:
     """Check an untrusted bundle archive and extract its regular files under ``dest``.
 
     Parameters
@@ -416,6 +441,13 @@ def extract_archive(archive: Path, dest: Path, limits: ArchiveLimits | None = No
         so that they can later be renamed into the object store without a copy.
     limits
         Entry count, total size and compression ratio bounds.
+    range_digests
+        SHA-256 hex digests of byte ranges ``(offset, size)`` of ``archive``, computed
+        while it was received (:class:`app.ingest.tarstream.TarRangeHasher`). A plain
+        tar member copied from exactly such a range gets that digest in its
+        :class:`ExtractedFile`; other members of a plain tar (and large stored zip
+        entries) are copied in the kernel and get ``None``. Decompressed members are
+        always hashed as they are written.
 
     Returns
     -------
@@ -430,7 +462,8 @@ def extract_archive(archive: Path, dest: Path, limits: ArchiveLimits | None = No
         result.problems.append(Problem("", "not a zip, tar or tar.gz archive (unrecognised "
                                            "leading bytes)"))
         return result
-    ex = _Extractor(dest, limits, compressed_bytes=archive.stat().st_size)
+    ex = _Extractor(dest, limits, compressed_bytes=archive.stat().st_size,
+                    range_digests=range_digests)
     ex.result = result
     try:
         if fmt == "zip":

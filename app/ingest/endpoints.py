@@ -1,8 +1,9 @@
 """``POST /api/v1/sessions`` (one-request upload) and ``GET /api/v1/sessions/{id}``.
 
 The upload body is parsed as it arrives (:mod:`app.ingest.streaming`): the ``bundle``
-file goes straight to a spool file under ``<data>/tmp`` while its SHA-256 is computed,
-so memory stays flat and a body over ``TREMOR_MAX_BUNDLE_BYTES`` is refused with 413
+file goes straight to a spool file under ``<data>/tmp`` while its SHA-256 is computed
+(and, for a plain tar, the SHA-256 of each member: :mod:`app.ingest.tarstream`, so the
+validation does not read the extracted files back to hash them), so memory stays flat and a body over ``TREMOR_MAX_BUNDLE_BYTES`` is refused with 413
 as soon as it crosses the limit (or before reading, from ``Content-Length``). Larger
 bundles use the resumable tus upload (:mod:`app.ingest.tus`, included here).
 """
@@ -33,6 +34,7 @@ from app.ingest import tus
 from app.ingest.service import ingest_bundle
 from app.ingest.storage import HashingWriter, ObjectStore, TooLarge
 from app.ingest.streaming import MultipartError, ThreadedSink, spool_multipart_file
+from app.ingest.tarstream import TarRangeHasher
 from app.models import Outcome, Patient, RecordingSession, Role, SessionStatus
 from app.patients import repository
 
@@ -143,7 +145,8 @@ async def upload_session(request: Request, response: Response, db: SessionDep,
     store = ObjectStore(settings.data_dir)
     spool = store.scratch_file(".upload")
     writer = HashingWriter(spool)
-    sink = ThreadedSink(writer.hash_part, writer.write_part)
+    members = TarRangeHasher(settings.max_entries)
+    sink = ThreadedSink(writer.hash_part, writer.write_part, members.update)
     try:
         try:
             await spool_multipart_file(request.stream(), request.headers.get("content-type"),
@@ -163,7 +166,7 @@ async def upload_session(request: Request, response: Response, db: SessionDep,
         assert principal.station is not None
         session, duplicate = await run_in_threadpool(
             ingest_bundle, db, principal.station, spool, writer.hexdigest(),
-            settings=settings, request=request)
+            settings=settings, request=request, range_digests=members.digests)
     finally:
         writer.close()
         store.remove_tree(spool)

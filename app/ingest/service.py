@@ -30,6 +30,7 @@ import json
 import logging
 import os
 import threading
+from collections.abc import Mapping
 from pathlib import Path
 
 from fastapi import Request
@@ -109,13 +110,20 @@ def _flush_files(root: Path, files: list[ExtractedFile]) -> None:
 
 
 def validate_bundle(archive_path: Path, scratch: Path, station: Station,
-                    limits: ArchiveLimits) -> tuple[Manifest, list[tuple[str, int]]]:
+                    limits: ArchiveLimits,
+                    range_digests: Mapping[tuple[int, int], str] | None = None,
+                    ) -> tuple[Manifest, list[tuple[str, int]]]:
     """Extract ``archive_path`` into ``scratch`` and check all of it.
+
+    ``range_digests`` (see :func:`~app.ingest.archive.extract_archive`) are the member
+    SHA-256s computed while the archive arrived; with the digests of the members
+    hashed while being decompressed, they are handed to ``check_bundle`` as
+    ``known_digests``, so no extracted file is read back just to be hashed.
 
     Returns the manifest and the extracted files as ``(bundle path, size)``; raises
     :class:`BundleRejected` with every problem found.
     """
-    extraction = extract_archive(archive_path, scratch, limits)
+    extraction = extract_archive(archive_path, scratch, limits, range_digests=range_digests)
     if extraction.problems:
         raise BundleRejected(extraction.problems)
     from app.analysis.io.bundle import check_bundle
@@ -126,7 +134,9 @@ def validate_bundle(archive_path: Path, scratch: Path, station: Station,
                                name="ingest-flush", daemon=True)
     flusher.start()
     try:
-        problems = check_bundle(scratch, expected_station_id=station.station_id)
+        known = {f.path: f.sha256 for f in extraction.files if f.sha256 is not None}
+        problems = check_bundle(scratch, expected_station_id=station.station_id,
+                                known_digests=known)
     finally:
         flusher.join()
     if problems:
@@ -141,6 +151,7 @@ def validate_bundle(archive_path: Path, scratch: Path, station: Station,
 def ingest_bundle(
     db: Session, station: Station, archive_path: Path, sha256: str | None = None, *,
     settings: Settings | None = None, request: Request | None = None,
+    range_digests: Mapping[tuple[int, int], str] | None = None,
 ) -> tuple[RecordingSession, bool]:
     """Validate and store one uploaded bundle archive for ``station``.
 
@@ -160,6 +171,10 @@ def ingest_bundle(
         Data folder and archive limits (``get_settings()`` by default).
     request
         For the audit event's client address.
+    range_digests
+        SHA-256 of byte ranges of the archive computed while it was received
+        (:class:`~app.ingest.tarstream.TarRangeHasher`): spares re-hashing the
+        extracted files.
 
     Returns
     -------
@@ -194,7 +209,7 @@ def ingest_bundle(
     try:
         try:
             manifest, files = validate_bundle(archive_path, scratch, station,
-                                              archive_limits(settings))
+                                              archive_limits(settings), range_digests)
         except BundleRejected as exc:
             record_event(db, request, principal, UPLOAD_ACTION, Outcome.denied,
                          detail=f"invalid bundle: {exc.detail}")

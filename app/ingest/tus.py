@@ -64,6 +64,7 @@ from app.core.errors import PROBLEM_RESPONSES, AppError, ErrorItem, problem_resp
 from app.ingest.service import BundleRejected, ingest_bundle
 from app.ingest.storage import ObjectStore, TooLarge, sha256_file
 from app.ingest.streaming import ThreadedSink, spool_body
+from app.ingest.tarstream import TarRangeHasher
 from app.analysis.io.manifest import SHA256_RE
 from app.audit.service import record_event
 from app.models import Outcome, RecordingSession, SessionStatus, utcnow
@@ -225,25 +226,35 @@ class _Lock:
             self._fd = None
 
 
-# Per-process cache of the running SHA-256 of uploads this process received in order:
-# an optimisation only (spares re-reading the file at the end), keyed by offset, and
-# only used under the upload's lock. Any other process simply re-hashes the file.
-_HASHES: OrderedDict[str, tuple[int, "hashlib._Hash"]] = OrderedDict()
+@dataclass
+class _Running:
+    """What the chunks of one upload fed so far: the bundle SHA-256 and the member walk."""
+
+    bundle: "hashlib._Hash"
+    members: TarRangeHasher
+
+
+# Per-process cache of the running SHA-256 (and tar member digests) of uploads this
+# process received in order: an optimisation only (spares re-reading the file at the
+# end), keyed by offset, and only used under the upload's lock. A ``hashlib`` state
+# cannot be saved to disk, so it cannot follow an upload to another process: there,
+# the file is hashed once when it completes (and the members by ``check_bundle``).
+_HASHES: OrderedDict[str, tuple[int, _Running]] = OrderedDict()
 _HASHES_LOCK = threading.Lock()
 _HASHES_MAX = 64
 
 
-def _take_hash(upload_id: str, offset: int) -> "hashlib._Hash | None":
+def _take_hash(upload_id: str, offset: int, max_members: int) -> _Running | None:
     with _HASHES_LOCK:
         entry = _HASHES.pop(upload_id, None)
     if entry is not None and entry[0] == offset:
         return entry[1]
     if offset == 0:
-        return hashlib.sha256()
+        return _Running(hashlib.sha256(), TarRangeHasher(max_members))
     return None
 
 
-def _put_hash(upload_id: str, offset: int, h: "hashlib._Hash") -> None:
+def _put_hash(upload_id: str, offset: int, h: _Running) -> None:
     with _HASHES_LOCK:
         _HASHES[upload_id] = (offset, h)
         while len(_HASHES) > _HASHES_MAX:
@@ -431,21 +442,21 @@ def upload_status(upload_id: str, db: SessionDep, settings: SettingsDep,
 
 
 class _ChunkWriter:
-    """Append to the upload file, feeding the chunk checksum and the running SHA-256."""
+    """Append to the upload file, feeding the chunk checksum and the running hashes."""
 
     def __init__(self, path: Path, checksum: tuple[str, bytes] | None,
-                 bundle_hash: "hashlib._Hash | None"):
+                 running: _Running | None):
         self._f = open(path, "ab", buffering=0)
         self.chunk_hash = CHECKSUM_ALGORITHMS[checksum[0]]() if checksum else None
-        self.bundle_hash = bundle_hash
+        self.running = running
 
     def writers(self) -> list:
-        """The three jobs per buffer, run in parallel by :class:`ThreadedSink`."""
+        """The jobs per buffer, run in parallel by :class:`ThreadedSink`."""
         jobs = [self._write]
         if self.chunk_hash is not None:
             jobs.append(self.chunk_hash.update)
-        if self.bundle_hash is not None:
-            jobs.append(self.bundle_hash.update)
+        if self.running is not None:
+            jobs += [self.running.bundle.update, self.running.members.update]
         return jobs
 
     def _write(self, data: bytearray) -> None:
@@ -489,7 +500,8 @@ async def upload_patch(upload_id: str, request: Request, db: SessionDep, setting
                            {"Upload-Offset": str(offset)})
         remaining = state.length - offset
         await run_in_threadpool(db.rollback)  # hold no DB connection while the chunk arrives
-        writer = _ChunkWriter(paths.data, checksum, _take_hash(upload_id, offset))
+        writer = _ChunkWriter(paths.data, checksum,
+                              _take_hash(upload_id, offset, settings.max_entries))
         sink = ThreadedSink(*writer.writers())
         try:
             received = await spool_body(request.stream(), sink, remaining)
@@ -526,19 +538,21 @@ async def upload_patch(upload_id: str, request: Request, db: SessionDep, setting
                            {"Upload-Offset": str(offset)})
         new_offset = offset + received
         if new_offset < state.length:
-            if writer.bundle_hash is not None:
-                _put_hash(upload_id, new_offset, writer.bundle_hash)
+            if writer.running is not None:
+                _put_hash(upload_id, new_offset, writer.running)
             return Response(status_code=204, headers=_base_headers(state, new_offset))
 
         # The last byte: ingest exactly as POST /sessions does.
         _drop_hash(upload_id)
-        sha256 = (writer.bundle_hash.hexdigest() if writer.bundle_hash is not None
+        running = writer.running
+        sha256 = (running.bundle.hexdigest() if running is not None
                   else await run_in_threadpool(sha256_file, paths.data))
         assert principal.station is not None
         try:
             session, duplicate = await run_in_threadpool(
                 ingest_bundle, db, principal.station, paths.data, sha256,
-                settings=settings, request=request)
+                settings=settings, request=request,
+                range_digests=running.members.digests if running is not None else None)
         except BundleRejected as exc:
             state = state.model_copy(update={"sha256": sha256, "errors": exc.errors})
             _save(paths, state)

@@ -270,3 +270,20 @@ def test_real_samples_pass_the_bundle_checks(tmp_path):
     assert rec.skeleton.joint("ElbowLeft").times_s.size == 371
     assert rec.skeleton.joint("WristLeft").times_s[-1] == pytest.approx(12.40, abs=0.005)
     assert rec.accelerometer.times_s.size == 8580
+
+
+def test_known_digests_are_used_instead_of_rereading_files(tmp_path):
+    root = make_bundle(tmp_path / "b")
+    manifest = json.loads((root / "manifest.json").read_text())
+    listed = manifest["files"]
+    assert check_bundle(root, known_digests=dict(listed)) == []
+    # a known digest is trusted as the file's content: a wrong one is reported ...
+    wrong = {"kinect/frames.csv": "0" * 64}
+    text = _msgs(check_bundle(root, known_digests=wrong))
+    assert f"kinect/frames.csv: SHA-256 mismatch: manifest says {listed['kinect/frames.csv']}, " \
+           f"file has {'0' * 64}" in text, text
+    # ... and a file not in the mapping is still read and hashed
+    (root / "kinect" / "frames.csv").write_bytes(b"frame,timestamp_us\n")
+    others = {k: v for k, v in listed.items() if k != "kinect/frames.csv"}
+    assert "kinect/frames.csv: SHA-256 mismatch" in _msgs(check_bundle(root, known_digests=others))
+    assert "kinect/frames.csv: SHA-256 mismatch" in _msgs(check_bundle(root, known_digests={}))

@@ -24,7 +24,7 @@ import tarfile
 import tempfile
 import zipfile
 import zlib
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -105,7 +105,8 @@ def _walk_files(root: Path, found: _Inspection) -> set[str]:
 
 
 def _check_files(root: Path, listed: dict[str, str], present: set[str], found: _Inspection,
-                 *, report_unlisted: bool = True) -> None:
+                 *, report_unlisted: bool = True,
+                 known_digests: Mapping[str, str] | None = None) -> None:
     for rel, digest in sorted(listed.items()):
         if rel == MANIFEST_NAME:
             found.add(MANIFEST_NAME, "files must not list manifest.json itself")
@@ -113,7 +114,8 @@ def _check_files(root: Path, listed: dict[str, str], present: set[str], found: _
         if rel not in present:
             found.add(rel, "listed in manifest files but missing from the bundle")
             continue
-        actual = sha256_file(root / rel)
+        known = known_digests.get(rel) if known_digests else None
+        actual = known if known is not None else sha256_file(root / rel)
         if actual != digest:
             found.add(rel, f"SHA-256 mismatch: manifest says {digest}, file has {actual}")
     for rel in sorted(present - set(listed) - {MANIFEST_NAME}) if report_unlisted else ():
@@ -210,7 +212,8 @@ def _check_limb(skeleton: Skeleton, m: Manifest, stamps: np.ndarray, found: _Ins
                                      "first color frame): skeleton and video do not overlap")
 
 
-def _inspect(root: Path, expected_station_id: str | None, verify_hashes: bool) -> _Inspection:
+def _inspect(root: Path, expected_station_id: str | None, verify_hashes: bool,
+             known_digests: Mapping[str, str] | None = None) -> _Inspection:
     root = Path(root)
     found = _Inspection()
     if not root.is_dir():
@@ -231,7 +234,8 @@ def _inspect(root: Path, expected_station_id: str | None, verify_hashes: bool) -
     except ValidationError as exc:
         found.problems.extend(pydantic_problems(exc, MANIFEST_NAME))
         if verify_hashes:
-            _check_files(root, _raw_files(raw), present, found, report_unlisted=False)
+            _check_files(root, _raw_files(raw), present, found, report_unlisted=False,
+                         known_digests=known_digests)
         station = raw.get("station_id") if isinstance(raw, dict) else None
         if expected_station_id is not None and isinstance(station, str) \
                 and station != expected_station_id:
@@ -241,7 +245,7 @@ def _inspect(root: Path, expected_station_id: str | None, verify_hashes: bool) -
     if expected_station_id is not None and manifest.station_id != expected_station_id:
         found.add(MANIFEST_NAME, _station_msg(manifest.station_id, expected_station_id))
     if verify_hashes:
-        _check_files(root, manifest.files, present, found)
+        _check_files(root, manifest.files, present, found, known_digests=known_digests)
     _check_content(root, manifest, present, found)
     return found
 
@@ -252,7 +256,8 @@ def _station_msg(got: str, expected: str) -> str:
 
 
 def check_bundle(root: Path, *, expected_station_id: str | None = None,
-                 verify_hashes: bool = True) -> list[Problem]:
+                 verify_hashes: bool = True,
+                 known_digests: Mapping[str, str] | None = None) -> list[Problem]:
     """Validate an extracted bundle directory completely; return every problem found.
 
     Checks: manifest.json against :class:`Manifest` (one problem per field error, the
@@ -264,8 +269,15 @@ def check_bundle(root: Path, *, expected_station_id: str | None = None,
     the limb's shoulder, elbow and wrist are in the chosen body, and its elbow and wrist
     are tracked within the video's span; ``station_id`` equals ``expected_station_id``
     when given. An empty list means the bundle is valid.
+
+    ``known_digests`` maps bundle paths to the lowercase hex SHA-256 of the file's
+    bytes that the caller already computed from exactly the bytes it wrote (the ingest
+    hashes each member while extracting it), so that a multi-GB file is not read and
+    hashed a second time. A listed file is compared using its known digest instead of
+    being re-read; every other check is unchanged, and files not in the mapping are
+    hashed as usual. The caller vouches for these digests.
     """
-    return _inspect(Path(root), expected_station_id, verify_hashes).problems
+    return _inspect(Path(root), expected_station_id, verify_hashes, known_digests).problems
 
 
 def load_session(root: Path, *, verify_hashes: bool = True) -> SessionRecording:
