@@ -276,7 +276,7 @@ def _copy_range(src_fd: int, dst_fd: int, offset: int, size: int) -> None:
         done += got
 
 
-def _write_all(fd: int, data: bytes, digest: "hashlib._Hash | None" = None) -> None:
+def _write_all(fd: int, data: bytes, digest: hashlib._Hash | None = None) -> None:
     """Write all of ``data`` (and feed it to ``digest``: the bytes as written)."""
     if digest is not None:
         digest.update(data)

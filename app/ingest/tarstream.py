@@ -102,7 +102,7 @@ class TarRangeHasher:
         self._header = bytearray()
         self._remaining = 0  # data bytes of the current entry still to come
         self._pad = 0  # padding bytes after it
-        self._hash: "hashlib._Hash | None" = None
+        self._hash: hashlib._Hash | None = None
         self._range: tuple[int, int] | None = None
         self._meta: bytearray | None = None  # collecting a pax header's data
         self._meta_type = b""

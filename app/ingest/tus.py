@@ -230,7 +230,7 @@ class _Lock:
 class _Running:
     """What the chunks of one upload fed so far: the bundle SHA-256 and the member walk."""
 
-    bundle: "hashlib._Hash"
+    bundle: hashlib._Hash
     members: TarRangeHasher
 
 
