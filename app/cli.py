@@ -19,7 +19,10 @@ COMMAND_MODULES: list[str] = [
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="tremor", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="tremor",
+        description="Contactless tremor measurement: the service, its worker, the acquisition "
+                    "client and the analysis library.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)
