@@ -31,7 +31,7 @@ from app.analysis.errors import AnalysisError, InvalidRecording, NothingToAnalys
 from app.analysis.flow import DenseFlow
 from app.analysis.io.body import interpolate_joint, limb_joints
 from app.analysis.io.calibration import camera_to_color_px
-from app.analysis.io.video import iter_gray_frames
+from app.analysis.io.video import iter_gray_frames, iter_gray_roi_frames
 from app.analysis.kinect import wrist_perpendicular_mm
 from app.analysis.quality import MIN_SNR_DB, compression_warning, summarize, window_quality
 from app.analysis.recording import TRACKED, SessionRecording
@@ -175,8 +175,16 @@ def track_forearm(rec: SessionRecording, limb: LimbAtFrames, spans: list[WindowS
     n_pairs = max(hi - lo - 1, 1)
     prev = None
     report_every = max(1, n_pairs // 50)
-    for i, gray in enumerate(iter_gray_frames(video.path, lo, hi, name=rec.manifest.kinect.video),
-                             start=lo):
+    name = rec.manifest.kinect.video
+    if mode == "full":
+        frames = iter_gray_frames(video.path, lo, hi, name=name)
+    else:  # only the union of the windows' ROIs is decoded (partial JPEG decode for MJPEG)
+        region = windows[0].roi
+        for w in windows[1:]:
+            region = region.union(w.roi)
+        frames = iter_gray_roi_frames(video.path, (region.x0, region.y0, region.x1, region.y1),
+                                      lo, hi, name=name)
+    for i, gray in enumerate(frames, start=lo):
         if prev is not None:
             active = [w for w in windows if w.span.i0 <= i - 1 and i < w.span.i1]
             if mode == "full":
@@ -187,7 +195,9 @@ def track_forearm(rec: SessionRecording, limb: LimbAtFrames, spans: list[WindowS
                 roi = active[0].roi
                 for w in active[1:]:
                     roi = roi.union(w.roi)
-                field = flow(roi.crop(prev), roi.crop(gray))
+                local = Roi(roi.x0 - region.x0, roi.y0 - region.y0,
+                            roi.x1 - region.x0, roi.y1 - region.y0)
+                field = flow(local.crop(prev), local.crop(gray))
                 for w in active:
                     w.tracker.advance(field, roi.origin_px)
             if (i - lo) % report_every == 0:

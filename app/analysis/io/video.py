@@ -35,7 +35,9 @@ import numpy as np
 
 from app.analysis.errors import InvalidRecording, Problem
 
-__all__ = ["VideoProbe", "probe_video", "count_frames", "iter_gray_frames", "container_of"]
+__all__ = ["VideoProbe", "probe_video", "count_frames", "iter_gray_frames", "container_of",
+           "iter_gray_roi_frames", "roi_fast_path", "decode_jpeg_gray_rows",
+           "jpeg_sequential_sof_offset"]
 
 
 class VideoProbe(NamedTuple):
@@ -208,6 +210,190 @@ def iter_gray_frames(path: Path | str, start: int = 0, stop: int | None = None, 
                                                          f"the requested stop frame {stop}"))
                 return
             yield frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+            index += 1
+    finally:
+        cap.release()
+
+
+# --------------------------------------------------------------------------- ROI decode
+# MJPEG frames are independent JPEGs, and the time of decoding one is almost all entropy
+# (Huffman) decoding, which runs row after row from the top: on the 1080p quality-95
+# phantom a gray decode (libjpeg-turbo, one core, CPU time) takes 12 ms whether the DCT is
+# scaled down 8x or not, against 7.2 ms for the first 592 rows (``bench/speed.py``,
+# ``docs/benchmarks.md``). So the ROI decode reads the compressed packets as they are
+# stored (OpenCV's raw mode, ``CAP_PROP_FORMAT = -1``), lowers the image height in the
+# frame header (SOF) to the ROI's bottom row, and decodes only the luma of those rows.
+# A JPEG's rows do not depend on the rows below them and its gray output is its Y
+# component, so the rows are those of a full gray decode (pixel-identical to
+# ``cv2.imdecode(..., IMREAD_GRAYSCALE)``; FFmpeg's MJPEG decoder, behind
+# :func:`iter_gray_frames`, uses another inverse DCT and may differ by 1 grey level).
+# The decoder then finds entropy data past the last row it needs: simplejpeg (TurboJPEG
+# API, libjpeg-turbo inside its wheel) ignores it with ``strict=False`` where OpenCV's
+# libjpeg would print a warning per frame. Rows above the ROI cannot be skipped without
+# restart markers (the phantom and common MJPEG encoders write none).
+
+#: JPEG start-of-frame markers of Huffman-coded sequential DCT (baseline, extended).
+_SEQUENTIAL_SOF = (0xC0, 0xC1)
+#: Markers without a length field.
+_STANDALONE = frozenset([0x01, *range(0xD0, 0xD8)])
+MJPEG_FOURCCS = frozenset(["MJPG"])
+
+
+def jpeg_sequential_sof_offset(packet: np.ndarray | bytes) -> int | None:
+    """Offset of the SOF0/SOF1 marker of a baseline or extended sequential 8-bit JPEG.
+
+    Walks the marker segments from SOI to the first SOS. Returns None for anything the
+    header trick of :func:`decode_jpeg_gray_rows` must not touch: not a JPEG, progressive
+    or lossless or arithmetic-coded, precision other than 8 bits, height given by a DNL
+    marker (0 in the SOF), or a truncated header.
+    """
+    buf = memoryview(packet).cast("B") if isinstance(packet, np.ndarray) else memoryview(packet)
+    n = len(buf)
+    if n < 4 or buf[0] != 0xFF or buf[1] != 0xD8:
+        return None
+    i = 2
+    while i + 4 <= n:
+        if buf[i] != 0xFF:
+            return None
+        marker = buf[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in _STANDALONE:
+            i += 2
+            continue
+        if marker == 0xDA or marker == 0xD9:  # SOS or EOI before any SOF
+            return None
+        length = (buf[i + 2] << 8) | buf[i + 3]
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            if marker not in _SEQUENTIAL_SOF or i + 9 > n:
+                return None
+            precision, height = buf[i + 4], (buf[i + 5] << 8) | buf[i + 6]
+            return i if precision == 8 and height > 0 else None
+        i += 2 + length
+    return None
+
+
+def _simplejpeg():
+    try:
+        import simplejpeg
+    except ImportError:  # optional at run time: the FFmpeg path below still works
+        return None
+    return simplejpeg
+
+
+def decode_jpeg_gray_rows(packet: np.ndarray, rows_px: int) -> np.ndarray:
+    """The top ``rows_px`` rows of a JPEG's gray (luma) image, as uint8 (rows_px, W).
+
+    Entropy-decodes only the rows needed (see the section comment above). ``packet`` is
+    a writable uint8 array holding one JPEG; its SOF height field is lowered in place.
+    JPEGs the trick cannot serve (progressive, arithmetic, DNL) are decoded whole and
+    cut. Raises ValueError if simplejpeg is missing or the data is not a decodable JPEG,
+    or if ``rows_px`` is not in [1, image height].
+    """
+    sj = _simplejpeg()
+    if sj is None:
+        raise ValueError("decode_jpeg_gray_rows needs the simplejpeg package")
+    buf = packet.reshape(-1)
+    sof = jpeg_sequential_sof_offset(buf)
+    if sof is None:
+        gray = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+        if gray is None:
+            raise ValueError("the packet is not a decodable JPEG")
+        height = gray.shape[0]
+    else:
+        height = (int(buf[sof + 5]) << 8) | int(buf[sof + 6])
+    if not 1 <= rows_px <= height:
+        raise ValueError(f"rows_px must be in [1, {height}] (the image height), got {rows_px}")
+    if sof is None:
+        return gray[:rows_px]
+    if rows_px < height:
+        buf[sof + 5], buf[sof + 6] = rows_px >> 8, rows_px & 0xFF
+    try:
+        gray = sj.decode_jpeg(buf, colorspace="GRAY", strict=False)
+    finally:
+        if rows_px < height:
+            buf[sof + 5], buf[sof + 6] = height >> 8, height & 0xFF
+    return gray[:, :, 0]
+
+
+def roi_fast_path(path: Path | str) -> bool:
+    """Whether :func:`iter_gray_roi_frames` decodes ``path`` by partial JPEG decoding.
+
+    True for MJPEG video (any container OpenCV's FFmpeg opens) whose first raw packet is
+    a sequential JPEG, when simplejpeg is installed; False otherwise (other codecs go
+    through :func:`iter_gray_frames`).
+    """
+    path = Path(path)
+    if _simplejpeg() is None or not path.is_file():
+        return False
+    cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+    try:
+        if not cap.isOpened() or _fourcc(cap) not in MJPEG_FOURCCS:
+            return False
+        if not cap.set(cv2.CAP_PROP_FORMAT, -1):
+            return False
+        ok, packet = cap.read()
+        return bool(ok and packet is not None and packet.dtype == np.uint8
+                    and jpeg_sequential_sof_offset(packet.reshape(-1)) is not None)
+    finally:
+        cap.release()
+
+
+def iter_gray_roi_frames(path: Path | str, roi_px: tuple[int, int, int, int], start: int = 0,
+                         stop: int | None = None, *, name: str | None = None,
+                         fast: bool | None = None) -> Iterator[np.ndarray]:
+    """Yield the rectangle ``roi_px = (x0, y0, x1, y1)`` (pixels, ``[x0, x1) x [y0, y1)``)
+    of frames ``start .. stop-1`` as uint8 gray ``(y1 - y0, x1 - x0)`` arrays.
+
+    For MJPEG (:func:`roi_fast_path`) each frame's packet is read undecoded and only its
+    rows down to ``y1`` are decoded, luma only: about 1.7x faster at 1080p with the
+    forearm ROI mid-frame. The pixels are those of ``cv2.imdecode(..., IMREAD_GRAYSCALE)``
+    (within 1 grey level of :func:`iter_gray_frames`'s FFmpeg luma). Other codecs:
+    :func:`iter_gray_frames` cropped. ``fast=False`` forces the latter, ``fast=True``
+    raises ValueError where the fast path cannot run. Raises :class:`InvalidRecording`
+    if the video ends before ``stop``, ValueError for a rectangle outside the frame.
+    """
+    x0, y0, x1, y1 = (int(v) for v in roi_px)
+    if x0 < 0 or y0 < 0 or x1 <= x0 or y1 <= y0:
+        raise ValueError(f"need 0 <= x0 < x1 and 0 <= y0 < y1, got roi_px={roi_px}")
+    if start < 0 or (stop is not None and stop < start):
+        raise ValueError(f"need 0 <= start <= stop, got start={start}, stop={stop}")
+    path = Path(path)
+    name = name or path.name
+    usable = roi_fast_path(path)
+    if fast and not usable:
+        raise ValueError(f"{name}: the partial-decode path needs MJPEG video and simplejpeg")
+    if not (usable if fast is None else fast):
+        for gray in iter_gray_frames(path, start, stop, name=name):
+            if x1 > gray.shape[1] or y1 > gray.shape[0]:
+                raise ValueError(f"roi_px={roi_px} exceeds the {gray.shape[1]}x{gray.shape[0]} "
+                                 "frame")
+            yield gray[y0:y1, x0:x1]
+        return
+    cap = _open(path, name)
+    try:
+        width, height = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        if x1 > width or y1 > height:
+            raise ValueError(f"roi_px={roi_px} exceeds the {width}x{height} frame")
+        cap.set(cv2.CAP_PROP_FORMAT, -1)
+        for index in range(start):
+            if not cap.grab():
+                raise InvalidRecording(Problem(name, f"video ends at frame {index}, before the "
+                                                     f"requested start frame {start}"))
+        index = start
+        while stop is None or index < stop:
+            ok, packet = cap.read()
+            if not ok or packet is None:
+                if stop is not None:
+                    raise InvalidRecording(Problem(name, f"video ends at frame {index}, before "
+                                                         f"the requested stop frame {stop}"))
+                return
+            try:
+                gray = decode_jpeg_gray_rows(packet, y1)
+            except ValueError as exc:
+                raise InvalidRecording(Problem(name, f"frame {index}: {exc}")) from exc
+            yield gray[y0:y1, x0:x1]
             index += 1
     finally:
         cap.release()
