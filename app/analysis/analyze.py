@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from app.analysis.errors import AnalysisError, InvalidRecording, NothingToAnalyse, Problem
-from app.analysis.flow import DenseFlow
+from app.analysis.flow import DenseFlow, flow_for_tremor, kinect_tremor_amplitude_mm
 from app.analysis.io.body import interpolate_joint, limb_joints
 from app.analysis.io.calibration import camera_to_color_px
 from app.analysis.io.video import iter_gray_frames, iter_gray_roi_frames
@@ -169,7 +169,9 @@ def track_forearm(rec: SessionRecording, limb: LimbAtFrames, spans: list[WindowS
     video = rec.video
     windows = [_PoffWindow(s, _window_roi(limb, s, video.width, video.height),
                            PointTracker(_start_points(limb, s))) for s in spans]
-    flow = DenseFlow(flow_method)
+    flow = DenseFlow(flow_for_tremor(flow_method, kinect_tremor_amplitude_mm(
+        [wrist_perpendicular_mm(limb.elbow_m[s.i0:s.i1], limb.wrist_m[s.i0:s.i1]) for s in spans],
+        float(video.fps), band_hz)))
     lo = 0 if mode == "full" else min(s.i0 for s in spans)
     hi = video.n_frames if mode == "full" else max(s.i1 for s in spans)
     n_pairs = max(hi - lo - 1, 1)

@@ -8,8 +8,10 @@ methods are offered:
   the wrist amplitude within 2-3 % from 0.5 to 4 mm (DIS: 2-11 %, its variational
   smoothing leaks the static background into the thin forearm) with a lower frequency
   error at 0.5-1 mm, and costs about a quarter of DIS's time on a forearm ROI (5 ms
-  against 20 ms per frame here); it under-reads some large tremors (8-15 mm) on a finely
-  woven sleeve, where DIS holds up;
+  against 20 ms per frame here). Its window reads a weakly textured sleeve as nearly
+  static, which the rigid fit survives for small tremors but not from about 8 mm (it
+  under-read 8 mm by half at 2 m): a Farneback request on a session whose Kinect-measured
+  tremor is large is served by DIS (:func:`flow_for_tremor`);
 * DIS (Dense Inverse Search, Kroeger et al. 2016), tuned for accuracy rather than speed:
   patches matched down to the finest pyramid level (``finest_scale=0``; OpenCV's presets
   stop one or two levels above, which loses sub-pixel motion) and variational refinement.
@@ -31,6 +33,48 @@ import numpy as np
 FlowMethod = Literal["dis", "farneback"]
 FLOW_METHODS: tuple[str, ...] = ("farneback", "dis")
 DEFAULT_FLOW_METHOD = "farneback"
+#: From this tremor amplitude (the Kinect's own estimate) a Farneback request is served
+#: by DIS: see :func:`flow_for_tremor`.
+LARGE_TREMOR_MM = 6.5
+
+
+def kinect_tremor_amplitude_mm(perpendicular_mm: list[np.ndarray], fs_hz: float,
+                               band_hz: tuple[float, float] = (1.0, 10.0)) -> float:
+    """The tremor amplitude the Kinect skeleton sees: median over windows of
+    ``sqrt(2)`` × the RMS of its band-passed wrist displacement (mm).
+
+    The skeleton's noise (several mm) makes this useless below about 4 mm, but it tells a
+    large tremor (8 mm or more) from a small one (4 mm or less), which is all :func:`flow_for_tremor` needs.
+    Windows too short to filter are skipped; ``nan`` when none is left.
+    """
+    from app.analysis.filters import bandpass
+
+    amps = [float(np.sqrt(2.0) * np.std(bandpass(np.asarray(x, float), fs_hz, band_hz)))
+            for x in perpendicular_mm
+            if np.size(x) > 3 * int(fs_hz / band_hz[0]) and np.all(np.isfinite(x))]
+    return float(np.median(amps)) if amps else float("nan")
+
+
+def flow_for_tremor(requested: str, kinect_amplitude_mm: float) -> str:
+    """The flow method to run for a requested one and the Kinect's tremor amplitude.
+
+    Farneback's 15 px window reads weakly textured cloth (a plain sleeve) as nearly
+    static: on the 2 m sleeve phantom its flow at the forearm's inner points is 3-30 % of
+    the true motion and about 50 % on the sleeve's edges (half the window is static
+    background), at every amplitude; only the few skin points at the wrist move right.
+    For small tremors the rigid fit still reads the wrist within 2-3 % (better than DIS),
+    but from about 8 mm the fit follows the static majority and under-reads by up to
+    half. DIS's patch propagation and variational refinement carry the edges' motion into
+    the plain cloth (0.8-1.0 of the true motion there), so a Farneback request becomes
+    DIS from :data:`LARGE_TREMOR_MM` of Kinect-measured tremor, where the Kinect is
+    reliable enough to say so. ``"dis"`` is always honoured as asked.
+    """
+    if requested not in FLOW_METHODS:
+        raise ValueError(f"flow method {requested!r} is not one of {', '.join(FLOW_METHODS)}")
+    if requested == "farneback" and np.isfinite(kinect_amplitude_mm) \
+            and kinect_amplitude_mm >= LARGE_TREMOR_MM:
+        return "dis"
+    return requested
 
 
 @dataclass(frozen=True)
