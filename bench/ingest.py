@@ -9,6 +9,10 @@ the bundle and samples the server's resident memory (psutil, every 20 ms):
 * ``POST /api/v1/sessions``: one multipart request streamed by ``http.client``;
 * ``tus``: ``tremor upload``'s client (tuspy, sha256 chunk checksums, 64 MiB chunks).
 
+The machine's 1-minute load average before and after each upload is printed with it:
+other processes share the cores, so only runs at similar load compare. The server's
+CPU time (user + system, from its start-up to its stop) depends much less on that load.
+
 The time runs from the first byte sent to the answer naming the session: it
 includes the server's whole validation (archive safety, every SHA-256, the video
 frame count, ...) and storage (fsync), not just the transfer. The client's own
@@ -114,6 +118,8 @@ class Server:
                 time.sleep(0.1)
         self.ps = psutil.Process(self.proc.pid)
         self.baseline_rss = self.ps.memory_info().rss
+        self.cpu_start_s = self._cpu_s()
+        self.cpu_used_s = 0.0
         self.peak_rss = self.baseline_rss
         self._stop = threading.Event()
         self._sampler = threading.Thread(target=self._sample, daemon=True)
@@ -127,7 +133,12 @@ class Server:
                 return
             time.sleep(0.02)
 
+    def _cpu_s(self) -> float:
+        t = self.ps.cpu_times()
+        return t.user + t.system
+
     def stop(self) -> None:
+        self.cpu_used_s = self._cpu_s() - self.cpu_start_s
         self._stop.set()
         self._sampler.join()
         self.proc.terminate()
@@ -160,6 +171,7 @@ def post_multipart(url: str, key: str, archive: Path) -> tuple[int, dict]:
 
 def run_post(work: Path, archive: Path) -> dict:
     server = Server(work, archive.stat().st_size + MiB)
+    load = os.getloadavg()[0]
     try:
         t0 = time.perf_counter()
         status, body = post_multipart(server.url, server.key, archive)
@@ -169,13 +181,16 @@ def run_post(work: Path, archive: Path) -> dict:
     if status != 202:
         raise RuntimeError(f"POST answered {status}: {body}")
     return {"path": "POST /api/v1/sessions (multipart)", "seconds": elapsed,
-            "peak_rss": server.peak_rss, "baseline_rss": server.baseline_rss, "hash_s": 0.0}
+            "peak_rss": server.peak_rss, "baseline_rss": server.baseline_rss, "hash_s": 0.0,
+            "cpu_s": server.cpu_used_s,
+            "load": (load, os.getloadavg()[0])}
 
 
 def run_tus(work: Path, archive: Path, chunk_mb: int) -> dict:
     from app.client.upload import UploadStateFile, _Session, sha256_file
 
     server = Server(work, archive.stat().st_size + MiB)
+    load = os.getloadavg()[0]
     try:
         t0 = time.perf_counter()
         sha = sha256_file(archive)
@@ -190,17 +205,20 @@ def run_tus(work: Path, archive: Path, chunk_mb: int) -> dict:
         raise RuntimeError(f"unexpected tus outcome {result}")
     return {"path": f"tus /api/v1/uploads/ ({chunk_mb} MiB chunks, sha256 checksums)",
             "seconds": t2 - t1, "peak_rss": server.peak_rss,
-            "baseline_rss": server.baseline_rss, "hash_s": t1 - t0}
+            "baseline_rss": server.baseline_rss, "hash_s": t1 - t0, "cpu_s": server.cpu_used_s,
+            "load": (load, os.getloadavg()[0])}
 
 
 def table(rows: list[dict], size: int) -> str:
     lines = [f"Bundle: {size / 2**30:.2f} GiB tar (phantom session + incompressible "
              "`kinect/depth/` payload), loopback, 2 cores, SQLite.", "",
-             "| path | time to session (s) | MB/s | server peak RSS (MB) | server RSS at start (MB) |",
-             "|---|---|---|---|---|"]
+             "| path | time to session (s) | MB/s | server peak RSS (MB) | server RSS at start (MB) "
+             "| server CPU (s) | load average (1 min) before / after |",
+             "|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['path']} | {r['seconds']:.1f} | {size / 1e6 / r['seconds']:.0f} | "
-                     f"{r['peak_rss'] / 1e6:.0f} | {r['baseline_rss'] / 1e6:.0f} |")
+                     f"{r['peak_rss'] / 1e6:.0f} | {r['baseline_rss'] / 1e6:.0f} | "
+                     f"{r['cpu_s']:.1f} | {r['load'][0]:.1f} / {r['load'][1]:.1f} |")
     hashes = [r["hash_s"] for r in rows if r["hash_s"]]
     if hashes:
         lines += ["", f"The tus client first hashes the archive locally: {hashes[0]:.1f} s "
