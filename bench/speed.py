@@ -29,7 +29,7 @@ import cv2  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.analysis import AnalysisParameters, analyze_bundle, open_bundle  # noqa: E402
-from app.analysis.io.video import iter_gray_frames  # noqa: E402
+from app.analysis.io.video import iter_gray_frames, iter_gray_roi_frames, roi_fast_path  # noqa: E402
 
 
 def _pin_one_core() -> str:
@@ -54,6 +54,10 @@ def _phantom(cache: Path, seconds: float, width: int, height: int, codec: str) -
     return out / "bundle"
 
 
+def _video_name(bundle: Path) -> str:
+    return json.loads((bundle / "manifest.json").read_text())["kinect"]["video"]
+
+
 def decode_only_fps(bundle: Path) -> tuple[float, int]:
     """Frames per second of decoding every frame to gray (what POFF reads)."""
     with open_bundle(bundle) as rec:
@@ -63,12 +67,38 @@ def decode_only_fps(bundle: Path) -> tuple[float, int]:
         return n / (time.perf_counter() - t0), n
 
 
+def roi_region(bundle: Path) -> tuple[int, int, int, int]:
+    """The rectangle ``roi`` mode decodes: the union of the analysis windows' forearm ROIs."""
+    from app.analysis.analyze import _window_roi, limb_at_frames
+    from app.analysis.windows import plan_windows
+
+    params = AnalysisParameters()
+    with open_bundle(bundle) as rec:
+        limb = limb_at_frames(rec)
+        spans = plan_windows(limb.times_s, params.window_s, params.hop_s)
+        region = _window_roi(limb, spans[0], rec.video.width, rec.video.height)
+        for span in spans[1:]:
+            region = region.union(_window_roi(limb, span, rec.video.width, rec.video.height))
+    return region.x0, region.y0, region.x1, region.y1
+
+
+def roi_decode_fps(bundle: Path, region: tuple[int, int, int, int], fast: bool
+                   ) -> tuple[float, float, int]:
+    """Wall and CPU frames per second of decoding only ``region`` of every frame."""
+    with open_bundle(bundle) as rec:
+        path, name = rec.video.path, rec.manifest.kinect.video
+        t0, c0 = time.perf_counter(), time.process_time()
+        n = sum(1 for _ in iter_gray_roi_frames(path, region, name=name, fast=fast))
+        return n / (time.perf_counter() - t0), n / (time.process_time() - c0), n
+
+
 def poff_fps(bundle: Path, mode: str, flow: str) -> tuple[float, int, dict]:
     """Frames per second of the whole analysis (read, decode, flow, spectra)."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     report = analyze_bundle(bundle, AnalysisParameters(mode=mode, flow=flow))
     elapsed = time.perf_counter() - t0
     return report.session.n_frames / elapsed, report.session.n_frames, {
+        "cpu_fps": report.session.n_frames / (time.process_time() - c0),
         "poff_hz": report.methods.poff.summary.dominant_frequency_hz,
         "poff_windows": report.methods.poff.summary.n_windows,
         "timings_s": report.timings_s,
@@ -95,8 +125,18 @@ def main(argv: list[str] | None = None) -> int:
     cv2.setNumThreads(1)
     bundle = _phantom(args.cache, args.seconds, args.width, args.height, args.codec)
     rows = []
+    load_before = os.getloadavg()
     dec_fps, n = decode_only_fps(bundle)
-    rows.append(("decode only (gray)", "-", dec_fps, n, ""))
+    rows.append(("decode only (gray, whole frame)", "-", dec_fps, n, ""))
+    if "roi" in args.modes:
+        region = roi_region(bundle)
+        x0, y0, x1, y1 = region
+        for fast in ([True, False] if roi_fast_path(bundle / _video_name(bundle))
+                     else [False]):
+            wall, cpu, n_roi = roi_decode_fps(bundle, region, fast)
+            how = "rows 0-y1, luma, simplejpeg" if fast else "FFmpeg whole frame, cropped"
+            rows.append((f"decode only (ROI x {x0}-{x1}, y {y0}-{y1}; {how})", "-", wall, n_roi,
+                         f"CPU {cpu:.1f} fps"))
     full_bundle = bundle
     if "full" in args.modes and args.full_seconds:
         full_bundle = _phantom(args.cache, args.full_seconds, args.width, args.height, args.codec)
@@ -107,10 +147,14 @@ def main(argv: list[str] | None = None) -> int:
             fps, n, extra = poff_fps(full_bundle if mode == "full" else bundle, mode, flow)
             note = (f"POFF {extra['poff_hz']:.3f} Hz over {extra['poff_windows']} windows"
                     if extra["poff_hz"] is not None else "no usable window")
+            note += f"; CPU {extra['cpu_fps']:.1f} fps"
             rows.append((f"POFF {mode}", flow, fps, n, note))
     print(f"# POFF speed, one core ({pinned}; cv2 threads {cv2.getNumThreads()}), "
           f"{platform.processor() or platform.machine()}, OpenCV {cv2.__version__}")
     print(f"# phantom {args.width}x{args.height}, {args.seconds:g} s at 30 fps, {args.codec}")
+    load_after = os.getloadavg()
+    print(f"# load average (1, 5, 15 min) before {load_before[0]:.1f} {load_before[1]:.1f} "
+          f"{load_before[2]:.1f}, after {load_after[0]:.1f} {load_after[1]:.1f} {load_after[2]:.1f}")
     print("| pipeline | flow | fps | frames | x real time | note |")
     print("|---|---|---:|---:|---:|---|")
     for name, flow, fps, n, note in rows:

@@ -7,11 +7,16 @@ import cv2
 import numpy as np
 import pytest
 
-import app.analysis.io.video as video
 from app.analysis import AnalysisParameters, analyze_bundle
 from app.analysis.errors import InvalidRecording
-from app.analysis.io.video import (decode_jpeg_gray_rows, iter_gray_frames, iter_gray_roi_frames,
-                                   jpeg_sequential_sof_offset, roi_fast_path)
+from app.analysis.io import video
+from app.analysis.io.video import (
+    decode_jpeg_gray_rows,
+    iter_gray_frames,
+    iter_gray_roi_frames,
+    jpeg_sequential_sof_offset,
+    roi_fast_path,
+)
 from app.analysis.phantom import SimulationParams, simulate_bundle
 
 SMALL = SimulationParams(seconds=6.0, width=320, height=180, distance_m=2.0, amplitude_mm=6.0,

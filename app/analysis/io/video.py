@@ -35,9 +35,17 @@ import numpy as np
 
 from app.analysis.errors import InvalidRecording, Problem
 
-__all__ = ["VideoProbe", "probe_video", "count_frames", "iter_gray_frames", "container_of",
-           "iter_gray_roi_frames", "roi_fast_path", "decode_jpeg_gray_rows",
-           "jpeg_sequential_sof_offset"]
+__all__ = [
+    "VideoProbe",
+    "container_of",
+    "count_frames",
+    "decode_jpeg_gray_rows",
+    "iter_gray_frames",
+    "iter_gray_roi_frames",
+    "jpeg_sequential_sof_offset",
+    "probe_video",
+    "roi_fast_path",
+]
 
 
 class VideoProbe(NamedTuple):
