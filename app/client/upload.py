@@ -32,6 +32,8 @@ from tusclient.client import TusClient
 from tusclient.exceptions import TusCommunicationError
 from tusclient.uploader import Uploader
 
+from app.analysis.io.hashing import sha256_file
+
 UPLOADS_PATH = "/api/v1/uploads/"
 #: Answers after which the same request may succeed when repeated.
 RETRYABLE_STATUS = frozenset({408, 409, 423, 425, 429, 460, 500, 502, 503, 504, 507})
@@ -103,14 +105,6 @@ class _Sha256Uploader(Uploader):
     """tuspy's uploader with SHA-256 chunk checksums (it defaults to SHA-1)."""
 
     CHECKSUM_ALGORITHM_PAIR = ("sha256", hashlib.sha256)
-
-
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while chunk := f.read(1 << 20):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _status_of(error: Exception) -> int | None:

@@ -11,7 +11,6 @@ what the service's duplicate rule keys on.
 from __future__ import annotations
 
 import gzip
-import hashlib
 import json
 import os
 import stat
@@ -19,6 +18,8 @@ import tarfile
 import zipfile
 from pathlib import Path
 from typing import Literal
+
+from app.analysis.io.hashing import sha256_file
 
 __all__ = ["MANIFEST_NAME", "ArchiveFormat", "sha256_file", "bundle_files",
            "write_manifest_hashes", "pack_bundle", "archive_suffix"]
@@ -34,15 +35,6 @@ _STORED_SUFFIXES = frozenset({".mp4", ".m4v", ".mov", ".avi", ".mkv", ".webm", "
 # Fixed entry time: 2026-01-01 00:00:00 (zip cannot store times before 1980).
 _FIXED_DATE_TIME = (2026, 1, 1, 0, 0, 0)
 _FIXED_MTIME_S = 1767225600
-
-
-def sha256_file(path: Path) -> str:
-    """Lowercase hex SHA-256 of a file, read in 1 MiB chunks."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while chunk := fh.read(CHUNK_BYTES):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def bundle_files(root: Path) -> list[str]:
