@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -154,6 +153,16 @@ def _start_points(limb: LimbAtFrames, span: WindowSpan):
     return place_forearm_points(elbow, wrist, n_along=N_ALONG, n_across=N_ACROSS)
 
 
+def choose_flow(limb: LimbAtFrames, spans: list[WindowSpan], params: AnalysisParameters,
+                fs_hz: float) -> str:
+    """The dense flow POFF runs: the requested one, except that Farneback gives way to DIS
+    when the Kinect itself sees a large tremor (Farneback under-reads large motion of
+    weakly textured sleeves; see :mod:`app.analysis.flow`)."""
+    return flow_for_tremor(params.flow, kinect_tremor_amplitude_mm(
+        [wrist_perpendicular_mm(limb.elbow_m[s.i0:s.i1], limb.wrist_m[s.i0:s.i1]) for s in spans],
+        fs_hz, params.band_hz))
+
+
 def track_forearm(rec: SessionRecording, limb: LimbAtFrames, spans: list[WindowSpan],
                   mode: str = "roi", flow_method: str = "farneback",
                   progress: Progress = _noop, band_hz: tuple[float, float] = (1.0, 10.0)
@@ -169,9 +178,7 @@ def track_forearm(rec: SessionRecording, limb: LimbAtFrames, spans: list[WindowS
     video = rec.video
     windows = [_PoffWindow(s, _window_roi(limb, s, video.width, video.height),
                            PointTracker(_start_points(limb, s))) for s in spans]
-    flow = DenseFlow(flow_for_tremor(flow_method, kinect_tremor_amplitude_mm(
-        [wrist_perpendicular_mm(limb.elbow_m[s.i0:s.i1], limb.wrist_m[s.i0:s.i1]) for s in spans],
-        float(video.fps), band_hz)))
+    flow = DenseFlow(flow_method)
     lo = 0 if mode == "full" else min(s.i0 for s in spans)
     hi = video.n_frames if mode == "full" else max(s.i1 for s in spans)
     n_pairs = max(hi - lo - 1, 1)
@@ -492,7 +499,8 @@ def analyze_session(rec: SessionRecording, params: AnalysisParameters | None = N
 
     t0 = time.perf_counter()
     progress("decode", 0.0)
-    fits = track_forearm(rec, limb, still, params.mode, params.flow, progress, params.band_hz)
+    flow_used = choose_flow(limb, still, params, fs_hz)
+    fits = track_forearm(rec, limb, still, params.mode, flow_used, progress, params.band_hz)
     progress("decode", 1.0)
     timings["flow"] = time.perf_counter() - t0
 
@@ -531,7 +539,7 @@ def analyze_session(rec: SessionRecording, params: AnalysisParameters | None = N
         warnings.append(f"the wrist is tracked in only {100 * wrist_tracked:.0f} % of frames")
     return Report(algorithm_version=ALGORITHM_VERSION, session=_session_facts(rec, limb),
                   parameters=params, methods=Methods(poff=poff, kinect=kinect, accelerometer=accel),
-                  alignment=alignment, warnings=warnings,
+                  alignment=alignment, warnings=warnings, flow_used=flow_used,
                   timings_s={k: round(v, 3) for k, v in timings.items()})
 
 

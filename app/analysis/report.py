@@ -145,4 +145,7 @@ class Report(_Model):
     methods: Methods
     alignment: Alignment | None = None
     warnings: list[str] = Field(default_factory=list)
+    flow_used: Literal["farneback", "dis"] | None = Field(
+        None, description="the dense flow POFF ran: the requested one, or DIS when Farneback "
+                          "was requested and the Kinect sees a tremor of 6.5 mm or more")
     timings_s: dict[str, float] = Field(default_factory=dict)

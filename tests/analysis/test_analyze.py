@@ -209,6 +209,7 @@ def roi_report(phantom):
 def test_poff_recovers_the_phantom_tremor(phantom, roi_report):
     _, truth = phantom
     report, _ = roi_report
+    assert report.flow_used == "farneback"  # a 3 mm tremor keeps the requested default
     poff = report.methods.poff
     assert poff.summary.n_windows >= 1
     assert poff.summary.dominant_frequency_hz == pytest.approx(truth["frequency_hz"], abs=0.1)

@@ -35,7 +35,9 @@ def test_poff_reads_a_large_tremor_in_a_sleeve(tmp_path):
                                                clothing="sleeve", shake_s=0.0,
                                                accelerometer=False, seed=11))
     truth = json.loads((tmp_path / "truth.json").read_text())
-    poff = analyze_bundle(tmp_path / "bundle", AnalysisParameters()).methods.poff
+    report = analyze_bundle(tmp_path / "bundle", AnalysisParameters())
+    assert report.flow_used == "dis"  # Farneback was asked for; the Kinect saw a large tremor
+    poff = report.methods.poff
     assert poff.summary.n_windows >= 1
     assert abs(poff.summary.amplitude_mm - truth["amplitude_mm"]) <= (
         0.1 * truth["amplitude_mm"] + 0.1)
