@@ -120,7 +120,7 @@ def main() -> int:
     ap.add_argument("--height", type=int, default=360)
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--poll-interval-s", type=float, default=0.1)
-    ap.add_argument("--worker-nice", type=int, default=0,
+    ap.add_argument("--worker-nice", type=int, default=10,
                     help="`tremor worker --nice N` (workers yield the CPU to the API)")
     ap.add_argument("--database-server", default=os.environ.get(
         "TREMOR_TEST_DATABASE_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/postgres"))

@@ -20,9 +20,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="seconds between recovery sweeps (default TREMOR_PIPELINE_SWEEP_EVERY_S; "
                         "0: only at start)")
     p.add_argument("--hostname", "-n", default=None, help="worker node name")
-    p.add_argument("--nice", type=int, default=0, metavar="N",
-                   help="lower the worker's CPU priority by N (0-19): on a machine shared with "
-                        "the API, analyses then yield the CPU to interactive requests")
+    p.add_argument("--nice", type=int, default=10, metavar="N",
+                   help="lower the worker's CPU priority by N (0-19, default 10): analyses are "
+                        "batch work, so on a machine shared with the API they yield the CPU "
+                        "to interactive requests (see docs/benchmarks.md, Pipeline)")
     p.add_argument("--loglevel", "-l", default="INFO")
     p.set_defaults(func=run)
 

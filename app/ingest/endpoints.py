@@ -19,9 +19,9 @@ from pydantic import BaseModel
 from sqlalchemy.orm import Session
 from starlette.requests import ClientDisconnect
 
+from app.analysis.errors import Problem
 from app.api.deps import STATION, Principal, SessionDep, SettingsDep, allow
 from app.audit.service import record_event
-from app.analysis.errors import Problem
 from app.core.errors import (
     PROBLEM_MEDIA_TYPE,
     PROBLEM_RESPONSES,

@@ -41,12 +41,13 @@ from sqlalchemy.orm import Session
 
 from app import processing
 from app.analysis.errors import Problem
+from app.analysis.io.hashing import sha256_file
 from app.analysis.io.manifest import Manifest
 from app.core.config import Settings, get_settings
 from app.core.db import after_commit, after_rollback
 from app.core.errors import AppError, UnprocessableContent
 from app.ingest.archive import ArchiveLimits, ExtractedFile, extract_archive
-from app.ingest.storage import CreatedObjects, ObjectStore, sha256_file
+from app.ingest.storage import CreatedObjects, ObjectStore
 from app.models import (
     ActorType,
     Outcome,

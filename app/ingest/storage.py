@@ -184,12 +184,3 @@ class TooLarge(Exception):
         super().__init__(f"upload exceeds the limit of {limit_bytes} bytes")
 
 
-def sha256_file(path: Path, chunk_bytes: int = 1 << 20) -> str:
-    """SHA-256 hex digest of a file, read in bounded chunks."""
-    h = hashlib.sha256()
-    with open(path, "rb", buffering=0) as f:
-        buf = bytearray(chunk_bytes)
-        view = memoryview(buf)
-        while n := f.readinto(buf):
-            h.update(view[:n])
-    return h.hexdigest()

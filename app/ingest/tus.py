@@ -58,15 +58,16 @@ from pydantic import BaseModel
 from sqlalchemy import select
 from starlette.requests import ClientDisconnect
 
+from app.analysis.io.hashing import sha256_file
+from app.analysis.io.manifest import SHA256_RE
 from app.api.deps import STATION, Principal, SessionDep, SettingsDep, allow
+from app.audit.service import record_event
 from app.core.db import after_commit, after_transaction
 from app.core.errors import PROBLEM_RESPONSES, AppError, ErrorItem, problem_response
 from app.ingest.service import BundleRejected, ingest_bundle
-from app.ingest.storage import ObjectStore, TooLarge, sha256_file
+from app.ingest.storage import ObjectStore, TooLarge
 from app.ingest.streaming import ThreadedSink, spool_body
 from app.ingest.tarstream import TarRangeHasher
-from app.analysis.io.manifest import SHA256_RE
-from app.audit.service import record_event
 from app.models import Outcome, RecordingSession, SessionStatus, utcnow
 
 TUS_VERSION = "1.0.0"

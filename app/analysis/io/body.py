@@ -26,8 +26,7 @@ import numpy as np
 from app.analysis.errors import InvalidRecording, Problem
 from app.analysis.io._csvtext import ProblemList, open_rows
 from app.analysis.io.calibration import camera_to_color_px
-from app.analysis.recording import (INFERRED, NOT_TRACKED, TRACKED, Calibration, JointTrack,
-                                    Skeleton)
+from app.analysis.recording import INFERRED, NOT_TRACKED, TRACKED, Calibration, JointTrack, Skeleton
 
 __all__ = ["JOINT_NAMES", "LONG_HEADER", "WIDE_BODY_ID", "read_body", "read_body_long",
            "read_body_wide", "interpolate_joint", "limb_joints"]

@@ -15,7 +15,6 @@ multi-GB video costs a read of the file at most, never a full decode.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -37,25 +36,23 @@ from app.analysis.io.accel import read_accel
 from app.analysis.io.body import limb_joints, read_body, read_body_long
 from app.analysis.io.calibration import pydantic_problems, read_calibration
 from app.analysis.io.frames import frame_times_s, read_frames
+from app.analysis.io.hashing import sha256_file
 from app.analysis.io.manifest import Manifest, check_bundle_path
 from app.analysis.io.video import probe_video
-from app.analysis.recording import (NOT_TRACKED, AccelRecording, Calibration, ColorVideo,
-                                    SessionRecording, Skeleton)
+from app.analysis.recording import (
+    NOT_TRACKED,
+    AccelRecording,
+    Calibration,
+    ColorVideo,
+    SessionRecording,
+    Skeleton,
+)
 
 __all__ = ["MANIFEST_NAME", "check_bundle", "load_session", "open_bundle", "extract_archive",
            "sha256_file"]
 
 MANIFEST_NAME = "manifest.json"
 _CHUNK_BYTES = 1 << 20
-
-
-def sha256_file(path: Path) -> str:
-    """Lowercase hex SHA-256 of a file, streamed in 1 MiB chunks."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        while chunk := handle.read(_CHUNK_BYTES):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 @dataclass
