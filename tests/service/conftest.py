@@ -287,3 +287,20 @@ def patient_data(app: FastAPI, actors: Actors) -> PatientData:
         session_b = add_session(session, patient_b, actors.other_station,
                                 acquired_at=datetime(2026, 12, 2, 23, 45, tzinfo=UTC))
     return PatientData(patient_a, session_a, patient_b, session_b)
+
+
+# --------------------------------------------------------------------------- ingest
+@pytest.fixture
+def ingest_app(database_url: str, clean_db, tmp_path: Path) -> Iterator[FastAPI]:
+    """The whole API on the test database with its own data folder (ingest tests)."""
+    from tests.service.ingest_helpers import make_ingest_app
+
+    app = make_ingest_app(database_url, tmp_path / "data")
+    yield app
+    app.state.engine.dispose()
+
+
+@pytest.fixture
+def ingest_client(ingest_app: FastAPI) -> Iterator[TestClient]:
+    with TestClient(ingest_app) as client:
+        yield client

@@ -6,7 +6,6 @@ from __future__ import annotations
 import errno
 import hashlib
 import uuid
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -19,24 +18,11 @@ from app import processing
 from app.ingest.storage import ObjectStore
 from app.models import AuditEvent, Outcome, Patient, RecordingSession, StoredFile
 from tests.analysis.bundle_factory import FRAME_STEP_US, TIMESTAMP0_US, make_bundle
-from tests.service.ingest_helpers import data_files, make_ingest_app, pack, row_counts
+from tests.service.ingest_helpers import data_files, pack, row_counts
 from tests.service.test_ingest_rejects import assert_rejected_cleanly, post_bundle
 
 STATION = "station-a-1"  # the ``actors`` station's manifest id
 EXTERNAL_ID = "MRN-0042"  # the bundle factory's patient
-
-
-@pytest.fixture
-def ingest_app(database_url: str, clean_db, tmp_path: Path) -> Iterator[FastAPI]:
-    app = make_ingest_app(database_url, tmp_path / "data")
-    yield app
-    app.state.engine.dispose()
-
-
-@pytest.fixture
-def ingest_client(ingest_app: FastAPI) -> Iterator[TestClient]:
-    with TestClient(ingest_app) as client:
-        yield client
 
 
 def bundle(tmp_path: Path, name: str = "b", fmt: str = "zip", drop: tuple[str, ...] = (),

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import tarfile
 from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
 from fastapi import FastAPI
@@ -14,26 +13,12 @@ from app.core.errors import PROBLEM_MEDIA_TYPE
 from tests.service.ingest_helpers import (
     LIMITS,
     data_files,
-    make_ingest_app,
     row_counts,
     tar_bytes,
     tar_special,
     zip_bytes,
     zip_symlink,
 )
-
-
-@pytest.fixture
-def ingest_app(database_url: str, clean_db, tmp_path: Path) -> Iterator[FastAPI]:
-    app = make_ingest_app(database_url, tmp_path / "data")
-    yield app
-    app.state.engine.dispose()
-
-
-@pytest.fixture
-def ingest_client(ingest_app: FastAPI) -> Iterator[TestClient]:
-    with TestClient(ingest_app) as client:
-        yield client
 
 
 def post_bundle(client: TestClient, headers: dict[str, str], data: bytes, name="bundle.zip"):

@@ -6,7 +6,6 @@ import base64
 import hashlib
 import socket
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from urllib.parse import urlsplit
 
@@ -22,7 +21,6 @@ from tests.service.ingest_helpers import (
     CuttingProxy,
     data_files,
     live_server,
-    make_ingest_app,
     pack,
     phantom_bundle_dir,
     row_counts,
@@ -39,32 +37,19 @@ def bundle_zip(tmp_path_factory: pytest.TempPathFactory) -> bytes:
     return pack(phantom_bundle_dir(tmp_path_factory.mktemp("tus-bundle")))
 
 
-@pytest.fixture
-def ingest_app(database_url: str, clean_db, tmp_path: Path) -> Iterator[FastAPI]:
-    app = make_ingest_app(database_url, tmp_path / "data")
-    yield app
-    app.state.engine.dispose()
-
-
-@pytest.fixture
-def tc(ingest_app: FastAPI) -> Iterator[TestClient]:
-    with TestClient(ingest_app) as client:
-        yield client
-
-
 def _b64sha(data: bytes, algorithm: str = "sha256") -> str:
     return f"{algorithm} " + base64.b64encode(hashlib.new(algorithm, data).digest()).decode()
 
 
-def _create(tc: TestClient, headers: dict, length: int, **extra) -> str:
-    r = tc.post("/api/v1/uploads/", headers=headers | TUS | {"Upload-Length": str(length)} | extra)
+def _create(ingest_client: TestClient, headers: dict, length: int, **extra) -> str:
+    r = ingest_client.post("/api/v1/uploads/", headers=headers | TUS | {"Upload-Length": str(length)} | extra)
     assert r.status_code == 201, r.text
     assert r.headers["Tus-Resumable"] == "1.0.0"
     return r.headers["Location"]
 
 
-def test_options_advertise_the_server(tc: TestClient) -> None:
-    r = tc.options("/api/v1/uploads/")
+def test_options_advertise_the_server(ingest_client: TestClient) -> None:
+    r = ingest_client.options("/api/v1/uploads/")
     assert r.status_code == 204
     assert r.headers["Tus-Version"] == "1.0.0"
     assert set(r.headers["Tus-Extension"].split(",")) == {"creation", "termination", "checksum",
@@ -73,29 +58,29 @@ def test_options_advertise_the_server(tc: TestClient) -> None:
     assert int(r.headers["Tus-Max-Size"]) == 64 << 20
 
 
-def test_core_creation_checksum_and_termination_semantics(tc: TestClient, actors) -> None:
+def test_core_creation_checksum_and_termination_semantics(ingest_client: TestClient, actors) -> None:
     st = actors.headers("station")
     body = b"0123456789" * 100
     # creation: Tus-Resumable required (412), Upload-Length required, bounded
-    r = tc.post("/api/v1/uploads/", headers=st | {"Upload-Length": "10"})
+    r = ingest_client.post("/api/v1/uploads/", headers=st | {"Upload-Length": "10"})
     assert r.status_code == 412 and r.headers["Tus-Version"] == "1.0.0"
-    assert tc.post("/api/v1/uploads/", headers=st | TUS).status_code == 400
-    assert tc.post("/api/v1/uploads/", headers=st | TUS | {"Upload-Length": str(65 << 20)}
+    assert ingest_client.post("/api/v1/uploads/", headers=st | TUS).status_code == 400
+    assert ingest_client.post("/api/v1/uploads/", headers=st | TUS | {"Upload-Length": str(65 << 20)}
                    ).status_code == 413
-    assert tc.post("/api/v1/uploads/", headers=st | TUS | {"Upload-Length": "5",
+    assert ingest_client.post("/api/v1/uploads/", headers=st | TUS | {"Upload-Length": "5",
                    "Upload-Metadata": "filename not-base64!"}).status_code == 400
-    loc = _create(tc, st, len(body), **{"Upload-Metadata": "filename YS56aXA=,empty"})
-    head = tc.head(loc, headers=st | TUS)
+    loc = _create(ingest_client, st, len(body), **{"Upload-Metadata": "filename YS56aXA=,empty"})
+    head = ingest_client.head(loc, headers=st | TUS)
     assert head.status_code == 200 and head.headers["Upload-Offset"] == "0"
     assert head.headers["Upload-Length"] == str(len(body))
     assert head.headers["Upload-Metadata"] == "filename YS56aXA=,empty"
     assert head.headers["Cache-Control"] == "no-store"
 
     def patch(offset: int, data: bytes, **extra):
-        return tc.patch(loc, content=data, headers=st | TUS | OCTETS |
+        return ingest_client.patch(loc, content=data, headers=st | TUS | OCTETS |
                         {"Upload-Offset": str(offset)} | extra)
 
-    assert tc.patch(loc, content=b"x", headers=st | TUS | {"Upload-Offset": "0",
+    assert ingest_client.patch(loc, content=b"x", headers=st | TUS | {"Upload-Offset": "0",
                     "Content-Type": "application/json"}).status_code == 415
     r = patch(0, body[:300], **{"Upload-Checksum": _b64sha(body[:300])})
     assert r.status_code == 204 and r.headers["Upload-Offset"] == "300"
@@ -103,37 +88,37 @@ def test_core_creation_checksum_and_termination_semantics(tc: TestClient, actors
     assert r.status_code == 409 and r.headers["Upload-Offset"] == "300"
     r = patch(300, body[300:400], **{"Upload-Checksum": _b64sha(b"something else")})
     assert r.status_code == 460
-    assert tc.head(loc, headers=st | TUS).headers["Upload-Offset"] == "300"  # chunk discarded
+    assert ingest_client.head(loc, headers=st | TUS).headers["Upload-Offset"] == "300"  # chunk discarded
     assert patch(300, body[300:400], **{"Upload-Checksum": "crc32 AAAA"}).status_code == 400
     r = patch(300, body[300:400], **{"Upload-Checksum": _b64sha(body[300:400], "sha1")})
     assert r.status_code == 204 and r.headers["Upload-Offset"] == "400"
     assert patch(400, body[400:] + b"extra").status_code == 413  # past Upload-Length
-    assert tc.head(loc, headers=st | TUS).headers["Upload-Offset"] == "400"
+    assert ingest_client.head(loc, headers=st | TUS).headers["Upload-Offset"] == "400"
     # another station's upload does not exist for this one; unknown ids neither
     other = actors.headers("other_station")
-    assert tc.head(loc, headers=other | TUS).status_code == 404
-    assert tc.patch(loc, content=b"", headers=other | TUS | OCTETS | {"Upload-Offset": "400"}
+    assert ingest_client.head(loc, headers=other | TUS).status_code == 404
+    assert ingest_client.patch(loc, content=b"", headers=other | TUS | OCTETS | {"Upload-Offset": "400"}
                     ).status_code == 404
-    assert tc.head("/api/v1/uploads/" + "0" * 32, headers=st | TUS).status_code == 404
-    assert tc.head("/api/v1/uploads/../../etc", headers=st | TUS).status_code == 404
+    assert ingest_client.head("/api/v1/uploads/" + "0" * 32, headers=st | TUS).status_code == 404
+    assert ingest_client.head("/api/v1/uploads/../../etc", headers=st | TUS).status_code == 404
     # users are not uploaders
-    assert tc.head(loc, headers=actors.headers("clinician") | TUS).status_code == 403
-    assert tc.head(loc, headers=TUS).status_code == 401
+    assert ingest_client.head(loc, headers=actors.headers("clinician") | TUS).status_code == 403
+    assert ingest_client.head(loc, headers=TUS).status_code == 401
     # termination
-    assert tc.delete(loc, headers=other | TUS).status_code == 404
-    assert tc.delete(loc, headers=st | TUS).status_code == 204
-    assert tc.head(loc, headers=st | TUS).status_code == 404
+    assert ingest_client.delete(loc, headers=other | TUS).status_code == 404
+    assert ingest_client.delete(loc, headers=st | TUS).status_code == 204
+    assert ingest_client.head(loc, headers=st | TUS).status_code == 404
 
 
 def test_last_byte_of_a_bad_bundle_answers_422_with_every_problem(
-        ingest_app: FastAPI, tc: TestClient, actors) -> None:
+        ingest_app: FastAPI, ingest_client: TestClient, actors) -> None:
     st = actors.headers("station")
     data = zip_bytes([("manifest.json", b"{}"), ("/abs", b"x"), ("../up", b"y")])
-    loc = _create(tc, st, len(data))
-    r = tc.patch(loc, content=data, headers=st | TUS | OCTETS | {"Upload-Offset": "0"})
+    loc = _create(ingest_client, st, len(data))
+    r = ingest_client.patch(loc, content=data, headers=st | TUS | OCTETS | {"Upload-Offset": "0"})
     assert r.status_code == 422 and r.headers["Tremor-Session-Status"] == "rejected"
     assert {e["path"] for e in r.json()["errors"]} == {"/abs", "../up"}
-    status = tc.get(loc, headers=st | TUS).json()
+    status = ingest_client.get(loc, headers=st | TUS).json()
     assert status["complete"] and status["session_id"] is None
     assert status["sha256"] == hashlib.sha256(data).hexdigest()
     with ingest_app.state.sessionmaker() as s:
@@ -267,19 +252,19 @@ def test_tremor_upload_resumes_from_its_state_file(
     assert result.sha256 == sha and _session_count(ingest_app) == 1
 
 
-def test_a_busy_upload_answers_423_and_is_left_intact(ingest_app, tc, actors) -> None:
+def test_a_busy_upload_answers_423_and_is_left_intact(ingest_app, ingest_client, actors) -> None:
     from app.ingest.tus import _Lock
 
     st = actors.headers("station")
-    loc = _create(tc, st, 10)
+    loc = _create(ingest_client, st, 10)
     upload_id = loc.rsplit("/", 1)[1]
     lock = _Lock(ingest_app.state.settings.data_dir / "uploads" / f"{upload_id}.lock", upload_id)
     try:  # as if another API process were writing this upload
-        r = tc.patch(loc, content=b"01234", headers=st | TUS | OCTETS | {"Upload-Offset": "0"})
+        r = ingest_client.patch(loc, content=b"01234", headers=st | TUS | OCTETS | {"Upload-Offset": "0"})
         assert r.status_code == 423
     finally:
         lock.release()
-    assert tc.head(loc, headers=st | TUS).headers["Upload-Offset"] == "0"
+    assert ingest_client.head(loc, headers=st | TUS).headers["Upload-Offset"] == "0"
 
 
 def test_tremor_upload_command_packs_a_directory_and_prints_the_session(
@@ -306,24 +291,24 @@ def test_tremor_upload_command_packs_a_directory_and_prints_the_session(
     assert _session_count(ingest_app) == 1
 
 
-def test_uploads_expire_and_are_purged(ingest_app: FastAPI, tc: TestClient, actors) -> None:
+def test_uploads_expire_and_are_purged(ingest_app: FastAPI, ingest_client: TestClient, actors) -> None:
     from email.utils import parsedate_to_datetime
 
     from app.ingest import tus
     from app.models import utcnow
 
     st = actors.headers("station")
-    loc = _create(tc, st, 10)
-    expires = parsedate_to_datetime(tc.head(loc, headers=st | TUS).headers["Upload-Expires"])
+    loc = _create(ingest_client, st, 10)
+    expires = parsedate_to_datetime(ingest_client.head(loc, headers=st | TUS).headers["Upload-Expires"])
     assert abs((expires - utcnow()) - tus.UPLOAD_EXPIRY).total_seconds() < 60
     uploads = ingest_app.state.settings.data_dir / "uploads"
     sidecar = uploads / (loc.rsplit("/", 1)[1] + ".json")
     state = tus.UploadState.model_validate_json(sidecar.read_bytes())
     sidecar.write_text(state.model_copy(update={
         "created_at": state.created_at - tus.UPLOAD_EXPIRY}).model_dump_json())
-    assert tc.head(loc, headers=st | TUS).status_code == 410
-    _create(tc, st, 10)  # a creation purges what expired
-    assert tc.head(loc, headers=st | TUS).status_code == 404
+    assert ingest_client.head(loc, headers=st | TUS).status_code == 410
+    _create(ingest_client, st, 10)  # a creation purges what expired
+    assert ingest_client.head(loc, headers=st | TUS).status_code == 404
     assert len(list(uploads.glob("*.json"))) == 1
 
 
