@@ -185,6 +185,14 @@ def _luma_is_gray(path: Path) -> bool:
     return bool(np.corrcoef(luma, gray)[0, 1] > 0.99)
 
 
+
+def _skip_frames(cap: cv2.VideoCapture, start: int, name: str) -> None:
+    """Advance ``cap`` past its first ``start`` frames without decoding them."""
+    for index in range(start):
+        if not cap.grab():
+            raise InvalidRecording(Problem(name, f"video ends at frame {index}, before the "
+                                                 f"requested start frame {start}"))
+
 def iter_gray_frames(path: Path | str, start: int = 0, stop: int | None = None, *,
                      name: str | None = None) -> Iterator[np.ndarray]:
     """Yield frames ``start, start+1, ..., stop-1`` as uint8 grayscale (H, W) arrays.
@@ -205,10 +213,7 @@ def iter_gray_frames(path: Path | str, start: int = 0, stop: int | None = None, 
     try:
         if use_luma:
             cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
-        for index in range(start):
-            if not cap.grab():
-                raise InvalidRecording(Problem(name, f"video ends at frame {index}, before the "
-                                                     f"requested start frame {start}"))
+        _skip_frames(cap, start, name)
         index = start
         while stop is None or index < stop:
             ok, frame = cap.read()
@@ -385,10 +390,7 @@ def iter_gray_roi_frames(path: Path | str, roi_px: tuple[int, int, int, int], st
         if x1 > width or y1 > height:
             raise ValueError(f"roi_px={roi_px} exceeds the {width}x{height} frame")
         cap.set(cv2.CAP_PROP_FORMAT, -1)
-        for index in range(start):
-            if not cap.grab():
-                raise InvalidRecording(Problem(name, f"video ends at frame {index}, before the "
-                                                     f"requested start frame {start}"))
+        _skip_frames(cap, start, name)
         index = start
         while stop is None or index < stop:
             ok, packet = cap.read()
