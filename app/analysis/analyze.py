@@ -153,16 +153,6 @@ def _start_points(limb: LimbAtFrames, span: WindowSpan):
     return place_forearm_points(elbow, wrist, n_along=N_ALONG, n_across=N_ACROSS)
 
 
-def choose_flow(limb: LimbAtFrames, spans: list[WindowSpan], params: AnalysisParameters,
-                fs_hz: float) -> str:
-    """The dense flow POFF runs: the requested one, except that Farneback gives way to DIS
-    when the Kinect itself sees a large tremor (Farneback under-reads large motion of
-    weakly textured sleeves; see :mod:`app.analysis.flow`)."""
-    return flow_for_tremor(params.flow, kinect_tremor_amplitude_mm(
-        [wrist_perpendicular_mm(limb.elbow_m[s.i0:s.i1], limb.wrist_m[s.i0:s.i1]) for s in spans],
-        fs_hz, params.band_hz))
-
-
 def track_forearm(rec: SessionRecording, limb: LimbAtFrames, spans: list[WindowSpan],
                   mode: str = "roi", flow_method: str = "farneback",
                   progress: Progress = _noop, band_hz: tuple[float, float] = (1.0, 10.0)
@@ -497,9 +487,20 @@ def analyze_session(rec: SessionRecording, params: AnalysisParameters | None = N
     fs_hz = float(rec.video.fps)
     fx = rec.calibration.color.fx
 
+    def kinect_signal(span: WindowSpan):
+        sl = slice(span.i0, span.i1)
+        x_mm = wrist_perpendicular_mm(limb.elbow_m[sl], limb.wrist_m[sl])
+        return x_mm, limb.times_s[sl], None, None
+
+    # The Kinect baseline first: its own tremor estimate decides the flow POFF runs.
+    t0 = time.perf_counter()
+    kinect = _analyse_method(facts, limb, fs_hz, params, kinect_signal)
+    flow_used = flow_for_tremor(params.flow, kinect_tremor_amplitude_mm(
+        [w.rms_mm for w in kinect.windows]))
+    timings["spectra"] = time.perf_counter() - t0
+
     t0 = time.perf_counter()
     progress("decode", 0.0)
-    flow_used = choose_flow(limb, still, params, fs_hz)
     fits = track_forearm(rec, limb, still, params.mode, flow_used, progress, params.band_hz)
     progress("decode", 1.0)
     timings["flow"] = time.perf_counter() - t0
@@ -513,17 +514,11 @@ def analyze_session(rec: SessionRecording, params: AnalysisParameters | None = N
             raise ValueError("wrist depth unknown")
         return (fit.wrist_px * depth_mm / fx, limb.times_s[span.i0:span.i1], fit.r2, fit.n_kept)
 
-    def kinect_signal(span: WindowSpan):
-        sl = slice(span.i0, span.i1)
-        x_mm = wrist_perpendicular_mm(limb.elbow_m[sl], limb.wrist_m[sl])
-        return x_mm, limb.times_s[sl], None, None
-
     t0 = time.perf_counter()
     progress("spectra", 0.0)
     poff = _analyse_method(facts, limb, fs_hz, params, poff_signal)
-    kinect = _analyse_method(facts, limb, fs_hz, params, kinect_signal)
     progress("spectra", 1.0)
-    timings["spectra"] = time.perf_counter() - t0
+    timings["spectra"] += time.perf_counter() - t0
 
     t0 = time.perf_counter()
     accel, alignment = _accelerometer(rec, limb, facts, params, warnings, progress)

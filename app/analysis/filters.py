@@ -10,7 +10,6 @@ accelerometer data) where the transfer-function form does not.
 """
 from __future__ import annotations
 
-import functools
 import math
 
 import numpy as np
@@ -84,17 +83,7 @@ def bandpass_sos(
     """
     low, high = validate_band(band_hz, fs_hz)
     order = _validate_order(order)
-    return _butter_bandpass_sos(order, low, high, float(fs_hz)).copy()
-
-
-@functools.lru_cache(maxsize=256)
-def _butter_bandpass_sos(order: int, low_hz: float, high_hz: float, fs_hz: float) -> np.ndarray:
-    """The design itself, cached: POFF filters every forearm point's trace of a window
-    with the same filter, and ``butter`` (zpk2sos) costs milliseconds. Read-only so a
-    cached copy cannot be altered (callers get a copy: scipy needs writable sections)."""
-    sos = signal.butter(order, (low_hz, high_hz), btype="bandpass", output="sos", fs=fs_hz)
-    sos.flags.writeable = False
-    return sos
+    return signal.butter(order, (low, high), btype="bandpass", output="sos", fs=float(fs_hz))
 
 
 def bandpass(

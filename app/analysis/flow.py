@@ -24,6 +24,7 @@ per frame, from the earlier frame to the later one.
 """
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -38,20 +39,16 @@ DEFAULT_FLOW_METHOD = "farneback"
 LARGE_TREMOR_MM = 6.5
 
 
-def kinect_tremor_amplitude_mm(perpendicular_mm: list[np.ndarray], fs_hz: float,
-                               band_hz: tuple[float, float] = (1.0, 10.0)) -> float:
-    """The tremor amplitude the Kinect skeleton sees: median over windows of
-    ``sqrt(2)`` × the RMS of its band-passed wrist displacement (mm).
+def kinect_tremor_amplitude_mm(rms_mm: Iterable[float | None]) -> float:
+    """The tremor amplitude the Kinect skeleton sees, mm: median over the Kinect
+    baseline's analysed windows of ``sqrt(2)`` × their ``rms_mm`` (the spectral chain's
+    RMS of the band-passed wrist displacement; a sinusoid's peak amplitude).
 
     The skeleton's noise (several mm) makes this useless below about 4 mm, but it tells a
-    large tremor (8 mm or more) from a small one (4 mm or less), which is all :func:`flow_for_tremor` needs.
-    Windows too short to filter are skipped; ``nan`` when none is left.
+    large tremor (8 mm or more) from a small one (4 mm or less), which is all
+    :func:`flow_for_tremor` needs. ``nan`` when no window was analysed.
     """
-    from app.analysis.filters import bandpass
-
-    amps = [float(np.sqrt(2.0) * np.std(bandpass(np.asarray(x, float), fs_hz, band_hz)))
-            for x in perpendicular_mm
-            if np.size(x) > 3 * int(fs_hz / band_hz[0]) and np.all(np.isfinite(x))]
+    amps = [float(np.sqrt(2.0) * r) for r in rms_mm if r is not None and np.isfinite(r)]
     return float(np.median(amps)) if amps else float("nan")
 
 

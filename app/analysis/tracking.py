@@ -188,9 +188,8 @@ def fit_rigid_limb(perpendicular_px: np.ndarray, along: np.ndarray, at: float = 
     if fs_hz is not None and d.shape[0] > 3 * int(fs_hz / band_hz[0]):
         from app.analysis.filters import bandpass
 
-        judged = np.where(finite, d, 0.0)
-        judged = np.column_stack([bandpass(judged[:, k], fs_hz, band_hz)
-                                  for k in range(d.shape[1])])
+        # every point's trace at once: one filter design, one sosfiltfilt per window
+        judged = bandpass(np.where(finite, d, 0.0).T, fs_hz, band_hz).T
     for _ in range(max_iterations):
         a, b, res = _line_fit(judged[:, kept], along[kept])
         rms = np.sqrt(np.mean(res ** 2, axis=0))

@@ -9,6 +9,7 @@ import pytest
 from app.analysis import AnalysisParameters, analyze_bundle
 from app.analysis.flow import LARGE_TREMOR_MM, flow_for_tremor, kinect_tremor_amplitude_mm
 from app.analysis.phantom import SimulationParams, simulate_bundle
+from app.analysis.window_metrics import analyse_window
 
 
 def test_flow_for_tremor_switches_only_a_farneback_request_on_a_large_tremor():
@@ -21,11 +22,13 @@ def test_flow_for_tremor_switches_only_a_farneback_request_on_a_large_tremor():
 
 
 def test_kinect_tremor_amplitude_reads_a_sine():
+    """From the spectral chain's RMS of the Kinect windows, as the analysis feeds it."""
     fs = 30.0
     t = np.arange(120) / fs
-    amp = kinect_tremor_amplitude_mm([8.0 * np.sin(2 * np.pi * 5.0 * t)] * 3, fs)
+    rms = analyse_window(8.0 * np.sin(2 * np.pi * 5.0 * t), fs).rms_mm
+    amp = kinect_tremor_amplitude_mm([rms] * 3)
     assert amp == pytest.approx(8.0, rel=0.1)
-    assert np.isnan(kinect_tremor_amplitude_mm([np.zeros(10)], fs))  # too short to filter
+    assert np.isnan(kinect_tremor_amplitude_mm([None]))  # no window analysed
 
 
 @pytest.mark.slow
