@@ -28,11 +28,13 @@ import numpy as np
 
 from app.analysis.errors import AnalysisError, InvalidRecording, NothingToAnalyse, Problem
 from app.analysis.flow import DenseFlow, flow_for_tremor, kinect_tremor_amplitude_mm
+from app.analysis.io.accel import validate_accel
 from app.analysis.io.body import interpolate_joint, limb_joints
 from app.analysis.io.calibration import camera_to_color_px
 from app.analysis.io.video import iter_gray_frames, iter_gray_roi_frames
 from app.analysis.kinect import wrist_perpendicular_mm
-from app.analysis.quality import MIN_SNR_DB, compression_warning, summarize, window_quality
+from app.analysis.quality import (MIN_SNR_DB, compression_warning, snr_reason, stationarity_reason,
+                                  summarize, window_quality)
 from app.analysis.recording import TRACKED, SessionRecording
 from app.analysis.report import (AnalysisParameters, Alignment, MethodResult, Methods, Psd,
                                  Report, SessionFacts, Trace, WindowQuality, WindowResult)
@@ -304,13 +306,12 @@ def _accel_method(metrics: list[WindowMetrics | None], spans: list[WindowSpan],
         reasons = []
         travel = None if travel_mm is None else travel_mm[k]
         if travel is not None and np.isfinite(travel) and travel >= params.max_travel_mm:
-            reasons.append(f"wrist moved {travel / 10:.0f} cm: not stationary "
-                           f"(limit {params.max_travel_mm / 10:.0f} cm)")
+            reasons.append(stationarity_reason(travel, params.max_travel_mm))
         if m is None:
             reasons.append((failures[k] if failures else None)
                            or "the accelerometer record does not cover this window")
         elif m.snr_db < MIN_SNR_DB:
-            reasons.append(f"peak SNR {m.snr_db:.1f} dB below {MIN_SNR_DB:.0f} dB")
+            reasons.append(snr_reason(m.snr_db))
         if m is not None:
             pieces.append((span.start_s + m.trimmed_time_offset_s, m.filtered, m.fs_hz))
         q = WindowQuality(wrist_travel_mm=None if travel is None or not np.isfinite(travel)
@@ -459,11 +460,12 @@ def analyze_session(rec: SessionRecording, params: AnalysisParameters | None = N
     progress = progress or _noop
     timings: dict[str, float] = {}
     warnings: list[str] = list(rec.notes)
-    if rec.accelerometer is not None and rec.accelerometer.rate_hz < 50.0:
-        raise InvalidRecording(Problem(rec.manifest.accelerometer.file if rec.manifest.accelerometer
-                                       else "accelerometer",
-                                       f"sample rate {rec.accelerometer.rate_hz:.1f} Hz is below "
-                                       "the minimum of 50 Hz"))
+    if rec.accelerometer is not None:  # the reader's checks, for recordings built in memory
+        problems = validate_accel(rec.accelerometer.times_s, rec.accelerometer.accel_ms2,
+                                  rec.manifest.accelerometer.file if rec.manifest.accelerometer
+                                  else "accelerometer")
+        if problems:
+            raise InvalidRecording(problems)
     limb = limb_at_frames(rec)
     spans = plan_windows(limb.times_s, params.window_s, params.hop_s)
     if not spans:

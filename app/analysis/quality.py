@@ -33,6 +33,17 @@ def _fraction(mask: np.ndarray) -> float:
     return float(np.mean(mask)) if mask.size else 0.0
 
 
+def stationarity_reason(travel_mm: float, max_travel_mm: float) -> str:
+    """The words for a window whose wrist travelled ``travel_mm`` (>= the limit)."""
+    return (f"wrist moved {travel_mm / 10:.0f} cm: not stationary "
+            f"(limit {max_travel_mm / 10:.0f} cm)")
+
+
+def snr_reason(snr_db: float) -> str:
+    """The words for a window whose spectral peak is below :data:`MIN_SNR_DB`."""
+    return f"peak SNR {snr_db:.1f} dB below {MIN_SNR_DB:.0f} dB"
+
+
 def window_quality(wrist_state: np.ndarray, elbow_state: np.ndarray, travel_mm: float,
                    max_travel_mm: float, snr_db: float | None = None,
                    flow_r2: float | None = None, n_points: int | None = None,
@@ -48,15 +59,14 @@ def window_quality(wrist_state: np.ndarray, elbow_state: np.ndarray, travel_mm: 
     if not np.isfinite(travel_mm):
         reasons.append("wrist position unknown in this window")
     elif travel_mm >= max_travel_mm:
-        reasons.append(f"wrist moved {travel_mm / 10:.0f} cm: not stationary "
-                       f"(limit {max_travel_mm / 10:.0f} cm)")
+        reasons.append(stationarity_reason(travel_mm, max_travel_mm))
     if wrist_inferred > MAX_INFERRED_FRACTION:
         reasons.append(f"wrist inferred in {100 * wrist_inferred:.0f} % of frames "
                        f"(limit {100 * MAX_INFERRED_FRACTION:.0f} %)")
     if failure:
         reasons.append(failure)
     if snr_db is not None and snr_db < MIN_SNR_DB:
-        reasons.append(f"peak SNR {snr_db:.1f} dB below {MIN_SNR_DB:.0f} dB")
+        reasons.append(snr_reason(snr_db))
     if flow_r2 is not None and flow_r2 < MIN_FLOW_R2:
         reasons.append(f"forearm points do not move as one limb (R² {flow_r2:.2f} below "
                        f"{MIN_FLOW_R2:.2f})")
