@@ -17,6 +17,7 @@ from fastapi import Request
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.core.db import after_transaction, session_scope
+from app.core.errors import NotFound
 from app.models import ActorType, AuditEvent, Outcome, utcnow
 
 if TYPE_CHECKING:
@@ -54,3 +55,15 @@ def record_event(
 
         after_transaction(db, write)
     return event
+
+
+def not_found(
+    db: Session, request: Request | None, principal: "Principal | None", action: str,
+    message: str, *, patient_id: uuid.UUID | None = None,
+    session_id: uuid.UUID | None = None, detail: str | None = None,
+) -> NotFound:
+    """Record a refused read of patient data (outcome ``not_found``) and return the 404
+    to raise: out of scope and absent look the same to the caller, never to the log."""
+    record_event(db, request, principal, action, Outcome.not_found, patient_id=patient_id,
+                 session_id=session_id, detail=detail)
+    return NotFound(message)

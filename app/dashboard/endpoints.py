@@ -21,7 +21,7 @@ from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import FileResponse, Response
 
 from app.api.deps import Principal, SessionDep, allow
-from app.audit.service import record_event
+from app.audit.service import not_found, record_event
 from app.core.errors import PROBLEM_RESPONSES, NotFound
 from app.dashboard import service
 from app.dashboard.figures import figure_json
@@ -111,14 +111,6 @@ def static_file(path: str) -> FileResponse:
 
 # --------------------------------------------------------------------------- JSON views
 
-def _not_found(db, request: Request, principal: Principal, action: str, *,
-               patient_id: uuid.UUID | None = None, session_id: uuid.UUID | None = None) -> NotFound:
-    record_event(db, request, principal, action, Outcome.not_found, patient_id=patient_id,
-                 session_id=session_id)
-    what = f"patient {patient_id}" if patient_id else f"session {session_id}"
-    return NotFound(f"no {what}")
-
-
 @api.get("/dashboard/patients", response_model=PatientList)
 def dashboard_patients(
     request: Request, db: SessionDep, principal: PatientsReader,
@@ -137,7 +129,8 @@ def dashboard_patient(request: Request, patient_id: uuid.UUID, db: SessionDep,
     """One patient's sessions with status in words and their POFF summary."""
     page = service.patient_page(db, principal, patient_id)
     if page is None:
-        raise _not_found(db, request, principal, "dashboard.patient", patient_id=patient_id)
+        raise not_found(db, request, principal, "dashboard.patient", f"no patient {patient_id}",
+                        patient_id=patient_id)
     record_event(db, request, principal, "dashboard.patient", Outcome.allowed, patient_id=page.id)
     return page
 
@@ -148,7 +141,8 @@ def dashboard_session(request: Request, session_id: uuid.UUID, db: SessionDep,
     """A session: progress while processing, the reason in words when failed, the report view."""
     page = service.session_page(db, principal, session_id)
     if page is None:
-        raise _not_found(db, request, principal, "dashboard.session", session_id=session_id)
+        raise not_found(db, request, principal, "dashboard.session", f"no session {session_id}",
+                        session_id=session_id)
     record_event(db, request, principal, "dashboard.session", Outcome.allowed,
                  patient_id=page.patient_id, session_id=page.id)
     return page
@@ -162,7 +156,8 @@ def trend_figures(request: Request, patient_id: uuid.UUID, db: SessionDep,
     """Per limb: dominant frequency and peak-to-peak amplitude over time (Plotly JSON)."""
     result = service.patient_trends(db, principal, patient_id)
     if result is None:
-        raise _not_found(db, request, principal, "figure.trends", patient_id=patient_id)
+        raise not_found(db, request, principal, "figure.trends", f"no patient {patient_id}",
+                        patient_id=patient_id)
     record_event(db, request, principal, "figure.trends", Outcome.allowed, patient_id=patient_id)
     return result
 
@@ -176,12 +171,13 @@ def session_figures(request: Request, session_id: uuid.UUID, db: SessionDep,
     """
     found = service.session_report(db, principal, session_id)
     if found is None:
-        raise _not_found(db, request, principal, "figure.session", session_id=session_id)
+        raise not_found(db, request, principal, "figure.session", f"no session {session_id}",
+                        session_id=session_id)
     session, report, _ = found
     if report is None:
-        record_event(db, request, principal, "figure.session", Outcome.not_found,
-                     patient_id=session.patient_id, session_id=session.id, detail="not analysed yet")
-        raise NotFound(f"session {session_id} has no report yet")
+        raise not_found(db, request, principal, "figure.session",
+                        f"session {session_id} has no report yet", patient_id=session.patient_id,
+                        session_id=session.id, detail="not analysed yet")
     body = "{" + ",".join(f'"{kind}":{figure_json(build(report))}'
                           for kind, build in service.SESSION_FIGURES.items()) + "}"
     record_event(db, request, principal, "figure.session", Outcome.allowed,

@@ -21,12 +21,11 @@ from starlette.requests import ClientDisconnect
 
 from app.analysis.errors import Problem
 from app.api.deps import STATION, Principal, SessionDep, SettingsDep, allow
-from app.audit.service import record_event
+from app.audit.service import not_found, record_event
 from app.core.errors import (
     PROBLEM_MEDIA_TYPE,
     PROBLEM_RESPONSES,
     BadRequest,
-    NotFound,
     PayloadTooLarge,
     ProblemDetail,
 )
@@ -185,9 +184,8 @@ def read_session(request: Request, session_id: uuid.UUID, db: SessionDep,
     """
     session = repository.get_session(db, principal, session_id)
     if session is None:
-        record_event(db, request, principal, "session.read", Outcome.not_found,
-                     session_id=session_id)
-        raise NotFound(f"no session {session_id}")
+        raise not_found(db, request, principal, "session.read", f"no session {session_id}",
+                        session_id=session_id)
     record_event(db, request, principal, "session.read", Outcome.allowed,
                  patient_id=session.patient_id, session_id=session.id)
     return session_view(session, principal, db)

@@ -12,8 +12,8 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Query, Request
 
 from app.api.deps import Principal, SessionDep, allow
-from app.audit.service import record_event
-from app.core.errors import PROBLEM_RESPONSES, NotFound
+from app.audit.service import not_found, record_event
+from app.core.errors import PROBLEM_RESPONSES
 from app.models import Outcome, Role
 from app.patients import repository
 from app.patients.schemas import PatientDetail, PatientOut
@@ -53,9 +53,8 @@ def read_patient(request: Request, patient_id: uuid.UUID, db: SessionDep,
     """One patient with their sessions (newest first)."""
     patient = repository.get_patient(db, principal, patient_id)
     if patient is None:
-        record_event(db, request, principal, "patient.read", Outcome.not_found,
-                     patient_id=patient_id)
-        raise NotFound(f"no patient {patient_id}")
+        raise not_found(db, request, principal, "patient.read", f"no patient {patient_id}",
+                        patient_id=patient_id)
     sessions = repository.patient_sessions(db, patient.id)
     record_event(db, request, principal, "patient.read", Outcome.allowed, patient_id=patient.id)
     return patient_detail(patient, sessions, identified=identified(principal))

@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session
 
 from app.analysis.report import Report
 from app.api.deps import Principal, SessionDep, allow
-from app.audit.service import record_event
+from app.audit.service import not_found, record_event
 from app.core.db import after_commit
 from app.core.errors import PROBLEM_RESPONSES, NotFound
 from app.models import Outcome, Patient, RecordingSession, Role, SessionStatus
@@ -74,8 +74,8 @@ def _session_or_404(db: Session, request: Request, principal: Principal, action:
     statement = statement if statement is not None else patients.readable_sessions(principal)
     session = db.scalar(statement.where(RecordingSession.id == session_id))
     if session is None:
-        record_event(db, request, principal, action, Outcome.not_found, session_id=session_id)
-        raise NotFound(f"no session {session_id}")
+        raise not_found(db, request, principal, action, f"no session {session_id}",
+                        session_id=session_id)
     return session
 
 
@@ -161,9 +161,8 @@ def patient_history(request: Request, patient_id: uuid.UUID, db: SessionDep,
     each contactless point with the session's accelerometer ground truth if it had one."""
     patient = patients.get_patient(db, principal, patient_id)
     if patient is None:
-        record_event(db, request, principal, "patient.history", Outcome.not_found,
-                     patient_id=patient_id)
-        raise NotFound(f"no patient {patient_id}")
+        raise not_found(db, request, principal, "patient.history", f"no patient {patient_id}",
+                        patient_id=patient_id)
     who = identified(principal)
     limbs: dict[str, LimbHistory] = {}
     for limb, methods in repository.history_rows(db, patient.id).items():
