@@ -541,14 +541,18 @@ def analyze_session(rec: SessionRecording, params: AnalysisParameters | None = N
 
 
 def analyze_bundle(path: Path | str, params: AnalysisParameters | None = None,
-                   progress: Progress | None = None) -> Report:
-    """Open a bundle (directory or archive) and analyse it (see :func:`analyze_session`)."""
+                   progress: Progress | None = None, *, verify_hashes: bool = True) -> Report:
+    """Open a bundle (directory or archive) and analyse it (see :func:`analyze_session`).
+
+    ``verify_hashes=False`` skips re-hashing the files against the manifest, for a caller
+    that has just checked every file's SHA-256 itself (the pipeline's materialisation).
+    """
     from app.analysis.io.bundle import open_bundle
 
     progress = progress or _noop
     t0 = time.perf_counter()
     progress("decode", 0.0)
-    with open_bundle(path) as rec:
+    with open_bundle(path, verify_hashes=verify_hashes) as rec:
         read_s = time.perf_counter() - t0
         report = analyze_session(rec, params, progress)
     report.timings_s["read"] = round(read_s, 3)

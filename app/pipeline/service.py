@@ -253,8 +253,9 @@ def process_request(
 def _analyze(bundle: Path, params: AnalysisParameters, progress: Any) -> Report:
     from app.analysis import analyze_bundle  # heavy (OpenCV, SciPy): import when needed
 
-    report = analyze_bundle(bundle, params, progress)
-    return report if isinstance(report, Report) else Report.model_validate(report)
+    # materialise_bundle checked every file's SHA-256 while copying it out of the store
+    # (the digests ingest verified against the manifest): no second pass here.
+    return analyze_bundle(bundle, params, progress, verify_hashes=False)
 
 
 def _is_time_limit(exc: BaseException) -> bool:
