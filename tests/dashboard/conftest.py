@@ -15,8 +15,6 @@ was one (and on any uncaught JavaScript error).
 """
 from __future__ import annotations
 
-import socket
-import threading
 import time
 import uuid
 from collections.abc import Iterator
@@ -35,6 +33,7 @@ from app.core.security import hash_password, hash_station_key
 from app.dashboard.demo import DemoVisit, seed_demo
 from app.models import Patient, RecordingSession, Role, SessionStatus, Site, Station, User
 from tests.conftest import REPO_DIR, require_service
+from tests.service.ingest_helpers import live_server as serve_app
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
@@ -70,12 +69,6 @@ class LiveServer:
     sessions: dict[str, RecordingSession] = field(default_factory=dict)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _wait_processed(factory, ids: list[uuid.UUID], timeout_s: float) -> list[RecordingSession]:
     deadline = time.monotonic() + timeout_s
     while True:
@@ -91,7 +84,6 @@ def _wait_processed(factory, ids: list[uuid.UUID], timeout_s: float) -> list[Rec
 
 @pytest.fixture(scope="module")
 def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
-    import uvicorn
 
     from app.main import create_app
     from app.pipeline import embedded
@@ -141,27 +133,16 @@ def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer
     failed = [r for r in rows if r.status is SessionStatus.failed]
     assert len(done) == 3 and len(failed) == 1, [(r.status, r.error) for r in rows]
 
-    port = _free_port()
-    server = uvicorn.Server(uvicorn.Config(create_app(settings), host="127.0.0.1", port=port,
-                                           log_level="warning", lifespan="on"))
-    thread = threading.Thread(target=server.run, daemon=True, name="uvicorn-dashboard-test")
-    thread.start()
-    deadline = time.monotonic() + 30
-    while not server.started:
-        if time.monotonic() > deadline or not thread.is_alive():
-            raise RuntimeError("uvicorn did not start")
-        time.sleep(0.05)
-    try:
-        yield LiveServer(
-            base_url=f"http://127.0.0.1:{port}", settings=settings, factory=factory,
-            patient_id=patient_id, other_patient_id=other_patient_id,
-            sessions={"first": done[0], "no_accel": done[1], "latest": done[2], "failed": failed[0],
-                      "queued": queued_row},
-        )
-    finally:
-        server.should_exit = True
-        thread.join(timeout=10)
-        engine.dispose()
+    with serve_app(create_app(settings)) as base_url:
+        try:
+            yield LiveServer(
+                base_url=base_url, settings=settings, factory=factory,
+                patient_id=patient_id, other_patient_id=other_patient_id,
+                sessions={"first": done[0], "no_accel": done[1], "latest": done[2],
+                          "failed": failed[0], "queued": queued_row},
+            )
+        finally:
+            engine.dispose()
 
 
 @pytest.fixture(scope="module")
