@@ -4,7 +4,14 @@
   of the ``imageio-ffmpeg`` package; raw BGR frames are piped to its stdin, so encoding
   runs in a second process beside the renderer.
 * ``ffv1``: lossless FFV1 in Matroska, same pipe.
-* ``mjpg``: JPEG quality 95 (``cv2.imencode``, libjpeg-turbo) muxed into AVI by FFmpeg.
+* ``mjpg``: JPEG quality 95, 4:2:0 (``cv2.imencode``, libjpeg-turbo) muxed into AVI by
+  FFmpeg, with one restart interval per MCU row (a DRI segment and RSTn markers every
+  ``ceil(width / 16)`` MCUs, as the Azure Kinect's encoder writes them, every 450 MCUs
+  there): the ROI decode (``app.analysis.io.video``) then entropy-decodes only the MCU
+  rows it needs. The markers cost 2 bytes per MCU row plus the bits padding each row to
+  a byte: +0.044 % on the 60 s 1080p phantom of ``bench/speed.py`` (238 bytes on a 536 KB
+  frame), and change no decoded pixel (the DCT coefficients are the same); OpenCV and
+  FFmpeg open and count the frames as before. ``MJPEG_RESTART = False`` writes none.
 * ``mp4v``: OpenCV/FFmpeg MPEG-4 part 2, its default quality (a deliberately lossy case).
 
 OpenCV encoding runs in a background thread (OpenCV releases the GIL while encoding),
@@ -28,6 +35,11 @@ import cv2
 import numpy as np
 
 MJPEG_QUALITY = 95
+#: Luma pixels per MCU side at the 4:2:0 sampling the phantom writes.
+MJPEG_MCU_PX = 16
+#: Write one JPEG restart interval per MCU row (see the module docstring). Read when a
+#: sink opens; ``bench/speed.py`` turns it off to measure a recording without markers.
+MJPEG_RESTART = True
 H264_CRF = 18
 H264_PRESET = "veryfast"
 
@@ -36,6 +48,11 @@ def ffmpeg_exe() -> str:
     import imageio_ffmpeg
 
     return imageio_ffmpeg.get_ffmpeg_exe()
+
+
+def mjpeg_mcus_per_row(width_px: int) -> int:
+    """MCUs in one row of the phantom's 4:2:0 JPEGs: the restart interval of one MCU row."""
+    return -(-int(width_px) // MJPEG_MCU_PX)
 
 
 class VideoSink:
@@ -49,6 +66,10 @@ class VideoSink:
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
         self.n_frames = 0
+        self._jpeg_params = [cv2.IMWRITE_JPEG_QUALITY, MJPEG_QUALITY,
+                             cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420]
+        if MJPEG_RESTART:
+            self._jpeg_params += [cv2.IMWRITE_JPEG_RST_INTERVAL, mjpeg_mcus_per_row(width)]
         ff = [ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-y"]
         tail = ["-an", "-fflags", "+bitexact", "-map_metadata", "-1", str(self.path)]
         if codec in ("h264", "ffv1"):
@@ -108,8 +129,7 @@ class VideoSink:
                 if self._writer is not None:
                     self._writer.write(frame)
                 else:
-                    ok, jpeg = cv2.imencode(".jpg", frame,
-                                            [cv2.IMWRITE_JPEG_QUALITY, MJPEG_QUALITY])
+                    ok, jpeg = cv2.imencode(".jpg", frame, self._jpeg_params)
                     if not ok:
                         raise RuntimeError("JPEG encoding failed")
                     self._pipe(jpeg.data)
