@@ -539,9 +539,11 @@ def iter_gray_roi_frames(path: Path | str, roi_px: tuple[int, int, int, int], st
     """Yield the rectangle ``roi_px = (x0, y0, x1, y1)`` (pixels, ``[x0, x1) x [y0, y1)``)
     of frames ``start .. stop-1`` as uint8 gray ``(y1 - y0, x1 - x0)`` arrays.
 
-    For MJPEG (:func:`roi_fast_path`) each frame's packet is read undecoded and only its
-    rows down to ``y1`` are decoded, luma only: about 1.7x faster at 1080p with the
-    forearm ROI mid-frame. The pixels are those of ``cv2.imdecode(..., IMREAD_GRAYSCALE)``
+    For MJPEG (:func:`roi_fast_path`) each frame's packet is read undecoded and only luma
+    rows are decoded (:func:`decode_jpeg_gray_band`): with restart markers the MCU rows of
+    the ROI (from the last restart at a row start above it), else rows 0 to ``y1``. At
+    1080p with the forearm ROI mid-frame that decodes 6x (markers) or 2x (none) as many
+    frames per second as FFmpeg's whole-frame decode (``docs/benchmarks.md``). The pixels are those of ``cv2.imdecode(..., IMREAD_GRAYSCALE)``
     (within 1 grey level of :func:`iter_gray_frames`'s FFmpeg luma). Other codecs:
     :func:`iter_gray_frames` cropped. ``fast=False`` forces the latter, ``fast=True``
     raises ValueError where the fast path cannot run. Raises :class:`InvalidRecording`
