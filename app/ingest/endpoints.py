@@ -1,14 +1,17 @@
 """``POST /api/v1/sessions`` (one-request upload) and ``GET /api/v1/sessions/{id}``.
 
 The upload body is parsed as it arrives (:mod:`app.ingest.streaming`): the ``bundle``
-file goes straight to a spool file under ``<data>/tmp`` while its SHA-256 is computed
-(and, for a plain tar, the SHA-256 of each member: :mod:`app.ingest.tarstream`, so the
-validation does not read the extracted files back to hash them), so memory stays flat and a body over ``TREMOR_MAX_BUNDLE_BYTES`` is refused with 413
+file goes straight to a spool file under ``<data>/tmp`` while its SHA-256 is computed.
+For a plain tar, each member's SHA-256 is computed too and each large member's data
+goes to a file of its own (:mod:`app.ingest.tarstream`), so the validation neither
+reads the files back to hash them nor copies them out of the spool: every byte is
+written once. Memory stays flat and a body over ``TREMOR_MAX_BUNDLE_BYTES`` is refused with 413
 as soon as it crosses the limit (or before reading, from ``Content-Length``). Larger
 bundles use the resumable tus upload (:mod:`app.ingest.tus`, included here).
 """
 from __future__ import annotations
 
+import hashlib
 import uuid
 from datetime import date, datetime
 from typing import Annotated
@@ -31,7 +34,8 @@ from app.core.errors import (
 )
 from app.ingest import tus
 from app.ingest.service import ingest_bundle
-from app.ingest.storage import HashingWriter, ObjectStore, TooLarge
+from app.ingest.spool import SparseSpool
+from app.ingest.storage import ObjectStore, TooLarge
 from app.ingest.streaming import MultipartError, ThreadedSink, spool_multipart_file
 from app.ingest.tarstream import TarRangeHasher
 from app.models import Outcome, Patient, RecordingSession, Role, SessionStatus
@@ -143,9 +147,10 @@ async def upload_session(request: Request, response: Response, db: SessionDep,
     await run_in_threadpool(db.rollback)
     store = ObjectStore(settings.data_dir)
     spool = store.scratch_file(".upload")
-    writer = HashingWriter(spool)
-    members = TarRangeHasher(settings.max_entries)
-    sink = ThreadedSink(writer.hash_part, writer.write_part, members.update)
+    sparse = SparseSpool(spool, store.scratch_file(".members"))
+    bundle_hash = hashlib.sha256()
+    members = TarRangeHasher(settings.max_entries, spool=sparse)
+    sink = ThreadedSink(bundle_hash.update, members.update)
     try:
         try:
             await spool_multipart_file(request.stream(), request.headers.get("content-type"),
@@ -161,14 +166,15 @@ async def upload_session(request: Request, response: Response, db: SessionDep,
         except ClientDisconnect:  # nobody to answer; the spool is removed below
             await sink.abandon()
             return Response(status_code=400)  # type: ignore[return-value]
-        writer.close()
+        await run_in_threadpool(members.finish)
         assert principal.station is not None
         session, duplicate = await run_in_threadpool(
-            ingest_bundle, db, principal.station, spool, writer.hexdigest(),
-            settings=settings, request=request, range_digests=members.digests)
+            ingest_bundle, db, principal.station, spool, bundle_hash.hexdigest(),
+            settings=settings, request=request, range_digests=members.digests, sparse=sparse)
     finally:
-        writer.close()
+        sparse.close()
         store.remove_tree(spool)
+        store.remove_tree(sparse.divert_dir)
     if duplicate:
         response.status_code = 200
     return SessionAccepted(id=session.id, status=session.status, duplicate=duplicate)

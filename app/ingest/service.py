@@ -47,6 +47,7 @@ from app.core.config import Settings, get_settings
 from app.core.db import after_commit, after_rollback
 from app.core.errors import AppError, UnprocessableContent
 from app.ingest.archive import ArchiveLimits, ExtractedFile, extract_archive
+from app.ingest.spool import SparseSpool
 from app.ingest.storage import CreatedObjects, ObjectStore
 from app.models import (
     ActorType,
@@ -113,18 +114,21 @@ def _flush_files(root: Path, files: list[ExtractedFile]) -> None:
 def validate_bundle(archive_path: Path, scratch: Path, station: Station,
                     limits: ArchiveLimits,
                     range_digests: Mapping[tuple[int, int], str] | None = None,
+                    sparse: SparseSpool | None = None,
                     ) -> tuple[Manifest, list[tuple[str, int]]]:
     """Extract ``archive_path`` into ``scratch`` and check all of it.
 
     ``range_digests`` (see :func:`~app.ingest.archive.extract_archive`) are the member
     SHA-256s computed while the archive arrived; with the digests of the members
     hashed while being decompressed, they are handed to ``check_bundle`` as
-    ``known_digests``, so no extracted file is read back just to be hashed.
+    ``known_digests``, so no extracted file is read back just to be hashed. ``sparse``:
+    ``archive_path`` is that spool, whose large members are linked, not copied.
 
     Returns the manifest and the extracted files as ``(bundle path, size)``; raises
     :class:`BundleRejected` with every problem found.
     """
-    extraction = extract_archive(archive_path, scratch, limits, range_digests=range_digests)
+    extraction = extract_archive(archive_path, scratch, limits, range_digests=range_digests,
+                                 sparse=sparse)
     if extraction.problems:
         raise BundleRejected(extraction.problems)
     from app.analysis.io.bundle import check_bundle
@@ -153,6 +157,7 @@ def ingest_bundle(
     db: Session, station: Station, archive_path: Path, sha256: str | None = None, *,
     settings: Settings | None = None, request: Request | None = None,
     range_digests: Mapping[tuple[int, int], str] | None = None,
+    sparse: SparseSpool | None = None,
 ) -> tuple[RecordingSession, bool]:
     """Validate and store one uploaded bundle archive for ``station``.
 
@@ -176,6 +181,9 @@ def ingest_bundle(
         SHA-256 of byte ranges of the archive computed while it was received
         (:class:`~app.ingest.tarstream.TarRangeHasher`): spares re-hashing the
         extracted files.
+    sparse
+        ``archive_path`` is this finished spool (its large members already in files
+        of their own, see :mod:`app.ingest.tarstream`).
 
     Returns
     -------
@@ -210,7 +218,7 @@ def ingest_bundle(
     try:
         try:
             manifest, files = validate_bundle(archive_path, scratch, station,
-                                              archive_limits(settings), range_digests)
+                                              archive_limits(settings), range_digests, sparse)
         except BundleRejected as exc:
             record_event(db, request, principal, UPLOAD_ACTION, Outcome.denied,
                          detail=f"invalid bundle: {exc.detail}")

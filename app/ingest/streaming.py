@@ -1,9 +1,8 @@
 """Receive a request body to disk without holding it in memory.
 
-:class:`ThreadedSink` double-buffers: while one buffer (``buffer_bytes``, 4 MiB) is
-being hashed and written in a worker thread, the event loop keeps receiving into the
-next one, so network, SHA-256 and disk overlap on two cores and at most two buffers
-are in memory. :func:`spool_multipart_file` streams the one file field of a
+:class:`ThreadedSink` hands the received chunks (not copies) in 4 MiB buffers to
+writer threads, one per writer, while the event loop keeps receiving, so network,
+SHA-256s and disk overlap on two cores with at most ``depth`` buffers in memory. :func:`spool_multipart_file` streams the one file field of a
 ``multipart/form-data`` body through ``python-multipart``'s push parser (Starlette's
 ``request.form()`` would spool it too, but through its own temporary file: a second
 copy on disk). The parser finds boundaries with ``bytes.find``: about 2 GB/s of a
@@ -13,6 +12,8 @@ feeds. :func:`spool_body` does the same for a raw body (tus PATCH).
 from __future__ import annotations
 
 import asyncio
+import queue
+import threading
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
 
@@ -27,54 +28,122 @@ MAX_OTHER_FIELD_BYTES = 64 << 10
 
 
 class ThreadedSink:
-    """Feed bytes from the event loop; each ``writer`` runs in its own thread, per buffer.
+    """Feed bytes from the event loop; each ``writer`` consumes them in a thread of its own.
 
-    The writers of one buffer (e.g. the SHA-256 and the file write) run in parallel:
-    ``hashlib`` and file I/O release the GIL, so on two cores the hash no longer
-    waits for the disk nor the disk for the hash. A buffer is handed over only when
-    every writer of the previous one has finished, so each writer sees the stream in
-    order.
+    Buffers are lists of the received chunks themselves, not copies (bytes, or
+    memoryviews of bytes, which nobody modifies), of about ``buffer_bytes`` each. Every
+    writer (e.g. a SHA-256, the file write) has its own thread and goes through the
+    buffers in order at its own pace: ``hashlib`` and file I/O release the GIL, so the
+    two cores stay busy with whichever writer has work, instead of every writer waiting
+    for the slowest at each buffer. At most ``depth`` buffers are in memory: ``feed``
+    waits while the slowest writer is that far behind. A writer's exception stops the
+    stream and is raised by the next ``feed`` or by ``flush``.
     """
 
-    def __init__(self, *writers: Callable[[bytearray], None], buffer_bytes: int = BUFFER_BYTES):
+    def __init__(self, *writers: Callable[[bytes | memoryview], None],
+                 buffer_bytes: int = BUFFER_BYTES, depth: int = 4):
         if not writers:
             raise ValueError("ThreadedSink needs at least one writer")
+        if depth < 1:
+            raise ValueError(f"depth must be >= 1, got {depth}")
         self._writers = writers
-        self.buffer_bytes = buffer_bytes
-        self._buf = bytearray()
-        self._pending: asyncio.Future | None = None
+        self.buffer_bytes, self.depth = buffer_bytes, depth
+        self._chunks: list[bytes | memoryview] = []
+        self._size = 0
+        self._queues: list[queue.SimpleQueue] = []
+        self._threads: list[threading.Thread] = []
+        self._done = [0] * len(writers)  # buffers each writer has finished
+        self._submitted = 0
+        self._error: BaseException | None = None
+        self._cancelled = False
+        self._progress: asyncio.Event | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
 
-    async def feed(self, data: bytes | bytearray | memoryview) -> None:
-        self._buf += data
-        if len(self._buf) >= self.buffer_bytes:
+    async def feed(self, data: bytes | memoryview) -> None:
+        """Queue ``data`` (not copied: it must not change afterwards)."""
+        if isinstance(data, bytearray):  # mutable: the caller may reuse it
+            data = bytes(data)
+        self._chunks.append(data)
+        self._size += len(data)
+        if self._size >= self.buffer_bytes:
             await self._submit()
 
+    def _start(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        self._progress = asyncio.Event()
+        for i, w in enumerate(self._writers):
+            q: queue.SimpleQueue = queue.SimpleQueue()
+            t = threading.Thread(target=self._run, args=(i, w, q), daemon=True,
+                                 name=f"ingest-sink-{i}")
+            self._queues.append(q)
+            self._threads.append(t)
+            t.start()
+
+    def _run(self, i: int, writer: Callable, q: queue.SimpleQueue) -> None:
+        while (chunks := q.get()) is not None:
+            if self._error is None and not self._cancelled:
+                try:
+                    for chunk in chunks:
+                        writer(chunk)
+                except BaseException as exc:  # noqa: BLE001 - raised by feed/flush
+                    self._error = exc
+            self._done[i] += 1
+            assert self._loop is not None and self._progress is not None
+            try:
+                self._loop.call_soon_threadsafe(self._progress.set)
+            except RuntimeError:  # the loop is closed: nobody is waiting
+                pass
+
+    async def _wait(self, behind: int) -> None:
+        """Until the slowest writer is at most ``behind`` buffers behind (or failed)."""
+        assert self._progress is not None
+        while self._submitted - min(self._done) > behind and self._error is None:
+            self._progress.clear()
+            if self._submitted - min(self._done) <= behind:
+                break
+            await self._progress.wait()
+        if self._error is not None:
+            error, self._error = self._error, None
+            self._cancelled = True
+            self._stop()
+            raise error
+
     async def _submit(self) -> None:
-        if self._pending is not None:
-            pending, self._pending = self._pending, None
-            await pending
-        if self._buf:
-            buf, self._buf = self._buf, bytearray()
-            loop = asyncio.get_running_loop()
-            self._pending = asyncio.gather(*(loop.run_in_executor(None, w, buf)
-                                             for w in self._writers))
+        if not self._threads:
+            self._start()
+        await self._wait(self.depth - 1)
+        if self._chunks:
+            chunks, self._chunks, self._size = self._chunks, [], 0
+            # One copy into one object: each writer then makes one call per buffer, and a
+            # SHA-256 releases the GIL for a whole 4 MiB instead of for each 64 KiB chunk
+            # (a thread that gives the GIL back that often waits up to the 5 ms switch
+            # interval to get it again while the event loop runs Python).
+            data = chunks[0] if len(chunks) == 1 else b"".join(chunks)
+            self._submitted += 1
+            for q in self._queues:
+                q.put((data,))
+
+    def _stop(self) -> None:
+        for q in self._queues:
+            q.put(None)
+        self._queues = []
 
     async def flush(self) -> None:
-        """Write what is buffered and wait for every write to finish."""
+        """Write what is buffered and wait for every writer to finish it all."""
         await self._submit()
-        if self._pending is not None:
-            pending, self._pending = self._pending, None
-            await pending
+        await self._wait(0)
+        self._stop()
 
     async def abandon(self) -> None:
-        """Drop the buffer; wait for a running write so the file can be removed safely."""
-        self._buf = bytearray()
-        if self._pending is not None:
-            pending, self._pending = self._pending, None
+        """Drop what is buffered; wait for running writes so files can be removed safely."""
+        self._chunks, self._size = [], 0
+        self._cancelled = True
+        if self._threads:
             try:
-                await pending
+                await self._wait(0)
             except Exception:
                 pass
+            self._stop()
 
 
 async def spool_body(chunks: AsyncIterator[bytes], sink: ThreadedSink, max_bytes: int) -> int:
@@ -125,7 +194,7 @@ async def spool_multipart_file(
     boundary = multipart_boundary(content_type)
     state: dict[str, object] = {"part": None, "found": False, "size": 0, "other": 0,
                                 "ended": False, "filename": None}
-    pending: list[bytes] = []
+    pending: list[memoryview] = []
     header_field = bytearray()
     header_value = bytearray()
 
@@ -170,7 +239,7 @@ async def spool_multipart_file(
             if size > max_bytes:
                 raise TooLarge(max_bytes)
             state["size"] = size
-            pending.append(data[start:end])
+            pending.append(memoryview(data)[start:end])  # a view: no copy
         else:
             other = int(state["other"]) + n  # type: ignore[call-overload]
             if other > MAX_OTHER_FIELD_BYTES:

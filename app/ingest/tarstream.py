@@ -1,8 +1,7 @@
 """SHA-256 of each tar member's data while the archive streams in (no second read).
 
-:class:`TarRangeHasher` is fed the archive's bytes in order (one more writer of
-:class:`~app.ingest.streaming.ThreadedSink`, beside the spool write and the bundle
-SHA-256) and walks the tar headers as they pass. For every regular member it records
+:class:`TarRangeHasher` is fed the archive's bytes in order (a writer of
+:class:`~app.ingest.streaming.ThreadedSink`, beside the bundle SHA-256) and walks the tar headers as they pass. For every regular member it records
 the SHA-256 of the member's data range, keyed by ``(offset_bytes, size_bytes)`` in the
 archive.
 
@@ -14,10 +13,22 @@ same range was hashed here; a header this walker reads differently (pax override
 GNU sparse, anything odd) only yields a miss, and the file is then hashed by
 :func:`~app.analysis.io.bundle.check_bundle` as before. Nothing here can make a wrong
 digest be trusted; the walker just stops (``dead``) on what it does not follow.
+
+Given a :class:`~app.ingest.spool.SparseSpool`, the walker also *writes* the archive (the one-request
+upload's spool): the data of every large regular member it follows goes straight into
+its own file (``diverted``, keyed by the same byte range) and only the rest (headers,
+pax records, small members, padding, and everything after the walker stops) into the
+spool at its offset. The spool is then the archive with holes where diverted data
+belongs, and the extractor hard-links each diverted file into place instead of copying
+its bytes: every byte is written to disk once. If the extractor's reading of the
+headers disagrees with the walker's anywhere, it puts the diverted bytes back into
+the holes (:meth:`~app.ingest.spool.SparseSpool.restore`) and extracts the plain way.
 """
 from __future__ import annotations
 
 import hashlib
+
+from app.ingest.spool import SparseSpool
 
 BLOCK_BYTES = 512
 MAX_PAX_BYTES = 1 << 20
@@ -92,10 +103,14 @@ class TarRangeHasher:
         Stop recording (and walking) after this many regular members: bounds the
         dictionary like :attr:`~app.ingest.archive.ArchiveLimits.max_entries` bounds
         the extraction.
+    spool
+        Also write the stream there (see the module docstring); ``None``: hash only.
     """
 
-    def __init__(self, max_members: int = 20_000):
+    def __init__(self, max_members: int = 20_000, spool: SparseSpool | None = None):
         self.max_members = max_members
+        self.spool = spool
+        self._diverting = False
         self.digests: dict[tuple[int, int], str] = {}
         self.dead = False
         self._pos = 0  # absolute offset of the next byte fed
@@ -110,24 +125,50 @@ class TarRangeHasher:
         self._first = True
 
     def update(self, data: bytes | bytearray | memoryview) -> None:
-        """Consume the next bytes of the stream (never raises: a failure stops the walk)."""
-        if self.dead:
-            return
-        try:
-            self._update(memoryview(data).cast("B"))
-        except Exception:  # noqa: BLE001 - an optimisation must not fail the upload
-            self._stop()
+        """Consume the next bytes of the stream.
+
+        A walking failure only stops the walk; with a spool, the bytes are written
+        whatever happens, and an OS error writing them propagates.
+        """
+        view = memoryview(data).cast("B")
+        start = self._pos
+        if not self.dead:
+            try:
+                self._update(view)
+            except OSError:
+                raise
+            except Exception:  # noqa: BLE001 - an optimisation must not fail the upload
+                self._stop()
+        if self.dead:  # the rest of this piece, and all that follows, goes to the spool
+            done = self._pos - start
+            if self.spool is not None and done < len(view):
+                self.spool.write_at(self._pos, view[done:])
+            self._pos = start + len(view)
 
     def _stop(self) -> None:
         self.dead = True
         self._hash = None
         self._meta = None
+        if self._diverting and self.spool is not None:
+            self.spool.cancel()
+        self._diverting = False
+
+    def finish(self) -> None:
+        """The whole stream has been fed: complete the spool (no-op without one)."""
+        if self.spool is not None:
+            if self._diverting:
+                self._stop()  # a member cut short: its part goes back into the spool
+            self.spool.finish()
 
     def _update(self, view: memoryview) -> None:
         while view and not self.dead:
             if self._remaining:
                 n = min(self._remaining, len(view))
                 piece = view[:n]
+                if self._diverting:
+                    self.spool.divert(piece)  # type: ignore[union-attr]
+                elif self.spool is not None:
+                    self.spool.write_at(self._pos, piece)
                 if self._hash is not None:
                     self._hash.update(piece)
                 elif self._meta is not None:
@@ -139,11 +180,15 @@ class TarRangeHasher:
                     self._end_entry()
             elif self._pad:
                 n = min(self._pad, len(view))
+                if self.spool is not None:
+                    self.spool.write_at(self._pos, view[:n])
                 self._pad -= n
                 self._pos += n
                 view = view[n:]
             else:
                 n = min(BLOCK_BYTES - len(self._header), len(view))
+                if self.spool is not None:
+                    self.spool.write_at(self._pos, view[:n])
                 self._header += view[:n]
                 self._pos += n
                 view = view[n:]
@@ -180,6 +225,7 @@ class TarRangeHasher:
                 return
             self._range = (self._pos, size)
             self._hash = hashlib.sha256()
+            self._diverting = self.spool is not None and self.spool.begin(self._pos, size)
         elif kind in (b"x", b"g"):
             if size > MAX_PAX_BYTES:
                 self._stop()
@@ -194,6 +240,9 @@ class TarRangeHasher:
             self._end_entry()
 
     def _end_entry(self) -> None:
+        if self._diverting:
+            self.spool.end()  # type: ignore[union-attr]
+            self._diverting = False
         if self._hash is not None and self._range is not None:
             self.digests[self._range] = self._hash.hexdigest()
         elif self._meta is not None:

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from app.ingest.archive import extract_archive
+from app.ingest.spool import SparseSpool
 from app.ingest.tarstream import TarRangeHasher
 from tests.service.ingest_helpers import tar_bytes, tar_special, zip_bytes
 
@@ -105,3 +106,135 @@ def test_decompressed_members_are_hashed_as_written(tmp_path: Path, fmt: str) ->
     assert not result.problems
     assert {f.path: f.sha256 for f in result.files} == {
         name: hashlib.sha256(body).hexdigest() for name, body in FILES.items()}
+
+
+# -- SparseSpool: the walker writes the archive, large members to files of their own --
+
+BIG = {
+    "manifest.json": b'{"a": 1}',
+    "kinect/color.avi": os.urandom(300_000),  # diverted (>= min_bytes below)
+    "kinect/frames.csv": b"frame,timestamp_us\n" * 40,  # small: stays in the spool
+    "kinect/depth/" + "d" * 120 + ".bin": os.urandom(70_001),  # pax long name, diverted
+    "kinect/depth/last.bin": os.urandom(65_536),  # diverted, ends on a block boundary
+}
+MIN_BYTES = 65_536
+
+
+def _big_archive() -> bytes:
+    return tar_bytes([(tarfile.TarInfo(name), body) for name, body in BIG.items()])
+
+
+def _spool_feed(tmp_path: Path, data: bytes, step: int) -> tuple[TarRangeHasher, SparseSpool]:
+    spool = SparseSpool(tmp_path / "a.upload", tmp_path / "members", min_bytes=MIN_BYTES)
+    walker = TarRangeHasher(100, spool=spool)
+    try:
+        for i in range(0, len(data), step):
+            walker.update(bytes(data[i:i + step]))
+        walker.finish()
+    finally:
+        spool.close()
+    return walker, spool
+
+
+@pytest.mark.parametrize("step", [1000, 4096, 1 << 20])
+def test_spool_has_holes_where_large_members_went_and_restores_exactly(
+        tmp_path: Path, step: int) -> None:
+    data = _big_archive()
+    walker, spool = _spool_feed(tmp_path, data, step)
+    with tarfile.open(fileobj=__import__("io").BytesIO(data)) as tf:
+        large = {(m.offset_data, m.size) for m in tf.getmembers()
+                 if m.isreg() and m.size >= MIN_BYTES}
+    assert set(spool.diverted) == large and len(large) == 3
+    raw = (tmp_path / "a.upload").read_bytes()
+    assert len(raw) == len(data)
+    for (offset, size), path in spool.diverted.items():
+        assert path.read_bytes() == data[offset:offset + size]
+        assert raw[offset:offset + size] == bytes(size)  # a hole: nothing written there
+        assert walker.digests[(offset, size)] == hashlib.sha256(path.read_bytes()).hexdigest()
+    spool.restore()
+    assert (tmp_path / "a.upload").read_bytes() == data
+
+
+def test_extraction_links_diverted_members_and_matches_a_plain_extraction(tmp_path: Path) -> None:
+    data = _big_archive()
+    walker, spool = _spool_feed(tmp_path, data, 8192)
+    dest = tmp_path / "out"
+    dest.mkdir()
+    result = extract_archive(tmp_path / "a.upload", dest, range_digests=walker.digests,
+                             sparse=spool)
+    assert result.ok, result.problems
+    for name, body in BIG.items():
+        assert (dest / name).read_bytes() == body
+    linked = [f for f in result.files if (dest / f.path).stat().st_nlink == 2]
+    assert sorted(f.path for f in linked) == sorted(n for n, b in BIG.items() if len(b) >= MIN_BYTES)
+    assert all(f.sha256 == hashlib.sha256(BIG[f.path]).hexdigest() for f in result.files)
+
+
+def test_a_walk_stopped_half_way_still_leaves_a_complete_archive(tmp_path: Path) -> None:
+    data = bytearray(_big_archive())
+    with tarfile.open(fileobj=__import__("io").BytesIO(bytes(data))) as tf:
+        members = [m for m in tf.getmembers() if m.isreg()]
+    data[members[3].offset + 10] ^= 0xFF  # corrupt the 4th header: the walk stops there
+    walker, spool = _spool_feed(tmp_path, bytes(data), 5000)
+    assert walker.dead
+    assert set(spool.diverted) == {(members[1].offset_data, members[1].size)}
+    spool.restore()
+    assert (tmp_path / "a.upload").read_bytes() == bytes(data)
+
+
+def test_headers_read_otherwise_than_the_walker_fall_back_to_a_restored_spool(
+        tmp_path: Path) -> None:
+    # Two archives back to back: tarfile stops at the first end-of-archive blocks, the
+    # walker reads on and diverts a member tarfile never reaches.
+    second = tar_bytes([(tarfile.TarInfo("kinect/extra.bin"), os.urandom(100_000))])
+    data = _big_archive() + second
+    _, spool = _spool_feed(tmp_path, data, 4096)
+    assert len(spool.diverted) == 4
+    dest = tmp_path / "out"
+    dest.mkdir()
+    result = extract_archive(tmp_path / "a.upload", dest, sparse=spool)
+    assert result.ok, result.problems
+    assert sorted(f.path for f in result.files) == sorted(BIG)
+    for name, body in BIG.items():
+        assert (dest / name).read_bytes() == body
+    assert (tmp_path / "a.upload").read_bytes() == data  # restored before re-extracting
+    assert not (dest / "kinect/extra.bin").exists()
+
+
+def test_a_write_error_is_raised_not_swallowed(tmp_path: Path) -> None:
+    spool = SparseSpool(tmp_path / "a.upload", tmp_path / "members", min_bytes=MIN_BYTES)
+    walker = TarRangeHasher(100, spool=spool)
+    data = _big_archive()
+    (tmp_path / "members").chmod(0o500)  # the first diverted member cannot be created
+    try:
+        if os.geteuid() == 0:  # root ignores the mode: take the folder away instead
+            (tmp_path / "members").chmod(0o700)
+            (tmp_path / "members").rmdir()
+        with pytest.raises(OSError):
+            for i in range(0, len(data), 4096):
+                walker.update(data[i:i + 4096])
+            walker.finish()
+    finally:
+        spool.close()
+
+
+@pytest.mark.parametrize("start", [0, 1, 4095, 4096, 5000])
+def test_member_file_writes_every_byte_whatever_the_start_and_pieces(
+        tmp_path: Path, start: int) -> None:
+    from app.ingest.spool import MemberFile
+
+    path = tmp_path / "f.bin"
+    head = os.urandom(start)
+    if start:
+        path.write_bytes(head)
+    body = os.urandom(3 * MemberFile.STAGE_BYTES + 12_345)
+    out = MemberFile(path, start, create=not start)
+    pos = 0
+    for size in [1, 4095, 65_536, MemberFile.STAGE_BYTES + 7, 3, *[1 << 20] * 20]:
+        out.write(memoryview(body)[pos:pos + size])
+        pos += size
+        if pos >= len(body):
+            break
+    out.write(memoryview(body)[pos:])
+    out.close()
+    assert path.read_bytes() == head + body
