@@ -171,6 +171,7 @@ def post_multipart(url: str, key: str, archive: Path) -> tuple[int, dict]:
 
 def run_post(work: Path, archive: Path) -> dict:
     server = Server(work, archive.stat().st_size + MiB)
+    os.sync()  # no write-back of the bench's own files (the bundle, the last run) during the upload
     load = os.getloadavg()[0]
     try:
         t0 = time.perf_counter()
@@ -190,6 +191,7 @@ def run_tus(work: Path, archive: Path, chunk_mb: int) -> dict:
     from app.client.upload import UploadStateFile, _Session, sha256_file
 
     server = Server(work, archive.stat().st_size + MiB)
+    os.sync()  # no write-back of the bench's own files (the bundle, the last run) during the upload
     load = os.getloadavg()[0]
     try:
         t0 = time.perf_counter()
@@ -207,6 +209,30 @@ def run_tus(work: Path, archive: Path, chunk_mb: int) -> dict:
             "seconds": t2 - t1, "peak_rss": server.peak_rss,
             "baseline_rss": server.baseline_rss, "hash_s": t1 - t0, "cpu_s": server.cpu_used_s,
             "load": (load, os.getloadavg()[0])}
+
+
+def disk_probe(work: Path, size_bytes: int = 512 * MiB) -> dict[str, float]:
+    """MB/s of the data folder's disk for incompressible data, the two ways an upload can
+    reach it: O_DIRECT in 4 MiB writes (as the one-request upload's large members) and
+    through the page cache followed by fsync (as everything else). A virtual disk's rate
+    drifts (here 280-680 MB/s within an hour), so the bench measures it beside the runs:
+    a durable upload cannot be faster than this."""
+    import mmap
+
+    block = mmap.mmap(-1, 4 * MiB)
+    block.write(os.urandom(4 * MiB))
+    out = {}
+    for name, flags in (("direct", getattr(os, "O_DIRECT", 0)), ("buffered+fsync", 0)):
+        path = work / f"probe-{name}"
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | flags)
+        t = time.perf_counter()
+        for i in range(size_bytes // (4 * MiB)):
+            os.pwrite(fd, block, i * 4 * MiB)
+        os.fsync(fd)
+        out[name] = size_bytes / 1e6 / (time.perf_counter() - t)
+        os.close(fd)
+        path.unlink()
+    return out
 
 
 def table(rows: list[dict], size: int) -> str:
@@ -233,6 +259,7 @@ def main() -> int:
     parser.add_argument("--workdir", type=Path, default=None,
                         help="scratch folder (default a temp dir; needs ~3x the size free)")
     parser.add_argument("--keep", action="store_true", help="keep the scratch folder")
+    parser.add_argument("--repeat", type=int, default=1, help="runs of each path (default 1)")
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix="tremor-bench-ingest-", dir=args.workdir))
     try:
@@ -240,8 +267,14 @@ def main() -> int:
         archive = build_bundle(work, args.size_mb * MiB)
         print(f"built {archive} ({archive.stat().st_size / 2**30:.2f} GiB) in "
               f"{time.perf_counter() - t:.0f} s", file=sys.stderr)
-        rows = [run_post(work, archive), run_tus(work, archive, args.chunk_mb)]
+        os.sync()
+        disk = disk_probe(work)
+        rows = []
+        for _ in range(args.repeat):
+            rows += [run_post(work, archive), run_tus(work, archive, args.chunk_mb)]
         print(table(rows, archive.stat().st_size))
+        print(f"\nDisk, measured just before (512 MiB of random data): O_DIRECT "
+              f"{disk['direct']:.0f} MB/s, page cache + fsync {disk['buffered+fsync']:.0f} MB/s.")
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
