@@ -60,21 +60,18 @@ def _phantom(cache: Path, seconds: float, width: int, height: int, codec: str,
     ``_norst``) and decode to the same pixels. A cached MJPEG bundle whose first frame
     does not match ``restart`` (a cache from before the phantom wrote markers) is refused.
     """
-    from app.analysis.phantom import SimulationParams, _video, simulate_bundle
+    from app.analysis.phantom import SimulationParams, simulate_bundle
 
     short = seconds < 12  # a short clip has no room for the voluntary shake
     tag = ("_rst" if restart else "_norst") if codec == "mjpg" else ""
     out = cache / f"speed_{width}x{height}_{seconds:g}s_{codec}{tag}"
     if not (out / "bundle" / "manifest.json").is_file():
         print(f"rendering the phantom into {out} ...", file=sys.stderr, flush=True)
-        saved, _video.MJPEG_RESTART = _video.MJPEG_RESTART, restart
-        try:
-            simulate_bundle(out, SimulationParams(seconds=seconds, width=width, height=height,
-                                                  codec=codec, amplitude_mm=2.0, distance_m=3.0,
-                                                  accelerometer=False, seed=7,
-                                                  shake_s=0.0 if short else 3.0))
-        finally:
-            _video.MJPEG_RESTART = saved
+        simulate_bundle(out, SimulationParams(seconds=seconds, width=width, height=height,
+                                              codec=codec, amplitude_mm=2.0, distance_m=3.0,
+                                              accelerometer=False, seed=7,
+                                              shake_s=0.0 if short else 3.0,
+                                              mjpeg_restart_markers=restart))
     bundle = out / "bundle"
     if codec == "mjpg":
         has = _first_jpeg_restart_interval(bundle / _video_name(bundle)) is not None

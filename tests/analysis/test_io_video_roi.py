@@ -276,15 +276,15 @@ def test_phantom_mjpeg_has_one_restart_interval_per_mcu_row(mjpeg_phantom):
     assert y0 - offset == 32 and exact
 
 
-def test_phantom_restart_markers_change_no_pixel(tmp_path, monkeypatch):
+def test_phantom_restart_markers_change_no_pixel(tmp_path):
     rng = np.random.default_rng(13)
     frames = [cv2.GaussianBlur(rng.integers(0, 256, (72, 104, 3), dtype=np.uint8), (3, 3), 0)
               for _ in range(4)]
     paths = {}
     for restart in (True, False):
-        monkeypatch.setattr(_video, "MJPEG_RESTART", restart)
         paths[restart] = tmp_path / f"rst{int(restart)}.avi"
-        with _video.VideoSink(paths[restart], "mjpg", 104, 72, 30.0) as sink:
+        with _video.VideoSink(paths[restart], "mjpg", 104, 72, 30.0,
+                              restart_markers=restart) as sink:
             for frame in frames:
                 sink.write(frame)
     with_rst, without = _packets(paths[True], 4), _packets(paths[False], 4)

@@ -48,6 +48,9 @@ class SimulationParams(BaseModel):
     codec: Codec = Field(
         "mjpg", description="mjpg (default: faithful to sub-pixel motion), h264 (CRF 18, "
                             "realistic, erases weak sub-pixel motion), ffv1 (lossless), mp4v")
+    mjpeg_restart_markers: bool = Field(
+        True, description="mjpg: one JPEG restart interval per MCU row (as the Azure Kinect's "
+                          "MJPEG has restarts), which lets the ROI decode skip the rows above")
     seed: int = Field(0, ge=0, le=2**63 - 1)
     width: int = Field(REF_WIDTH_PX, ge=64, le=3840)
     height: int = Field(REF_HEIGHT_PX, ge=36, le=2160)

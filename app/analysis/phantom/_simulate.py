@@ -195,7 +195,8 @@ def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
     offsets = (np.linspace(-0.5, 0.5, k_sub) * params.exposure_s) if k_sub > 1 else np.zeros(1)
     render_s = 0.0
     step = max(1, n // 100)
-    with VideoSink(bundle / video_rel, params.codec, intr.width, intr.height, params.fps) as sink:
+    with VideoSink(bundle / video_rel, params.codec, intr.width, intr.height, params.fps,
+                   restart_markers=params.mjpeg_restart_markers) as sink:
         for i in range(n):
             r0 = time.perf_counter()
             theta = motion.angle_rad(t_s[i] + offsets)[0]
@@ -272,7 +273,9 @@ def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
         "codec": params.codec,
         "video_encoder": ({"h264": f"libx264 crf {H264_CRF} preset {H264_PRESET} yuv420p",
                            "ffv1": "ffv1 lossless",
-                           "mjpg": f"MJPEG (libjpeg) quality {MJPEG_QUALITY} in AVI",
+                           "mjpg": f"MJPEG (libjpeg) quality {MJPEG_QUALITY} in AVI"
+                                   + (", a restart interval per MCU row"
+                                      if params.mjpeg_restart_markers else ""),
                            "mp4v": "OpenCV mp4v default quality"}[params.codec]),
         "exposure_s": params.exposure_s,
         "intrinsics": calib["color"],

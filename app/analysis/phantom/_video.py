@@ -11,7 +11,7 @@
   rows it needs. The markers cost 2 bytes per MCU row plus the bits padding each row to
   a byte: +0.044 % on the 60 s 1080p phantom of ``bench/speed.py`` (238 bytes on a 536 KB
   frame), and change no decoded pixel (the DCT coefficients are the same); OpenCV and
-  FFmpeg open and count the frames as before. ``MJPEG_RESTART = False`` writes none.
+  FFmpeg open and count the frames as before. ``restart_markers=False`` writes none.
 * ``mp4v``: OpenCV/FFmpeg MPEG-4 part 2, its default quality (a deliberately lossy case).
 
 OpenCV encoding runs in a background thread (OpenCV releases the GIL while encoding),
@@ -37,9 +37,6 @@ import numpy as np
 MJPEG_QUALITY = 95
 #: Luma pixels per MCU side at the 4:2:0 sampling the phantom writes.
 MJPEG_MCU_PX = 16
-#: Write one JPEG restart interval per MCU row (see the module docstring). Read when a
-#: sink opens; ``bench/speed.py`` turns it off to measure a recording without markers.
-MJPEG_RESTART = True
 H264_CRF = 18
 H264_PRESET = "veryfast"
 
@@ -58,7 +55,8 @@ def mjpeg_mcus_per_row(width_px: int) -> int:
 class VideoSink:
     """Write uint8 BGR frames of a fixed size with one of the phantom's codecs."""
 
-    def __init__(self, path: Path, codec: str, width: int, height: int, fps: float):
+    def __init__(self, path: Path, codec: str, width: int, height: int, fps: float, *,
+                 restart_markers: bool = True):
         self.path, self.codec, self.size = Path(path), codec, (width, height)
         self._proc: subprocess.Popen | None = None
         self._writer: cv2.VideoWriter | None = None
@@ -68,7 +66,7 @@ class VideoSink:
         self.n_frames = 0
         self._jpeg_params = [cv2.IMWRITE_JPEG_QUALITY, MJPEG_QUALITY,
                              cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420]
-        if MJPEG_RESTART:
+        if restart_markers:  # one restart interval per MCU row (see the module docstring)
             self._jpeg_params += [cv2.IMWRITE_JPEG_RST_INTERVAL, mjpeg_mcus_per_row(width)]
         ff = [ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-y"]
         tail = ["-an", "-fflags", "+bitexact", "-map_metadata", "-1", str(self.path)]
