@@ -33,7 +33,7 @@ from app.core.errors import (
     ProblemDetail,
 )
 from app.ingest import tus
-from app.ingest.service import ingest_bundle
+from app.ingest.service import ingest_bundle, storage_full
 from app.ingest.spool import SparseSpool
 from app.ingest.storage import ObjectStore, TooLarge
 from app.ingest.streaming import MultipartError, ThreadedSink, spool_multipart_file
@@ -166,7 +166,17 @@ async def upload_session(request: Request, response: Response, db: SessionDep,
         except ClientDisconnect:  # nobody to answer; the spool is removed below
             await sink.abandon()
             return Response(status_code=400)  # type: ignore[return-value]
-        await run_in_threadpool(members.finish)
+        except OSError as exc:  # writing the upload: a full disk is the client's 507
+            await sink.abandon()
+            if (full := storage_full(exc)) is None:
+                raise
+            raise full from exc
+        try:
+            await run_in_threadpool(members.finish)
+        except OSError as exc:
+            if (full := storage_full(exc)) is None:
+                raise
+            raise full from exc
         assert principal.station is not None
         session, duplicate = await run_in_threadpool(
             ingest_bundle, db, principal.station, spool, bundle_hash.hexdigest(),

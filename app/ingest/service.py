@@ -79,6 +79,14 @@ class InsufficientStorage(AppError):
     status, title = 507, "Insufficient Storage"
 
 
+def storage_full(exc: OSError) -> InsufficientStorage | None:
+    """The 507 to answer when ``exc`` says the disk (or quota) is full, else ``None``."""
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return InsufficientStorage("the data folder is full; nothing was kept, "
+                                   "retry the upload later")
+    return None
+
+
 def archive_limits(settings: Settings) -> ArchiveLimits:
     """The archive bounds configured by ``TREMOR_MAX_ENTRIES`` etc."""
     return ArchiveLimits(max_entries=settings.max_entries,
@@ -257,9 +265,9 @@ def ingest_bundle(
         return session, False
     except OSError as exc:
         created.discard()
-        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
-            raise InsufficientStorage("the data folder is full; nothing was kept, "
-                                      "retry the upload later") from exc
+        full = storage_full(exc)
+        if full is not None:
+            raise full from exc
         raise
     except BaseException:
         created.discard()

@@ -64,7 +64,7 @@ from app.api.deps import STATION, Principal, SessionDep, SettingsDep, allow
 from app.audit.service import record_event
 from app.core.db import after_commit, after_transaction
 from app.core.errors import PROBLEM_RESPONSES, AppError, ErrorItem, problem_response
-from app.ingest.service import BundleRejected, ingest_bundle
+from app.ingest.service import BundleRejected, ingest_bundle, storage_full
 from app.ingest.storage import ObjectStore, TooLarge
 from app.ingest.streaming import ThreadedSink, spool_body
 from app.ingest.tarstream import TarRangeHasher
@@ -523,6 +523,16 @@ async def upload_patch(upload_id: str, request: Request, db: SessionDep, setting
                 await sink.flush()
                 writer.close()
             return Response(status_code=400, headers={"Tus-Resumable": TUS_VERSION})
+        except OSError as exc:
+            await sink.abandon()
+            writer.close()
+            _drop_hash(upload_id)
+            if storage_full(exc) is None:
+                raise
+            _truncate(paths.data, offset)  # the chunk is discarded: resume from offset
+            raise TusError(507, "Insufficient Storage", "the data folder is full: this chunk "
+                           "was discarded; resume from Upload-Offset later",
+                           {"Upload-Offset": str(offset)}) from exc
         except BaseException:
             await sink.abandon()
             writer.close()

@@ -186,6 +186,28 @@ def test_disk_full_half_way_leaves_nothing(ingest_app: FastAPI, ingest_client: T
     _assert_left_nothing(ingest_app, requested)
 
 
+def test_disk_full_while_receiving_answers_507_and_leaves_nothing(
+        ingest_app: FastAPI, ingest_client: TestClient, actors, tmp_path: Path,
+        monkeypatch) -> None:
+    import app.ingest.spool as spool
+
+    real_write = spool._write_all_at
+    calls: list[int] = []
+
+    def write_until_full(fd, view, offset):
+        calls.append(offset)
+        if len(calls) >= 2:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real_write(fd, view, offset)
+
+    monkeypatch.setattr(spool, "_write_all_at", write_until_full)
+    requested = len(processing.REQUESTED)
+    r = post_bundle(ingest_client, actors.headers("station"), bundle(tmp_path))
+    assert r.status_code == 507 and "nothing was kept" in r.json()["detail"]
+    assert len(calls) >= 2  # a piece of the upload was written before the disk "filled"
+    _assert_left_nothing(ingest_app, requested)
+
+
 def test_database_error_half_way_leaves_nothing(ingest_app: FastAPI, actors, tmp_path: Path,
                                                 monkeypatch) -> None:
     import app.audit.service as audit  # the ingest service imports it at call time

@@ -338,3 +338,30 @@ def test_creation_announcing_a_known_sha256_is_born_finished(
         assert "Tremor-Session-Id" not in r.headers
     assert again.duplicate and again.session_id == first.session_id and sent == []
     assert _session_count(ingest_app) == 1
+
+
+def test_disk_full_during_a_chunk_answers_507_and_the_upload_resumes(
+        ingest_client: TestClient, actors, monkeypatch) -> None:
+    import errno
+
+    import app.ingest.tus as tus
+
+    st = actors.headers("station")
+    body = bytes(range(256)) * 8
+    loc = _create(ingest_client, st, len(body))
+    assert ingest_client.patch(loc, content=body[:1000], headers=st | TUS | OCTETS |
+                               {"Upload-Offset": "0"}).status_code == 204
+
+    def full(self, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(tus._ChunkWriter, "_write", full)
+    r = ingest_client.patch(loc, content=body[1000:], headers=st | TUS | OCTETS |
+                            {"Upload-Offset": "1000"})
+    assert r.status_code == 507 and "chunk was discarded" in r.json()["detail"]
+    assert r.headers["Upload-Offset"] == "1000"
+    assert ingest_client.head(loc, headers=st | TUS).headers["Upload-Offset"] == "1000"
+    monkeypatch.undo()
+    r = ingest_client.patch(loc, content=body[1000:1500], headers=st | TUS | OCTETS |
+                            {"Upload-Offset": "1000"})
+    assert r.status_code == 204 and r.headers["Upload-Offset"] == "1500"
