@@ -69,11 +69,9 @@ def _run_analyze_accel(args: argparse.Namespace) -> int:
     from app.analysis.analyze import analyze_accelerometer_file
 
     try:
-        params = AnalysisParameters(**{k: getattr(args, k) for k in ("window_s", "hop_s")
-                                       if getattr(args, k, None) is not None})
         result = analyze_accelerometer_file(Path(args.file), args.format, units=args.units,
                                             time_unit=args.time_unit, channel=args.channel,
-                                            params=params, progress=_StderrProgress())
+                                            params=_params(args), progress=_StderrProgress())
     except AnalysisError as exc:
         print(f"tremor analyze-accel: {exc}", file=sys.stderr)
         return 2

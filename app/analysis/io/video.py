@@ -361,11 +361,11 @@ class _ScanHeader(NamedTuple):
 
 
 def _scan_header(buf: np.ndarray) -> _ScanHeader | None:
-    """Walk SOI .. first SOS of a sequential 8-bit JPEG; None for anything else."""
-    sof = jpeg_sequential_sof_offset(buf)
-    if sof is None:
-        return None
+    """Walk SOI .. first SOS of a sequential 8-bit JPEG; None for anything else (what
+    :func:`jpeg_sequential_sof_offset` refuses, checked in the same walk)."""
     n = buf.shape[0]
+    if n < 4 or buf[0] != 0xFF or buf[1] != 0xD8:
+        return None
     i, restart, frame = 2, 0, None
     while i + 4 <= n:
         if buf[i] != 0xFF:
@@ -392,12 +392,13 @@ def _scan_header(buf: np.ndarray) -> _ScanHeader | None:
             return frame._replace(restart_mcus=restart, n_scan_components=int(buf[i + 4]),
                                   entropy_start=i + 2 + length)
         elif 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-            if i != sof or frame is not None or length < 8:
+            if marker not in _SEQUENTIAL_SOF or frame is not None or length < 8 \
+                    or buf[i + 4] != 8:
                 return None
             height = (int(buf[i + 5]) << 8) | int(buf[i + 6])
             width = (int(buf[i + 7]) << 8) | int(buf[i + 8])
             n_comp = int(buf[i + 9])
-            if width == 0 or n_comp < 1 or length != 8 + 3 * n_comp:
+            if height == 0 or width == 0 or n_comp < 1 or length != 8 + 3 * n_comp:
                 return None
             sampling = tuple((int(buf[i + 11 + 3 * c]) >> 4, int(buf[i + 11 + 3 * c]) & 0x0F)
                              for c in range(n_comp))
