@@ -32,8 +32,10 @@ discard ``dest`` as a whole.
 """
 from __future__ import annotations
 
+import bisect
 import hashlib
 import os
+import shutil
 import stat
 import struct
 import tarfile
@@ -210,8 +212,12 @@ class _Extractor:
             self.problem(name, f"total uncompressed size exceeds the limit of "
                                f"{self.limits.max_total_bytes} bytes (max_total_bytes)")
             raise _Abort
-        if compressed is not None and size > RATIO_FLOOR_BYTES:
-            ratio = size / max(compressed, 1)
+        return compressed is None or self._ratio_ok(name, size, compressed)
+
+    def _ratio_ok(self, name: str, uncompressed: int, compressed: int) -> bool:
+        """False (problem recorded) when the bytes look like a decompression bomb."""
+        if uncompressed > RATIO_FLOOR_BYTES:
+            ratio = uncompressed / max(compressed, 1)
             if ratio > self.limits.max_ratio:
                 self.problem(name, f"compression ratio {ratio:.0f} exceeds "
                                    f"{self.limits.max_ratio:.0f}: refusing a possible "
@@ -221,13 +227,8 @@ class _Extractor:
 
     def check_stream_ratio(self, name: str, uncompressed: int, compressed: int) -> None:
         """Running ratio of a stream whose sizes are only known while it decompresses."""
-        if uncompressed > RATIO_FLOOR_BYTES:
-            ratio = uncompressed / max(compressed, 1)
-            if ratio > self.limits.max_ratio:
-                self.problem(name, f"compression ratio {ratio:.0f} exceeds "
-                                   f"{self.limits.max_ratio:.0f}: refusing a possible "
-                                   "decompression bomb")
-                raise _Abort
+        if not self._ratio_ok(name, uncompressed, compressed):
+            raise _Abort
 
     def target(self, name: str) -> Path:
         path = (self.dest / name).resolve()
@@ -241,8 +242,6 @@ class _Extractor:
         path = self.diverted.get((offset, size))
         if path is not None:
             return path
-        import bisect
-
         i = bisect.bisect_right(self._diverted_starts, (offset + size, -1))
         if i and sum(self._diverted_starts[i - 1]) > offset:
             raise _Disagree
@@ -498,8 +497,6 @@ def _extract_tar(path: Path, ex: _Extractor, compressed: bool) -> None:
 
 
 def _clear_dir(path: Path) -> None:
-    import shutil
-
     for child in path.iterdir():
         if child.is_dir() and not child.is_symlink():
             shutil.rmtree(child)

@@ -155,6 +155,7 @@ async def upload_session(request: Request, response: Response, db: SessionDep,
         try:
             await spool_multipart_file(request.stream(), request.headers.get("content-type"),
                                        "bundle", sink, limit)
+            await run_in_threadpool(members.finish)
         except TooLarge as exc:
             await sink.abandon()
             raise PayloadTooLarge(f"the bundle exceeds {exc.limit_bytes} bytes "
@@ -168,12 +169,6 @@ async def upload_session(request: Request, response: Response, db: SessionDep,
             return Response(status_code=400)  # type: ignore[return-value]
         except OSError as exc:  # writing the upload: a full disk is the client's 507
             await sink.abandon()
-            if (full := storage_full(exc)) is None:
-                raise
-            raise full from exc
-        try:
-            await run_in_threadpool(members.finish)
-        except OSError as exc:
             if (full := storage_full(exc)) is None:
                 raise
             raise full from exc

@@ -18,6 +18,36 @@ import threading
 from collections import deque
 from pathlib import Path
 
+_SYNC_FILE_RANGE_WRITE = 2
+
+
+def _libc_sync_file_range():
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.sync_file_range
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes = [ctypes.c_int, ctypes.c_int64, ctypes.c_int64, ctypes.c_uint]
+    fn.restype = ctypes.c_int
+    return fn
+
+
+_sync_file_range = _libc_sync_file_range()
+
+
+def start_writeback(fd: int, offset: int, nbytes: int) -> None:
+    """Ask the kernel to start writing ``nbytes`` at ``offset`` of ``fd`` to disk (0: to
+    the end), without waiting: Linux's ``sync_file_range(SYNC_FILE_RANGE_WRITE)``.
+
+    Not a durability guarantee (metadata is not written); a no-op where the call does
+    not exist.
+    """
+    if _sync_file_range is not None:
+        _sync_file_range(fd, offset, nbytes, _SYNC_FILE_RANGE_WRITE)
+
+
 DIVERT_MIN_BYTES = 256 << 10
 """Members at least this large get their own file (smaller ones: one copy is cheap)."""
 
@@ -52,7 +82,7 @@ class MemberFile:
     an ordinary descriptor. Where the filesystem refuses ``O_DIRECT`` (tmpfs, some
     overlay or network filesystems), the file is written through the page cache, and
     every ``WRITEBACK_BYTES`` the kernel is asked to start writing it out
-    (:func:`~app.ingest.storage.start_writeback`).
+    (:func:`start_writeback`).
     """
 
     BLOCK = 4096
@@ -121,8 +151,6 @@ class MemberFile:
     def _hint(self) -> None:
         done = self._flushed - self._flushed % self.WRITEBACK_BYTES
         if done > self._hinted:
-            from app.ingest.storage import start_writeback
-
             start_writeback(self._fd, self._hinted, done - self._hinted)
             self._hinted = done
 
@@ -177,7 +205,7 @@ class SparseSpool:
         self.size = 0
         self._member: tuple[int, int, Path] | None = None  # walker side: (offset, size, path)
         self._member_sent = 0
-        self._files: dict[Path, MemberFile] = {}  # writer side: open member files
+        self._file: MemberFile | None = None  # writer side: the member file being written
         self._queue: deque[tuple] = deque()
         self._queued_bytes = 0
         self._queue_bytes = queue_bytes
@@ -203,6 +231,11 @@ class SparseSpool:
         self.size = max(self.size, offset + len(view))
         self._put(("spool", offset, view), len(view))
 
+    @property
+    def diverting(self) -> bool:
+        """A member's data is going to its own file (between :meth:`begin` and its end)."""
+        return self._member is not None
+
     def begin(self, offset: int, size: int) -> bool:
         """Start diverting the member data at ``offset`` (``size`` bytes); False: don't."""
         if size < self.min_bytes:
@@ -214,7 +247,7 @@ class SparseSpool:
 
     def divert(self, view: memoryview) -> None:
         assert self._member is not None
-        self._put(("member", self._member[2], self._member_sent, view), len(view))
+        self._put(("member", view), len(view))
         self._member_sent += len(view)
 
     def end(self) -> None:
@@ -284,9 +317,9 @@ class SparseSpool:
                 if done:
                     return
         finally:
-            for f in self._files.values():
-                f.release()
-            self._files.clear()
+            if self._file is not None:
+                self._file.release()
+                self._file = None
             if self._fd >= 0:
                 os.close(self._fd)
                 self._fd = -1
@@ -296,15 +329,15 @@ class SparseSpool:
         if kind == "spool":
             _write_all_at(self._fd, op[2], op[1])
         elif kind == "member":
-            self._files[op[1]].write(op[3])
+            self._file.write(op[1])  # type: ignore[union-attr]
         elif kind == "open":
-            self._files[op[1]] = MemberFile(op[1])
-        elif kind == "close":
-            self._files.pop(op[1]).close()
-        elif kind == "cancel":
-            self._files.pop(op[1]).close()
-            _copy_into(op[1], self._fd, op[2], op[3])
-            op[1].unlink()
+            self._file = MemberFile(op[1])
+        elif kind in ("close", "cancel"):
+            file, self._file = self._file, None
+            file.close()  # type: ignore[union-attr]
+            if kind == "cancel":
+                _copy_into(op[1], self._fd, op[2], op[3])
+                op[1].unlink()
         elif kind == "finish":
             os.ftruncate(self._fd, max(op[1], os.fstat(self._fd).st_size))
             return True

@@ -33,36 +33,6 @@ from typing import BinaryIO
 
 from app.analysis.io.manifest import SHA256_RE
 
-_SYNC_FILE_RANGE_WRITE = 2
-
-
-def _libc_sync_file_range():
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        fn = libc.sync_file_range
-    except (OSError, AttributeError):
-        return None
-    fn.argtypes = [ctypes.c_int, ctypes.c_int64, ctypes.c_int64, ctypes.c_uint]
-    fn.restype = ctypes.c_int
-    return fn
-
-
-_sync_file_range = _libc_sync_file_range()
-
-
-def start_writeback(fd: int, offset: int, nbytes: int) -> None:
-    """Ask the kernel to start writing ``nbytes`` at ``offset`` of ``fd`` to disk (0: to
-    the end), without waiting: Linux's ``sync_file_range(SYNC_FILE_RANGE_WRITE)``.
-
-    A large upload then reaches the disk while it arrives, and the fsync that makes it
-    durable finds little left. Not a durability guarantee (metadata is not written);
-    a no-op where the call does not exist.
-    """
-    if _sync_file_range is not None:
-        _sync_file_range(fd, offset, nbytes, _SYNC_FILE_RANGE_WRITE)
-
 
 def _fsync_dir(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))

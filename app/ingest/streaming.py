@@ -80,11 +80,10 @@ class ThreadedSink:
             t.start()
 
     def _run(self, i: int, writer: Callable, q: queue.SimpleQueue) -> None:
-        while (chunks := q.get()) is not None:
+        while (data := q.get()) is not None:
             if self._error is None and not self._cancelled:
                 try:
-                    for chunk in chunks:
-                        writer(chunk)
+                    writer(data)
                 except BaseException as exc:  # noqa: BLE001 - raised by feed/flush
                     self._error = exc
             self._done[i] += 1
@@ -121,7 +120,7 @@ class ThreadedSink:
             data = chunks[0] if len(chunks) == 1 else b"".join(chunks)
             self._submitted += 1
             for q in self._queues:
-                q.put((data,))
+                q.put(data)
 
     def _stop(self) -> None:
         for q in self._queues:

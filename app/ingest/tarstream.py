@@ -110,7 +110,6 @@ class TarRangeHasher:
     def __init__(self, max_members: int = 20_000, spool: SparseSpool | None = None):
         self.max_members = max_members
         self.spool = spool
-        self._diverting = False
         self.digests: dict[tuple[int, int], str] = {}
         self.dead = False
         self._pos = 0  # absolute offset of the next byte fed
@@ -149,14 +148,13 @@ class TarRangeHasher:
         self.dead = True
         self._hash = None
         self._meta = None
-        if self._diverting and self.spool is not None:
-            self.spool.cancel()
-        self._diverting = False
+        if self.spool is not None:
+            self.spool.cancel()  # a member diverted half-way goes back into the spool
 
     def finish(self) -> None:
         """The whole stream has been fed: complete the spool (no-op without one)."""
         if self.spool is not None:
-            if self._diverting:
+            if self.spool.diverting:
                 self._stop()  # a member cut short: its part goes back into the spool
             self.spool.finish()
 
@@ -165,8 +163,8 @@ class TarRangeHasher:
             if self._remaining:
                 n = min(self._remaining, len(view))
                 piece = view[:n]
-                if self._diverting:
-                    self.spool.divert(piece)  # type: ignore[union-attr]
+                if self.spool is not None and self.spool.diverting:
+                    self.spool.divert(piece)
                 elif self.spool is not None:
                     self.spool.write_at(self._pos, piece)
                 if self._hash is not None:
@@ -225,7 +223,8 @@ class TarRangeHasher:
                 return
             self._range = (self._pos, size)
             self._hash = hashlib.sha256()
-            self._diverting = self.spool is not None and self.spool.begin(self._pos, size)
+            if self.spool is not None:
+                self.spool.begin(self._pos, size)
         elif kind in (b"x", b"g"):
             if size > MAX_PAX_BYTES:
                 self._stop()
@@ -240,9 +239,8 @@ class TarRangeHasher:
             self._end_entry()
 
     def _end_entry(self) -> None:
-        if self._diverting:
-            self.spool.end()  # type: ignore[union-attr]
-            self._diverting = False
+        if self.spool is not None and self.spool.diverting:
+            self.spool.end()
         if self._hash is not None and self._range is not None:
             self.digests[self._range] = self._hash.hexdigest()
         elif self._meta is not None:
