@@ -372,16 +372,24 @@ def _extract_zip(archive: Path, dest: Path, label: str) -> None:
                     kinds.append("dir" if info.is_dir() else "file")
             plan = _plan([(i.filename, k) for i, k in zip(infos, kinds)], label)
             by_name = {_safe_member(i.filename): i for i in infos}
-            for rel, kind in plan:
-                target = dest / rel
-                if kind == "dir":
-                    target.mkdir(parents=True, exist_ok=True)
-                    continue
-                target.parent.mkdir(parents=True, exist_ok=True)
-                with zf.open(by_name[rel]) as src, open(target, "wb") as dst:
-                    shutil.copyfileobj(src, dst, _CHUNK_BYTES)
+            _write_plan(plan, dest, lambda rel: zf.open(by_name[rel]))
     except (zipfile.BadZipFile, EOFError, zlib.error) as exc:
         raise InvalidRecording(Problem(label, f"damaged zip archive: {exc}")) from None
+
+
+def _write_plan(plan, dest: Path, open_member) -> None:
+    """Create the planned ``(path, kind)`` entries under ``dest``: folders, and files
+    copied in bounded chunks from ``open_member(path)`` (a readable binary stream)."""
+    for rel, kind in plan:
+        target = dest / rel
+        if kind == "dir":
+            target.mkdir(parents=True, exist_ok=True)
+            continue
+        target.parent.mkdir(parents=True, exist_ok=True)
+        src = open_member(rel)
+        assert src is not None
+        with src, open(target, "wb") as dst:
+            shutil.copyfileobj(src, dst, _CHUNK_BYTES)
 
 
 def _extract_tar(archive: Path, dest: Path, label: str) -> None:
@@ -403,16 +411,7 @@ def _extract_tar(archive: Path, dest: Path, label: str) -> None:
             members = tf.getmembers()
             plan = _plan([(m.name, kind(m)) for m in members], label)
             by_name = {_safe_member(m.name): m for m in members}
-            for rel, k in plan:
-                target = dest / rel
-                if k == "dir":
-                    target.mkdir(parents=True, exist_ok=True)
-                    continue
-                target.parent.mkdir(parents=True, exist_ok=True)
-                src = tf.extractfile(by_name[rel])
-                assert src is not None
-                with src, open(target, "wb") as dst:
-                    shutil.copyfileobj(src, dst, _CHUNK_BYTES)
+            _write_plan(plan, dest, lambda rel: tf.extractfile(by_name[rel]))
     except (tarfile.TarError, EOFError) as exc:
         raise InvalidRecording(Problem(label, f"damaged tar archive: {exc}")) from None
 
