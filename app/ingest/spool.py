@@ -14,6 +14,7 @@ waits for all of it; see ``docs/benchmarks.md``.
 from __future__ import annotations
 
 import os
+import shutil
 import threading
 from collections import deque
 from pathlib import Path
@@ -70,6 +71,31 @@ def _copy_into(src_path: Path, dst_fd: int, dst_offset: int, size: int) -> None:
             done += n
     finally:
         os.close(src)
+
+
+def fill_holes(spool: Path, divert_dir: Path, size: int) -> None:
+    """Make ``spool`` the plain first ``size`` bytes of the stream again, from the files
+    a :class:`SparseSpool` diverted into ``divert_dir``; then remove ``divert_dir``.
+
+    For when the spool object is gone or cannot go on (another process serves the next
+    request of a resumable upload, a restart, a discarded request). Each file is named
+    ``<offset>-<size>`` after the member range it holds, and may hold only the start of
+    it (the stream stopped inside that member); only bytes below ``size`` are copied
+    back, and the spool is cut to ``size``. Safe to repeat after a crash half-way: all
+    is copied before anything is cut or removed.
+    """
+    fd = os.open(spool, os.O_RDWR)
+    try:
+        for path in sorted(divert_dir.glob("*-*")) if divert_dir.is_dir() else ():
+            start, _, length = path.name.partition("-")
+            if not (start.isdigit() and length.isdigit()) or int(start) >= size:
+                continue
+            offset = int(start)
+            _copy_into(path, fd, offset, min(path.stat().st_size, size - offset))
+        os.ftruncate(fd, size)
+    finally:
+        os.close(fd)
+    shutil.rmtree(divert_dir, ignore_errors=True)
 
 
 class MemberFile:
@@ -194,13 +220,19 @@ class SparseSpool:
     the previous ones. An OS error (disk full) is raised by the next call into the
     spool and by :meth:`finish`: these writes are the upload itself, not an
     optimisation.
+
+    A resumable upload arrives in several requests: :meth:`pause` puts everything
+    received so far into the files (the member being diverted included) and stops the
+    writer; :meth:`resume` starts it again where it stopped. If the spool object is
+    lost between requests, :func:`fill_holes` turns the files on disk back into the
+    plain archive. ``create=False`` takes an existing, empty ``spool``.
     """
 
     def __init__(self, spool: Path, divert_dir: Path, min_bytes: int = DIVERT_MIN_BYTES,
-                 queue_bytes: int = 16 << 20):
+                 queue_bytes: int = 16 << 20, *, create: bool = True):
         self.path, self.divert_dir, self.min_bytes = spool, divert_dir, min_bytes
         divert_dir.mkdir(parents=True, exist_ok=False)
-        self._fd = os.open(spool, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
+        self._fd = os.open(spool, os.O_RDWR | (os.O_CREAT | os.O_EXCL if create else 0), 0o600)
         self.diverted: dict[tuple[int, int], Path] = {}
         self.size = 0
         self._member: tuple[int, int, Path] | None = None  # walker side: (offset, size, path)
@@ -212,8 +244,12 @@ class SparseSpool:
         self._cv = threading.Condition()
         self._error: BaseException | None = None
         self._closed = False
-        self._thread = threading.Thread(target=self._run, name="ingest-spool", daemon=True)
-        self._thread.start()
+        self._thread = self._start()
+
+    def _start(self) -> threading.Thread:
+        thread = threading.Thread(target=self._run, name="ingest-spool", daemon=True)
+        thread.start()
+        return thread
 
     # -- walker side (one thread) -------------------------------------------------
     def _put(self, op: tuple, nbytes: int = 0) -> None:
@@ -272,19 +308,32 @@ class SparseSpool:
         Raises the first OS error any write met.
         """
         self.cancel()
-        self._put(("finish", self.size))
+        self.pause(self.size)
+
+    def pause(self, size: int) -> None:
+        """Write all that is queued (the member being diverted: what came of it so far),
+        give the spool ``size`` bytes (the stream's length so far) and stop the writer:
+        the stream's first ``size`` bytes are all in the spool and the member files.
+
+        Raises the first OS error any write met.
+        """
+        self.size = max(self.size, size)
+        self._put(("end", size))
         self._thread.join()
         if self._error is not None:
             raise self._error
 
+    def resume(self) -> None:
+        """Start the writer again after :meth:`pause` (the stream goes on)."""
+        self._fd = os.open(self.path, os.O_RDWR)
+        self._thread = self._start()
+        if self._member is not None:
+            self._put(("reopen", self._member[2], self._member_sent))
+
     def restore(self) -> None:
-        """Fill every hole back from the diverted files: the spool becomes the archive."""
-        fd = os.open(self.path, os.O_RDWR)
-        try:
-            for (offset, size), path in sorted(self.diverted.items()):
-                _copy_into(path, fd, offset, size)
-        finally:
-            os.close(fd)
+        """After :meth:`finish`: fill every hole back from the diverted files (which are
+        then removed): the spool becomes the archive."""
+        fill_holes(self.path, self.divert_dir, self.size)
         self.diverted = {}
 
     def close(self) -> None:
@@ -303,8 +352,8 @@ class SparseSpool:
                     while not self._queue:
                         self._cv.wait()
                     op = self._queue.popleft()
-                # After an error only "finish" and "stop" still count: they end the thread.
-                done = op[0] in ("finish", "stop")
+                # After an error only "end" and "stop" still count: they end the thread.
+                done = op[0] in ("end", "stop")
                 if self._error is None:
                     try:
                         done = self._do(op)
@@ -332,13 +381,18 @@ class SparseSpool:
             self._file.write(op[1])  # type: ignore[union-attr]
         elif kind == "open":
             self._file = MemberFile(op[1])
+        elif kind == "reopen":
+            self._file = MemberFile(op[1], op[2], create=False)
         elif kind in ("close", "cancel"):
             file, self._file = self._file, None
             file.close()  # type: ignore[union-attr]
             if kind == "cancel":
                 _copy_into(op[1], self._fd, op[2], op[3])
                 op[1].unlink()
-        elif kind == "finish":
+        elif kind == "end":
+            if self._file is not None:  # paused inside a member: write what came so far
+                file, self._file = self._file, None
+                file.close()
             os.ftruncate(self._fd, max(op[1], os.fstat(self._fd).st_size))
             return True
         elif kind == "stop":

@@ -123,6 +123,11 @@ class TarRangeHasher:
         self._pax_size: int | None = None
         self._first = True
 
+    @property
+    def position(self) -> int:
+        """Bytes of the stream fed so far."""
+        return self._pos
+
     def update(self, data: bytes | bytearray | memoryview) -> None:
         """Consume the next bytes of the stream.
 

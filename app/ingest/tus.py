@@ -13,9 +13,21 @@ advertises ``Tus-Version``, ``Tus-Extension``, ``Tus-Max-Size`` and
 State lives only in the data folder, so that several API processes can serve one
 upload in turn::
 
-    <data>/uploads/<id>.bin    the bytes received so far (its size *is* the offset)
-    <data>/uploads/<id>.json   sidecar: owner station, length, metadata, outcome
-    <data>/uploads/<id>.lock   ``flock`` held by the request working on the upload
+    <data>/uploads/<id>.bin      the bytes received so far
+    <data>/uploads/<id>.members/ the data of its large tar members (while sparse, below)
+    <data>/uploads/<id>.json     sidecar: owner station, length, metadata, offset, outcome
+    <data>/uploads/<id>.lock     ``flock`` held by the request working on the upload
+
+Every byte is written to disk once. While the chunks arrive in order at one process,
+the tar walker of :mod:`app.ingest.tarstream` writes them as the one-request upload
+does (:class:`~app.ingest.spool.SparseSpool`): each large member's data goes to a file
+of its own in ``<id>.members/`` and leaves a hole in ``<id>.bin``, and the extraction
+hard-links those files instead of copying them out. The sidecar then records the
+offset (``sparse``): it is written only once a PATCH's bytes are all in the files. When
+the walker's state is not at hand (another process, a restart, a discarded chunk), the
+holes are filled back from ``<id>.members/`` up to that offset
+(:func:`~app.ingest.spool.fill_holes`) and the upload goes on plain: ``<id>.bin`` is
+then the bytes received, and its size is the offset.
 
 A second request on an upload that another request holds gets 423 (the client
 retries); a PATCH whose connection drops keeps the bytes received unless it carried a
@@ -40,8 +52,10 @@ import base64
 import binascii
 import fcntl
 import hashlib
+import logging
 import os
 import re
+import shutil
 import threading
 import uuid
 from collections import OrderedDict
@@ -65,6 +79,7 @@ from app.audit.service import record_event
 from app.core.db import after_commit, after_transaction
 from app.core.errors import PROBLEM_RESPONSES, AppError, ErrorItem, problem_response
 from app.ingest.service import BundleRejected, ingest_bundle, storage_full
+from app.ingest.spool import SparseSpool, fill_holes
 from app.ingest.storage import ObjectStore, TooLarge
 from app.ingest.streaming import ThreadedSink, spool_body
 from app.ingest.tarstream import TarRangeHasher
@@ -77,6 +92,8 @@ UPLOAD_EXPIRY = timedelta(days=7)
 CHECKSUM_ALGORITHMS = {"sha256": hashlib.sha256, "sha1": hashlib.sha1, "md5": hashlib.md5}
 OFFSET_CONTENT_TYPE = "application/offset+octet-stream"
 _ID_RE = re.compile(r"^[0-9a-f]{32}$")
+
+log = logging.getLogger(__name__)
 
 router = APIRouter(prefix="/uploads", tags=["uploads"], responses=PROBLEM_RESPONSES)
 
@@ -107,6 +124,15 @@ StationUploader = Annotated[Principal, Depends(allow(STATION))]
 TusResumable = Annotated[None, Depends(require_tus_resumable)]
 
 
+class SparseMark(BaseModel):
+    """An upload spooled sparse: ``<id>.bin`` has holes where ``<id>.members/`` holds the
+    data, and its first ``offset`` bytes are all in those files."""
+
+    #: The spool object (in one process's memory) that wrote them.
+    spool_id: str
+    offset: int
+
+
 class UploadState(BaseModel):
     """The sidecar of one upload."""
 
@@ -116,6 +142,8 @@ class UploadState(BaseModel):
     metadata_header: str = ""
     metadata: dict[str, str] = {}
     created_at: datetime
+    #: Set while the upload is spooled sparse; ``None``: ``<id>.bin`` is plain.
+    sparse: SparseMark | None = None
     #: Set once the bundle was ingested (after the session committed) or refused.
     sha256: str | None = None
     session_id: uuid.UUID | None = None
@@ -151,13 +179,20 @@ class _Paths:
     data: Path
     sidecar: Path
     lock: Path
+    members: Path
 
     @classmethod
     def of(cls, store: ObjectStore, upload_id: str) -> "_Paths":
         if not _ID_RE.match(upload_id):
             raise _not_found(upload_id)
         base = store.uploads_dir / upload_id
-        return cls(base.with_suffix(".bin"), base.with_suffix(".json"), base.with_suffix(".lock"))
+        return cls(base.with_suffix(".bin"), base.with_suffix(".json"), base.with_suffix(".lock"),
+                   base.with_suffix(".members"))
+
+    def remove_data(self) -> None:
+        """The received bytes (plain or sparse): gone."""
+        self.data.unlink(missing_ok=True)
+        shutil.rmtree(self.members, ignore_errors=True)
 
 
 def _save(paths: _Paths, state: UploadState) -> None:
@@ -195,7 +230,8 @@ def purge_expired(store: ObjectStore, now: datetime | None = None) -> int:
         except TusError:  # busy, or already gone
             continue
         try:
-            for path in (paths.data, paths.sidecar, paths.lock):
+            paths.remove_data()
+            for path in (paths.sidecar, paths.lock):
                 path.unlink(missing_ok=True)
             _drop_hash(state.id)
             removed += 1
@@ -229,30 +265,87 @@ class _Lock:
 
 @dataclass
 class _Running:
-    """What the chunks of one upload fed so far: the bundle SHA-256 and the member walk."""
+    """What the chunks of one upload fed so far: the bundle SHA-256 and the member walk,
+    which writes the bytes into its sparse spool."""
 
     bundle: hashlib._Hash
     members: TarRangeHasher
+    spool: SparseSpool
+    spool_id: str
 
 
-# Per-process cache of the running SHA-256 (and tar member digests) of uploads this
-# process received in order: an optimisation only (spares re-reading the file at the
-# end), keyed by offset, and only used under the upload's lock. A ``hashlib`` state
-# cannot be saved to disk, so it cannot follow an upload to another process: there,
-# the file is hashed once when it completes (and the members by ``check_bundle``).
+# Per-process cache of the running state of uploads this process received in order,
+# keyed by offset, and only used under the upload's lock: the running SHA-256 (spares
+# re-reading the file at the end), the tar member digests and the sparse spool (spare
+# copying the members out of the upload file). A ``hashlib`` state cannot be saved to
+# disk, so it cannot follow an upload to another process: there, the upload goes on
+# plain (see the module docstring), the file is hashed once when it completes and the
+# members by ``check_bundle``.
 _HASHES: OrderedDict[str, tuple[int, _Running]] = OrderedDict()
 _HASHES_LOCK = threading.Lock()
 _HASHES_MAX = 64
 
 
-def _take_hash(upload_id: str, offset: int, max_members: int) -> _Running | None:
+def _with(paths: _Paths, state: UploadState, **update) -> UploadState:
+    """``state`` updated, saved to the sidecar."""
+    state = state.model_copy(update=update)
+    _save(paths, state)
+    return state
+
+
+def _take_running(paths: _Paths, state: UploadState, offset: int,
+                  max_members: int) -> tuple[UploadState, _Running | None]:
+    """The running state to go on with at ``offset`` (``None``: the upload is plain).
+
+    This process's own state when it wrote the upload up to here; else a sparse
+    upload is made plain first (blocking I/O: call in a worker thread). A new upload
+    (offset 0) starts sparse; the sidecar says so before the first byte is written.
+    """
     with _HASHES_LOCK:
-        entry = _HASHES.pop(upload_id, None)
-    if entry is not None and entry[0] == offset:
-        return entry[1]
-    if offset == 0:
-        return _Running(hashlib.sha256(), TarRangeHasher(max_members))
-    return None
+        entry = _HASHES.pop(state.id, None)
+    if (entry is not None and entry[0] == offset and state.sparse is not None
+            and state.sparse == SparseMark(spool_id=entry[1].spool_id, offset=offset)):
+        entry[1].spool.resume()
+        return state, entry[1]
+    if state.sparse is not None:
+        fill_holes(paths.data, paths.members, state.sparse.offset)
+        state = _with(paths, state, sparse=None)
+    if offset != 0:
+        return state, None
+    spool_id = uuid.uuid4().hex
+    state = _with(paths, state, sparse=SparseMark(spool_id=spool_id, offset=0))
+    spool = SparseSpool(paths.data, paths.members, create=False)
+    return state, _Running(hashlib.sha256(), TarRangeHasher(max_members, spool=spool), spool,
+                           spool_id)
+
+
+def _keep(paths: _Paths, state: UploadState, running: _Running | None) -> UploadState:
+    """A PATCH's bytes are good: put them all into the files (the last byte: complete
+    the spool), then record the offset in the sidecar (blocking I/O)."""
+    if running is None:
+        return state
+    size = running.members.position
+    if size == state.length:
+        running.members.finish()
+    else:
+        running.spool.pause(size)
+    state = _with(paths, state, sparse=SparseMark(spool_id=running.spool_id, offset=size))
+    if size < state.length:
+        _put_hash(state.id, size, running)
+    return state
+
+
+def _rewind(paths: _Paths, state: UploadState, running: _Running | None,
+            offset: int) -> UploadState:
+    """Discard what a PATCH wrote past ``offset``; the upload goes on plain (blocking I/O)."""
+    _drop_hash(state.id)
+    if running is not None:
+        running.spool.close()
+    if state.sparse is None:
+        _truncate(paths.data, offset)
+        return state
+    fill_holes(paths.data, paths.members, offset)
+    return _with(paths, state, sparse=None)
 
 
 def _put_hash(upload_id: str, offset: int, h: _Running) -> None:
@@ -272,6 +365,26 @@ def _truncate(path: Path, size: int) -> None:
         f.truncate(size)
 
 
+def _storage_error(exc: OSError, offset: int) -> TusError:
+    """507 for a full disk (the chunk was discarded: resume from ``offset``); other OS
+    errors are re-raised."""
+    if storage_full(exc) is None:
+        raise exc
+    return TusError(507, "Insufficient Storage", "the data folder is full: this chunk was "
+                    "discarded; resume from Upload-Offset later", {"Upload-Offset": str(offset)})
+
+
+async def _rewind_if_possible(paths: _Paths, state: UploadState, running: _Running | None,
+                              offset: int) -> None:
+    """:func:`_rewind` on a full disk: filling holes back may fail too, and then the
+    sidecar still records ``offset``, from which the next PATCH does it."""
+    try:
+        await run_in_threadpool(_rewind, paths, state, running, offset)
+    except OSError:
+        log.warning("upload %s: could not rewind to %d yet (disk full)", state.id, offset,
+                    exc_info=True)
+
+
 def _base_headers(state: UploadState, offset: int) -> dict[str, str]:
     headers = {"Tus-Resumable": TUS_VERSION, "Upload-Offset": str(offset),
                "Upload-Length": str(state.length), "Cache-Control": "no-store",
@@ -289,6 +402,8 @@ def _base_headers(state: UploadState, offset: int) -> dict[str, str]:
 def _offset(paths: _Paths, state: UploadState) -> int:
     if state.finished:
         return state.length
+    if state.sparse is not None:
+        return state.sparse.offset
     try:
         return paths.data.stat().st_size
     except FileNotFoundError:
@@ -443,30 +558,33 @@ def upload_status(upload_id: str, db: SessionDep, settings: SettingsDep,
 
 
 class _ChunkWriter:
-    """Append to the upload file, feeding the chunk checksum and the running hashes."""
+    """Feed a chunk to the chunk checksum and either the running state (whose walker
+    writes the sparse spool) or, plain, the end of the upload file."""
 
     def __init__(self, path: Path, checksum: tuple[str, bytes] | None,
                  running: _Running | None):
-        self._f = open(path, "ab", buffering=0)
+        self._f = open(path, "ab", buffering=0) if running is None else None
         self.chunk_hash = CHECKSUM_ALGORITHMS[checksum[0]]() if checksum else None
         self.running = running
 
     def writers(self) -> list:
         """The jobs per buffer, run in parallel by :class:`ThreadedSink`."""
-        jobs = [self._write]
+        jobs = [] if self.running is None else [self.running.bundle.update,
+                                                self.running.members.update]
+        if self._f is not None:
+            jobs.append(self._write)
         if self.chunk_hash is not None:
             jobs.append(self.chunk_hash.update)
-        if self.running is not None:
-            jobs += [self.running.bundle.update, self.running.members.update]
         return jobs
 
     def _write(self, data: bytearray) -> None:
         view = memoryview(data)
         while view:
-            view = view[self._f.write(view):]
+            view = view[self._f.write(view):]  # type: ignore[union-attr]
 
     def close(self) -> None:
-        self._f.close()
+        if self._f is not None:
+            self._f.close()
 
 
 @router.patch("/{upload_id}", status_code=204,
@@ -501,61 +619,69 @@ async def upload_patch(upload_id: str, request: Request, db: SessionDep, setting
                            {"Upload-Offset": str(offset)})
         remaining = state.length - offset
         await run_in_threadpool(db.rollback)  # hold no DB connection while the chunk arrives
-        writer = _ChunkWriter(paths.data, checksum,
-                              _take_hash(upload_id, offset, settings.max_entries))
+        try:
+            state, running = await run_in_threadpool(_take_running, paths, state, offset,
+                                                     settings.max_entries)
+        except OSError as exc:  # filling a sparse upload's holes back: the disk may be full
+            raise _storage_error(exc, offset) from exc
+        writer = _ChunkWriter(paths.data, checksum, running)
         sink = ThreadedSink(*writer.writers())
         try:
             received = await spool_body(request.stream(), sink, remaining)
         except TooLarge:
             await sink.abandon()
             writer.close()
-            _truncate(paths.data, offset)
-            _drop_hash(upload_id)
+            await run_in_threadpool(_rewind, paths, state, running, offset)
             raise TusError(413, "Content Too Large", f"the chunk goes past Upload-Length "
                                                      f"{state.length}") from None
         except ClientDisconnect:
-            _drop_hash(upload_id)
             if checksum is not None:  # a partial chunk cannot be verified: drop it
                 await sink.abandon()
                 writer.close()
-                _truncate(paths.data, offset)
+                await run_in_threadpool(_rewind, paths, state, running, offset)
             else:  # keep every byte that arrived: the client resumes after them
                 await sink.flush()
                 writer.close()
+                try:
+                    await run_in_threadpool(_keep, paths, state, running)
+                except OSError:
+                    await _rewind_if_possible(paths, state, running, offset)
             return Response(status_code=400, headers={"Tus-Resumable": TUS_VERSION})
         except OSError as exc:
             await sink.abandon()
             writer.close()
-            _drop_hash(upload_id)
             if storage_full(exc) is None:
+                if running is not None:
+                    running.spool.close()
+                _drop_hash(upload_id)
                 raise
-            _truncate(paths.data, offset)  # the chunk is discarded: resume from offset
-            raise TusError(507, "Insufficient Storage", "the data folder is full: this chunk "
-                           "was discarded; resume from Upload-Offset later",
-                           {"Upload-Offset": str(offset)}) from exc
+            await _rewind_if_possible(paths, state, running, offset)
+            raise _storage_error(exc, offset) from exc
         except BaseException:
             await sink.abandon()
             writer.close()
+            if running is not None:  # the sidecar's offset stays: the next PATCH resumes there
+                running.spool.close()
             _drop_hash(upload_id)
             raise
         writer.close()
         if checksum is not None and writer.chunk_hash is not None \
                 and writer.chunk_hash.digest() != checksum[1]:
-            _truncate(paths.data, offset)
-            _drop_hash(upload_id)
+            await run_in_threadpool(_rewind, paths, state, running, offset)
             raise TusError(460, "Checksum Mismatch", f"the {checksum[0]} of the {received} bytes "
                                                      "received does not match Upload-Checksum; "
                                                      "the chunk was discarded",
                            {"Upload-Offset": str(offset)})
+        try:
+            state = await run_in_threadpool(_keep, paths, state, running)
+        except OSError as exc:  # the last writes into the files met a full disk
+            await _rewind_if_possible(paths, state, running, offset)
+            raise _storage_error(exc, offset) from exc
         new_offset = offset + received
         if new_offset < state.length:
-            if writer.running is not None:
-                _put_hash(upload_id, new_offset, writer.running)
             return Response(status_code=204, headers=_base_headers(state, new_offset))
 
         # The last byte: ingest exactly as POST /sessions does.
-        _drop_hash(upload_id)
-        running = writer.running
         sha256 = (running.bundle.hexdigest() if running is not None
                   else await run_in_threadpool(sha256_file, paths.data))
         assert principal.station is not None
@@ -563,18 +689,20 @@ async def upload_patch(upload_id: str, request: Request, db: SessionDep, setting
             session, duplicate = await run_in_threadpool(
                 ingest_bundle, db, principal.station, paths.data, sha256,
                 settings=settings, request=request,
-                range_digests=running.members.digests if running is not None else None)
+                range_digests=running.members.digests if running is not None else None,
+                sparse=running.spool if running is not None else None)
         except BundleRejected as exc:
-            state = state.model_copy(update={"sha256": sha256, "errors": exc.errors})
+            state = state.model_copy(update={"sha256": sha256, "errors": exc.errors,
+                                             "sparse": None})
             _save(paths, state)
-            paths.data.unlink(missing_ok=True)
+            await run_in_threadpool(paths.remove_data)
             return _rejected_response(state)
         done = state.model_copy(update={"sha256": sha256, "session_id": session.id,
-                                        "duplicate": duplicate})
+                                        "duplicate": duplicate, "sparse": None})
 
         def record_outcome() -> None:
             _save(paths, done)
-            paths.data.unlink(missing_ok=True)
+            paths.remove_data()
 
         after_commit(db, record_outcome)
         after_transaction(db, lock.release)  # hold the upload until the session is committed
@@ -595,7 +723,7 @@ def upload_delete(upload_id: str, settings: SettingsDep, principal: StationUploa
     lock = _Lock(paths.lock, upload_id)
     try:
         _load(paths, principal, upload_id)
-        paths.data.unlink(missing_ok=True)
+        paths.remove_data()
         paths.sidecar.unlink(missing_ok=True)
         _drop_hash(upload_id)
         paths.lock.unlink(missing_ok=True)

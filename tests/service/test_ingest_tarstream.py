@@ -238,3 +238,67 @@ def test_member_file_writes_every_byte_whatever_the_start_and_pieces(
     out.write(memoryview(body)[pos:])
     out.close()
     assert path.read_bytes() == head + body
+
+
+# -- a resumable upload: the spool paused between requests, or lost ----------------
+
+def _member_ranges(data: bytes) -> list[tuple[int, int]]:
+    with tarfile.open(fileobj=__import__("io").BytesIO(data)) as tf:
+        return [(m.offset_data, m.size) for m in tf.getmembers() if m.isreg()]
+
+
+def _cut_points(data: bytes) -> list[int]:
+    """Cuts inside a large member, at a block boundary inside one, inside a header, and
+    exactly at a member's end."""
+    (o1, s1), *_, (o_last, s_last) = [r for r in _member_ranges(data) if r[1] >= MIN_BYTES]
+    return [o1 + 1000, o1 + 8192, o1 + s1 + 100, o_last + s_last]
+
+
+def test_a_spool_paused_and_resumed_anywhere_holds_the_stream(tmp_path: Path) -> None:
+    data = _big_archive()
+    cuts = _cut_points(data)
+    spool = SparseSpool(tmp_path / "a.upload", tmp_path / "members", min_bytes=MIN_BYTES)
+    walker = TarRangeHasher(100, spool=spool)
+    pos = 0
+    try:
+        for cut in [*cuts, len(data)]:
+            walker.update(data[pos:cut])
+            pos = cut
+            if cut < len(data):
+                spool.pause(cut)
+                assert (tmp_path / "a.upload").stat().st_size == cut
+                spool.resume()
+        walker.finish()
+    finally:
+        spool.close()
+    assert set(spool.diverted) == {r for r in _member_ranges(data) if r[1] >= MIN_BYTES}
+    for (offset, size), path in spool.diverted.items():
+        assert walker.digests[(offset, size)] == hashlib.sha256(data[offset:offset + size]).hexdigest()
+    spool.restore()
+    assert (tmp_path / "a.upload").read_bytes() == data
+    assert not (tmp_path / "members").exists()
+
+
+@pytest.mark.parametrize("which", range(4))
+@pytest.mark.parametrize("back", [0, 1, 1000])
+def test_fill_holes_gives_back_the_plain_stream_up_to_an_offset(
+        tmp_path: Path, which: int, back: int) -> None:
+    """The spool object lost after a pause (``back`` 0), or a request's bytes discarded
+    (the offset before the last ``back`` bytes fed)."""
+    from app.ingest.spool import fill_holes
+
+    data = _big_archive()
+    cut = _cut_points(data)[which]
+    spool = SparseSpool(tmp_path / "a.upload", tmp_path / "members", min_bytes=MIN_BYTES)
+    walker = TarRangeHasher(100, spool=spool)
+    try:
+        walker.update(data[:cut])
+        spool.pause(cut)
+    finally:
+        spool.close()
+    assert any((tmp_path / "members").iterdir())
+    fill_holes(tmp_path / "a.upload", tmp_path / "members", cut - back)
+    assert (tmp_path / "a.upload").read_bytes() == data[:cut - back]
+    assert not (tmp_path / "members").exists()
+    fill_holes(tmp_path / "a.upload", tmp_path / "members", cut - back)  # repeatable
+    assert (tmp_path / "a.upload").read_bytes() == data[:cut - back]

@@ -23,6 +23,7 @@ from tests.service.ingest_helpers import (
     live_server,
     pack,
     phantom_bundle_dir,
+    rehash,
     row_counts,
     zip_bytes,
 )
@@ -352,10 +353,13 @@ def test_disk_full_during_a_chunk_answers_507_and_the_upload_resumes(
     assert ingest_client.patch(loc, content=body[:1000], headers=st | TUS | OCTETS |
                                {"Upload-Offset": "0"}).status_code == 204
 
-    def full(self, data):
+    def full(*args):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(tus._ChunkWriter, "_write", full)
+    import app.ingest.spool as spool
+
+    monkeypatch.setattr(spool, "_write_all_at", full)  # the spool's writes (not a tar)
+    monkeypatch.setattr(tus._ChunkWriter, "_write", full)  # plain: the upload file's
     r = ingest_client.patch(loc, content=body[1000:], headers=st | TUS | OCTETS |
                             {"Upload-Offset": "1000"})
     assert r.status_code == 507 and "chunk was discarded" in r.json()["detail"]
@@ -365,3 +369,142 @@ def test_disk_full_during_a_chunk_answers_507_and_the_upload_resumes(
     r = ingest_client.patch(loc, content=body[1000:1500], headers=st | TUS | OCTETS |
                             {"Upload-Offset": "1000"})
     assert r.status_code == 204 and r.headers["Upload-Offset"] == "1500"
+
+
+# -- tar uploads: large members written once (sparse spool), and the plain fallback --
+
+PAYLOAD_BYTES = 700_000  # above the spool's 256 KiB: diverted to a file of its own
+
+
+@pytest.fixture(scope="module")
+def bundle_tar(tmp_path_factory: pytest.TempPathFactory) -> tuple[bytes, tuple[int, int]]:
+    """A valid phantom bundle with a large incompressible depth payload, as a plain tar,
+    and the payload's data range in it."""
+    import io
+    import os
+    import tarfile
+
+    root = phantom_bundle_dir(tmp_path_factory.mktemp("tus-tar"))
+    (root / "kinect" / "depth").mkdir(parents=True, exist_ok=True)
+    (root / "kinect" / "depth" / "payload.bin").write_bytes(os.urandom(PAYLOAD_BYTES))
+    rehash(root)
+    data = pack(root, "tar")
+    with tarfile.open(fileobj=io.BytesIO(data)) as tf:
+        (member,) = [m for m in tf.getmembers() if m.name.endswith("payload.bin")]
+    return data, (member.offset_data, member.size)
+
+
+def _patch(client: TestClient, loc: str, headers: dict, offset: int, data: bytes,
+           checksum: str | None = None):
+    extra = {"Upload-Checksum": checksum} if checksum else {}
+    return client.patch(loc, content=data, headers=headers | TUS | OCTETS | extra |
+                        {"Upload-Offset": str(offset)})
+
+
+def _upload_files(app: FastAPI, loc: str) -> tuple[Path, Path]:
+    uploads = Path(app.state.settings.data_dir) / "uploads"
+    upload_id = loc.rsplit("/", 1)[1]
+    return uploads / f"{upload_id}.bin", uploads / f"{upload_id}.members"
+
+
+def _stored_sha(ingest_client: TestClient, headers: dict, loc: str) -> str:
+    status = ingest_client.get(loc, headers=headers | TUS).json()
+    assert status["session_status"] == "queued", status
+    return status["sha256"]
+
+
+def test_a_tar_upload_writes_its_large_members_once_across_chunks(
+        ingest_app: FastAPI, ingest_client: TestClient, actors, bundle_tar, monkeypatch) -> None:
+    import app.ingest.archive as archive
+
+    data, (start, size) = bundle_tar
+    copies: list[int] = []
+    real_copy = archive._copy_range_to_new_file
+    monkeypatch.setattr(archive, "_copy_range_to_new_file",
+                        lambda fd, target, offset, n: copies.append(n) or real_copy(fd, target, offset, n))
+    st = actors.headers("station")
+    loc = _create(ingest_client, st, len(data))
+    spool, members = _upload_files(ingest_app, loc)
+    cuts = [0, start + 1000, start + size // 2 + 7, len(data)]  # both cuts inside the payload
+    for a, b in zip(cuts, cuts[1:]):
+        r = _patch(ingest_client, loc, st, a, data[a:b], _b64sha(data[a:b]))
+        assert r.status_code == 204, r.text
+        if b < len(data):
+            assert r.headers["Upload-Offset"] == str(b)
+            assert ingest_client.head(loc, headers=st | TUS).headers["Upload-Offset"] == str(b)
+            part = members / f"{start}-{size}"
+            assert part.read_bytes() == data[start:b]
+            held = spool.read_bytes()
+            assert len(held) == b
+            assert held[start:] == bytes(b - start)  # a hole: the payload went to its file
+    assert r.headers["Tremor-Bundle-Sha256"] == hashlib.sha256(data).hexdigest()
+    assert _stored_sha(ingest_client, st, loc) == hashlib.sha256(data).hexdigest()
+    assert copies == []  # the payload was linked into place, not copied out of the spool
+    assert not spool.exists() and not members.exists()
+    payload = hashlib.sha256(data[start:start + size]).hexdigest()
+    store = Path(ingest_app.state.settings.data_dir) / "objects"
+    assert (store / payload[:2] / payload[2:]).read_bytes() == data[start:start + size]
+
+
+@pytest.mark.parametrize("how", ["another_process", "crashed_mid_patch", "chunk_discarded"])
+def test_a_sparse_upload_whose_state_is_lost_goes_on_plain_to_the_identical_bundle(
+        ingest_app: FastAPI, ingest_client: TestClient, actors, bundle_tar, how: str) -> None:
+    """The walker's state lives in one process: when it is not there (another process,
+    a restart after a crash half-way through a PATCH) or cannot go on (a chunk
+    discarded), the holes are filled back from the member files and the upload goes on
+    from the offset the sidecar recorded."""
+    import app.ingest.tus as tus
+
+    data, (start, size) = bundle_tar
+    st = actors.headers("station")
+    loc = _create(ingest_client, st, len(data))
+    spool, members = _upload_files(ingest_app, loc)
+    cut = start + 5000  # inside the payload: its file holds the first 5000 bytes
+    assert _patch(ingest_client, loc, st, 0, data[:cut], _b64sha(data[:cut])).status_code == 204
+    if how == "another_process":
+        tus._HASHES.clear()
+    elif how == "crashed_mid_patch":
+        # what a process killed in the next PATCH may leave: more payload bytes in the
+        # member file and bytes past the recorded offset in the upload file
+        tus._HASHES.clear()
+        with open(members / f"{start}-{size}", "ab") as f:
+            f.write(data[cut:cut + 3000])
+        with open(spool, "r+b") as f:
+            f.seek(start + size)
+            f.write(data[start + size:start + size + 512])
+    else:
+        bad = _patch(ingest_client, loc, st, cut, data[cut:cut + 9000],
+                     _b64sha(b"not these bytes"))
+        assert bad.status_code == 460
+    head = ingest_client.head(loc, headers=st | TUS)
+    assert head.headers["Upload-Offset"] == str(cut)
+    rest = data[cut:]
+    r = _patch(ingest_client, loc, st, cut, rest[:100_000], _b64sha(rest[:100_000]))
+    assert r.status_code == 204 and r.headers["Upload-Offset"] == str(cut + 100_000)
+    assert not members.exists()  # plain from here on
+    assert spool.read_bytes() == data[:cut + 100_000]
+    r = _patch(ingest_client, loc, st, cut + 100_000, rest[100_000:])
+    assert r.status_code == 204, r.text
+    assert _stored_sha(ingest_client, st, loc) == hashlib.sha256(data).hexdigest()
+    assert not spool.exists()
+
+
+def test_a_tar_upload_terminated_or_rejected_leaves_no_member_file(
+        ingest_app: FastAPI, ingest_client: TestClient, actors, bundle_tar) -> None:
+    data, (start, _) = bundle_tar
+    st = actors.headers("station")
+    loc = _create(ingest_client, st, len(data))
+    spool, members = _upload_files(ingest_app, loc)
+    assert _patch(ingest_client, loc, st, 0, data[:start + 4096]).status_code == 204
+    assert members.exists()
+    assert ingest_client.delete(loc, headers=st | TUS).status_code == 204
+    assert not members.exists() and not spool.exists()
+    # a tar whose payload does not match its manifest: rejected at the last byte
+    broken = bytearray(data)
+    broken[start + 10] ^= 0xFF
+    loc = _create(ingest_client, st, len(broken))
+    spool, members = _upload_files(ingest_app, loc)
+    r = _patch(ingest_client, loc, st, 0, bytes(broken))
+    assert r.status_code == 422 and "payload.bin" in r.text
+    assert not members.exists() and not spool.exists()
+    assert data_files(ingest_app.state.settings.data_dir) == []
