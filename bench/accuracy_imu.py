@@ -4,7 +4,9 @@ For each subject 001-010: the accelerometer columns (mg for 001, 002, 005, 006, 
 else m/s², 200 Hz; see that folder's README) go through
 :func:`app.analysis.accelerometer.accelerometer_displacement_mm` and
 :func:`~app.analysis.accelerometer.accelerometer_windows` (4 s windows, 2 s hop, 1 s
-trim, LSQ default estimator); the subject's frequency is the median over windows.
+trim, LSQ default estimator); the subject's frequency is the median over the windows
+the chain analyses (a window whose spectrum has no peak inside the search band is
+refused, as the report refuses it, and counted apart).
 It is compared with the table's ``mocap_raw_freq`` (optical motion capture, the
 issue's reference) and ``imu_raw_freq`` (the original authors' estimate from the
 same IMU recording).
@@ -19,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from app.analysis.accelerometer import accelerometer_displacement_mm, accelerometer_windows
+from app.analysis.errors import AnalysisError
 from app.analysis.recording import AccelRecording
 
 SAMPLES_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "samples"
@@ -49,9 +52,18 @@ def imu_rows(imu_dir: Path = IMU_DIR) -> list[dict]:
         acc = load_imu_subject(subject, imu_dir)
         disp = accelerometer_displacement_mm(acc)
         starts = np.arange(disp.time_s[0], disp.time_s[-1] - WINDOW_S, HOP_S)
-        windows = [w for w in accelerometer_windows(disp, starts, WINDOW_S) if w is not None]
+        windows, n_refused = [], 0
+        for start in starts:  # one at a time, as the report does: a refused window is not fatal
+            try:
+                w = accelerometer_windows(disp, [start], WINDOW_S)[0]
+            except AnalysisError:
+                n_refused += 1
+                continue
+            if w is not None:
+                windows.append(w)
         ours = float(np.median([w.dominant_frequency_hz for w in windows]))
-        burg = float(np.median([w.burg_frequency_hz for w in windows]))
+        burg_values = [w.burg_frequency_hz for w in windows if w.burg_frequency_hz is not None]
+        burg = float(np.median(burg_values)) if burg_values else float("nan")
         mocap, imu = table[subject]["mocap_raw_freq"], table[subject]["imu_raw_freq"]
         rows.append({
             "subject": subject,
@@ -63,18 +75,19 @@ def imu_rows(imu_dir: Path = IMU_DIR) -> list[dict]:
             "error_vs_imu": ours - imu,
             "amplitude_mm": float(np.median([w.amplitude_mm for w in windows])),
             "n_windows": len(windows),
+            "n_refused": n_refused,
         })
     return rows
 
 
 def main() -> None:
     rows = imu_rows()
-    print("| subject | mocap_raw_freq | imu_raw_freq | ours (LSQ) | ours (Burg) | error vs mocap | error vs imu | amplitude mm | windows |")
+    print("| subject | mocap_raw_freq | imu_raw_freq | ours (LSQ) | ours (Burg) | error vs mocap | error vs imu | amplitude mm | windows (refused) |")
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['subject']} | {r['mocap_raw_freq']:.1f} | {r['imu_raw_freq']:.1f} | {r['ours']:.2f} | "
               f"{r['ours_burg']:.2f} | {r['error']:+.2f} | {r['error_vs_imu']:+.2f} | {r['amplitude_mm']:.2f} | "
-              f"{r['n_windows']} |")
+              f"{r['n_windows']} ({r['n_refused']}) |")
     n_mocap = sum(abs(r["error"]) <= TOLERANCE_HZ for r in rows)
     n_imu = sum(abs(r["error_vs_imu"]) <= TOLERANCE_HZ for r in rows)
     print(f"within {TOLERANCE_HZ} Hz of mocap_raw_freq: {n_mocap}/{len(rows)}; of imu_raw_freq: {n_imu}/{len(rows)}")

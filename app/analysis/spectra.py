@@ -12,6 +12,20 @@ Two estimators run on every band-passed, trimmed window:
   windows where Burg floors near 0.03 Hz (see ``bench/spectra.py``).
 
 :func:`spectral_snr_db` measures how much the peak stands out of the band.
+
+**Peaks, not edges.** Displacement from slow voluntary motion (and from twice-integrated
+acceleration) has power falling steeply with frequency, tens of dB above a mild tremor
+just below the 1 Hz band edge; the Butterworth skirt attenuates it only gradually
+(zero-phase gain 0.04 at 0.7 Hz, 0.5 at 1 Hz), so the band-passed spectrum of such a
+window is largest at or just below the lower edge and falls from there. The largest
+value in the band is then the filter's skirt, not an oscillation of the limb. Both
+estimators therefore take the largest *local maximum* (higher than the bins on either
+side, those outside the band included; :func:`peak_frequency_hz`), and
+:func:`resolvable_band_hz` keeps the search one resolution cell (1/T for T seconds
+analysed) inside each edge, where the main lobe of content beyond the edge still
+reaches. :func:`lsq_sinusoid` locates its start on a Hann-tapered periodogram so
+that the sidelobes of that leaked content (-13 dB and a comb every 1/T with no
+taper, -31 dB with Hann) do not pose as peaks.
 """
 from __future__ import annotations
 
@@ -35,6 +49,7 @@ __all__ = [
     "cramer_rao_frequency_std_hz",
     "lsq_sinusoid",
     "peak_frequency_hz",
+    "resolvable_band_hz",
     "spectral_snr_db",
 ]
 
@@ -164,15 +179,29 @@ def _band_indices(frequency_hz: np.ndarray, band_hz: tuple[float, float]) -> np.
     return idx
 
 
+def _local_maxima(p: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Indices in ``idx`` whose value rises from the bin below and does not fall to the
+    bin above (the first bin of a flat top counts). The ends of the array have a
+    neighbour on one side only and are never peaks."""
+    k = idx[(idx > 0) & (idx < p.size - 1)]
+    return k[(p[k] > p[k - 1]) & (p[k] >= p[k + 1])]
+
+
 def peak_frequency_hz(
     frequency_hz: np.ndarray, psd: np.ndarray, band_hz: tuple[float, float] = DEFAULT_BAND_HZ
 ) -> float:
-    """Frequency of the largest PSD value in ``band_hz``, refined by a parabola.
+    """Frequency of the largest spectral peak in ``band_hz``, refined by a parabola.
+
+    A peak is a local maximum of the PSD, judged against the neighbouring bins even
+    where they lie outside the band. A largest value at the band's edge that still
+    rises beyond it is the skirt of content outside the band (slow voluntary motion
+    leaking through the band-pass below 1 Hz), not a tremor peak, and is passed over
+    for the largest true peak inside. Raises :class:`InvalidSignal` when the band
+    holds no local maximum at all.
 
     The parabola goes through the log power (dB) of the peak bin and its two
     neighbours — on a log scale a spectral peak is close to a parabola, so the vertex
-    is less biased than on linear power. Neighbours just outside the band are used
-    when the peak bin is at the band's edge; the result is clipped to the band.
+    is less biased than on linear power; the result is clipped to the band.
     Uniformly spaced frequency bins are assumed.
     """
     f = np.asarray(frequency_hz, dtype=float)
@@ -182,15 +211,43 @@ def peak_frequency_hz(
     if not np.all(np.isfinite(p)) or np.any(p < 0):
         raise InvalidSignal("PSD must be finite and non-negative")
     idx = _band_indices(f, band_hz)
-    k = int(idx[np.argmax(p[idx])])
-    if k == 0 or k == f.size - 1:
-        return float(f[k])
+    peaks = _local_maxima(p, idx)
+    if peaks.size == 0:
+        edge = f[idx[np.argmax(p[idx])]]
+        raise InvalidSignal(
+            f"no spectral peak in the band ({band_hz[0]:g}, {band_hz[1]:g}) Hz: the spectrum is "
+            f"largest at its edge ({edge:.3g} Hz) and keeps rising beyond it (motion outside the band)"
+        )
+    k = int(peaks[np.argmax(p[peaks])])
     y0, y1, y2 = np.log(np.maximum(p[k - 1 : k + 2], np.finfo(float).tiny))
     denom = y0 - 2.0 * y1 + y2
     delta = 0.0 if denom >= 0 else 0.5 * (y0 - y2) / denom
     delta = float(np.clip(delta, -0.5, 0.5))
     step = f[k + 1] - f[k]
     return float(np.clip(f[k] + delta * step, band_hz[0], band_hz[1]))
+
+
+def resolvable_band_hz(band_hz: tuple[float, float], duration_s: float) -> tuple[float, float]:
+    """The part of ``band_hz`` where a peak of a ``duration_s`` window can be told from
+    content beyond the band's edges: one resolution cell, ``1 / duration_s`` (the
+    half-width of the untapered window's main lobe), inside each edge.
+
+    Within that cell of the 1 Hz edge the main lobe of the sub-band motion the
+    band-pass lets through (gain 0.5 at the edge) peaks as readily as a tremor would.
+    For the default 2 s analysed (4 s windows, 1 s trims) this is 1.5-9.5 Hz; for 6 s,
+    1.17-9.83 Hz. Raises :class:`InvalidSignal` when nothing is left.
+    """
+    low, high = float(band_hz[0]), float(band_hz[1])
+    d = float(duration_s)
+    if not (math.isfinite(d) and d > 0):
+        raise InvalidSignal(f"window duration must be > 0 s, got {duration_s!r}")
+    cell = 1.0 / d
+    if not low + cell < high - cell:
+        raise InvalidSignal(
+            f"a {d:.3g} s window resolves {cell:.3g} Hz: nothing of the band ({low:g}, {high:g}) Hz "
+            "lies one resolution cell inside both edges; use longer windows"
+        )
+    return low + cell, high - cell
 
 
 def spectral_snr_db(
@@ -280,9 +337,12 @@ def lsq_sinusoid(
 ) -> SinusoidFit:
     """Frequency, amplitude and phase of the dominant sinusoid by nonlinear least squares.
 
-    1. Start: the peak in ``band_hz`` of the periodogram of ``x - mean(x)``, zero
-       padded to ``zero_pad * N`` points (at least 4096), refined by a parabola on
-       log power — always inside the main lobe of the true tone.
+    1. Start: the largest peak (:func:`peak_frequency_hz`) in ``band_hz`` of the
+       Hann-tapered periodogram of ``x - mean(x)``, zero padded to ``zero_pad * N``
+       points (at least 4096), refined by a parabola on log power — inside the main
+       lobe of the true tone. The taper keeps the sidelobes of strong content outside
+       the band (slow motion below 1 Hz) from posing as peaks; the refinement below
+       does not use it, so the estimate stays the untapered maximum-likelihood one.
     2. Refine: :func:`scipy.optimize.least_squares` of
        ``offset + b cos(2πf t) + c sin(2πf t) - x`` over ``(f, offset, b, c)`` with
        the analytic Jacobian and ``f`` bounded to the band; time is centred on the
@@ -310,7 +370,7 @@ def lsq_sinusoid(
     tc = t - t_mid
 
     nfft = max(4096, int(zero_pad) * n)
-    spec = np.abs(np.fft.rfft(x - x.mean(), n=nfft)) ** 2
+    spec = np.abs(np.fft.rfft((x - x.mean()) * np.hanning(n), n=nfft)) ** 2
     freqs = np.fft.rfftfreq(nfft, d=1.0 / fs)
     f0 = peak_frequency_hz(freqs, spec, (low, high)) if np.any(spec > 0) else 0.5 * (low + high)
     f0 = float(np.clip(f0, low, high))

@@ -8,6 +8,10 @@ POFF, the Kinect baseline and the accelerometer ground truth each produce a raw
 2. drop ``trim_s`` (1 s) at each end, where the filter transients are;
 3. Burg AR PSD (MATLAB ``pburg`` compatible) and its peak in the band;
 4. the least-squares sinusoid fit (the Cramér-Rao-efficient second estimator);
+   both search the band one resolution cell (1/T, T the analysed seconds) inside
+   its edges and take a true local maximum, so that slow motion below the band
+   leaking through the filter's skirt is not read as a tremor peak at the edge
+   (:func:`~app.analysis.spectra.resolvable_band_hz`);
 5. the dominant frequency from the default estimator; amplitude, RMS and
    peak-to-peak corrected for the band-pass gain there; the spectral SNR of the peak.
 """
@@ -25,9 +29,11 @@ from app.analysis.filters import DEFAULT_BAND_HZ, DEFAULT_ORDER, bandpass, trim_
 from app.analysis.spectra import (
     DEFAULT_BURG_ORDER,
     DEFAULT_NFFT,
+    SinusoidFit,
     burg_psd,
     lsq_sinusoid,
     peak_frequency_hz,
+    resolvable_band_hz,
     spectral_snr_db,
 )
 
@@ -48,12 +54,14 @@ class WindowMetrics:
     Frequencies in Hz; amplitudes in the input's unit (mm). ``psd_power`` is the Burg
     PSD of ``filtered`` (mm²/Hz) at ``psd_frequency_hz``. ``filtered`` is the
     band-passed, trimmed displacement (mm, not gain-corrected); its first sample is
-    ``trimmed_time_offset_s`` after the first input sample.
+    ``trimmed_time_offset_s`` after the first input sample. ``burg_frequency_hz`` or
+    ``lsq_frequency_hz`` is None when that estimator (not the default one) found no peak
+    inside the search band.
     """
 
     dominant_frequency_hz: float
-    burg_frequency_hz: float
-    lsq_frequency_hz: float
+    burg_frequency_hz: float | None
+    lsq_frequency_hz: float | None
     amplitude_mm: float
     rms_mm: float
     peak_to_peak_mm: float
@@ -115,7 +123,8 @@ def analyse_window(
     ------
     InvalidSignal
         NaN/inf samples, a window too short after trimming, a bad rate, band or
-        estimator, or a window with no motion in the band.
+        estimator, a window with no motion in the band, or one whose spectrum has no
+        peak inside the resolvable band (it only rises towards an edge).
     """
     if default_estimator not in ("lsq", "burg"):
         raise InvalidSignal(f"default_estimator must be 'lsq' or 'burg', got {default_estimator!r}")
@@ -145,16 +154,28 @@ def analyse_window(
     if not scale > 1e-12 * max(float(np.max(np.abs(x))), 1e-300):
         raise InvalidSignal("window shows no motion in the band: the band-passed signal is zero")
 
+    search = resolvable_band_hz(band, filtered.size / fs)
     psd_f, psd_p = burg_psd(filtered, fs, burg_order, nfft)
-    burg_f = peak_frequency_hz(psd_f, psd_p, band)
-    fit = lsq_sinusoid(filtered, fs, band)
+    # Each estimator may find no peak inside the search band (its spectrum only rises
+    # towards an edge); the second one then reports none, the default one refuses the window.
+    problems: dict[str, InvalidSignal] = {}
+    try:
+        burg_f: float | None = peak_frequency_hz(psd_f, psd_p, search)
+    except InvalidSignal as exc:
+        burg_f, problems["burg"] = None, exc
+    try:
+        fit: SinusoidFit | None = lsq_sinusoid(filtered, fs, search)
+    except InvalidSignal as exc:
+        fit, problems["lsq"] = None, exc
+    if default_estimator in problems:
+        raise problems[default_estimator]
     dominant = fit.frequency_hz if default_estimator == "lsq" else burg_f
     amp = amplitude_metrics(filtered, fs, dominant, band, order)
     snr = spectral_snr_db(psd_f, psd_p, dominant, band)
     return WindowMetrics(
         dominant_frequency_hz=float(dominant),
-        burg_frequency_hz=float(burg_f),
-        lsq_frequency_hz=float(fit.frequency_hz),
+        burg_frequency_hz=None if burg_f is None else float(burg_f),
+        lsq_frequency_hz=None if fit is None else float(fit.frequency_hz),
         amplitude_mm=amp.amplitude_mm,
         rms_mm=amp.rms_mm,
         peak_to_peak_mm=amp.peak_to_peak_mm,
@@ -166,6 +187,6 @@ def analyse_window(
         estimator=default_estimator,
         burg_order=int(burg_order),
         fs_hz=fs,
-        lsq_amplitude_mm=fit.amplitude / amp.band_gain,
+        lsq_amplitude_mm=float("nan") if fit is None else fit.amplitude / amp.band_gain,
         band_gain=amp.band_gain,
     )

@@ -170,3 +170,26 @@ def test_burg_psd_stays_finite_on_a_noise_free_oversampled_tone() -> None:
     f, p = burg_psd(x, fs_hz, order=20, nfft=1024)
     assert np.all(np.isfinite(p)) and np.all(p >= 0)
     assert abs(peak_frequency_hz(f, p, (1.0, 10.0)) - 5.2) < 0.3
+
+
+def test_a_maximum_at_the_band_edge_that_rises_beyond_it_is_not_a_peak():
+    # a skirt falling from below the 1 Hz edge through the band, with a weaker true peak
+    f = np.arange(0, 15, 0.05)
+    p = 100.0 * np.exp(-((f - 0.8) ** 2) / 0.1) + np.exp(-((f - 6.0) ** 2) / 0.05)
+    assert p[np.flatnonzero(f >= 1.0)[0]] > 10 * p.max(where=f > 3, initial=0)
+    assert peak_frequency_hz(f, p, (1, 10)) == pytest.approx(6.0, abs=1e-3)
+    # a maximum at the edge that is a local maximum (a peak sitting on the edge) stays
+    q = np.exp(-((f - 1.0) ** 2) / 0.05) + 0.5 * np.exp(-((f - 6.0) ** 2) / 0.05)
+    assert peak_frequency_hz(f, q, (1, 10)) == pytest.approx(1.0, abs=1e-3)
+    # nothing but a skirt: no peak, a clear error
+    with pytest.raises(InvalidSignal, match="no spectral peak"):
+        peak_frequency_hz(f, np.exp(-f), (1, 10))
+
+
+def test_resolvable_band_is_one_resolution_cell_inside_the_edges():
+    from app.analysis.spectra import resolvable_band_hz
+
+    assert resolvable_band_hz((1.0, 10.0), 2.0) == pytest.approx((1.5, 9.5))
+    assert resolvable_band_hz((1.0, 10.0), 6.0) == pytest.approx((1 + 1 / 6, 10 - 1 / 6))
+    with pytest.raises(InvalidSignal, match="longer windows"):
+        resolvable_band_hz((1.0, 2.0), 1.0)

@@ -76,3 +76,28 @@ def test_errors_are_analysis_errors_with_clear_messages():
         analyse_window(_raw(5.0, 1.0), FS, band_hz=(1, 16))
     with pytest.raises(AnalysisError, match="one-dimensional"):
         analyse_window(np.zeros((2, 60)), FS)
+
+
+@pytest.mark.parametrize("fs", [30.0, 200.0])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_strong_sub_band_motion_is_not_read_as_a_peak_at_the_band_edge(fs, seed):
+    """Slow voluntary motion just below the 1 Hz edge (20 mm at 0.8 Hz, zero-phase gain
+    0.12 there) outweighs a 1 mm tremor at 5.5 Hz after the band-pass; the band's largest
+    value is then the filter's skirt at 1 Hz, not a peak. Both estimators must find the
+    tremor (POFF and Kinect run at 30 Hz, the accelerometer at 200 Hz)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(4 * fs)) / fs
+    x = (20.0 * np.sin(2 * np.pi * 0.8 * t + rng.uniform(0, 2 * np.pi))
+         + 1.0 * np.sin(2 * np.pi * 5.5 * t + rng.uniform(0, 2 * np.pi))
+         + 0.05 * rng.standard_normal(t.size))
+    m = analyse_window(x, fs, burg_order=12 if fs == 30.0 else 20)
+    assert m.lsq_frequency_hz == pytest.approx(5.5, abs=0.05)
+    assert m.burg_frequency_hz == pytest.approx(5.5, abs=0.2)
+    assert m.amplitude_mm == pytest.approx(1.0, rel=0.1)  # some of the skirt leaks into the fit
+
+
+def test_a_tone_one_resolution_cell_inside_the_band_is_still_found():
+    # 2 s analysed: the resolvable band is 1.5-9.5 Hz; tones at 1.7 and 9.3 Hz are peaks
+    for f_hz in (1.7, 9.3):
+        m = analyse_window(_raw(f_hz, 2.0, snr_db=30.0), FS)
+        assert m.lsq_frequency_hz == pytest.approx(f_hz, abs=0.03)
