@@ -303,8 +303,8 @@ def _take_running(paths: _Paths, state: UploadState, offset: int,
     """
     with _HASHES_LOCK:
         entry = _HASHES.pop(state.id, None)
-    if (entry is not None and entry[0] == offset and state.sparse is not None
-            and state.sparse == SparseMark(spool_id=entry[1].spool_id, offset=offset)):
+    if entry is not None and entry[0] == offset and state.sparse == SparseMark(
+            spool_id=entry[1].spool_id, offset=offset):
         entry[1].spool.resume()
         return state, entry[1]
     if state.sparse is not None:
@@ -314,6 +314,7 @@ def _take_running(paths: _Paths, state: UploadState, offset: int,
         return state, None
     spool_id = uuid.uuid4().hex
     state = _with(paths, state, sparse=SparseMark(spool_id=spool_id, offset=0))
+    shutil.rmtree(paths.members, ignore_errors=True)  # left by a crash, if any
     spool = SparseSpool(paths.data, paths.members, create=False)
     return state, _Running(hashlib.sha256(), TarRangeHasher(max_members, spool=spool), spool,
                            spool_id)
