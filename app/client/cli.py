@@ -24,8 +24,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="station API key (default: $TREMOR_STATION_KEY)")
     p.add_argument("--chunk-mb", type=float, default=32.0,
                    help="MiB per request (default 32); smaller resumes with less re-sent data")
-    p.add_argument("--format", choices=("zip", "tar", "tar.gz"), default="zip",
-                   help="archive format when BUNDLE is a directory (default zip)")
+    p.add_argument("--format", choices=("zip", "tar", "tar.gz"), default="tar",
+                   help="archive format when BUNDLE is a directory (default tar: the "
+                        "service writes its large files to disk once)")
     p.add_argument("--retries", type=int, default=8, help="attempts per failing step (default 8)")
     p.add_argument("--state-file", type=Path, default=None,
                    help="where unfinished uploads are remembered "

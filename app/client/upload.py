@@ -2,11 +2,13 @@
 
 :func:`upload_bundle` packs a bundle directory (with
 :func:`app.analysis.io.bundle_writer.pack_bundle`, deterministic, so the same folder
-gives the same SHA-256) or takes an archive as it is, then uploads it in chunks with
-``tuspy``:
+gives the same SHA-256; a plain tar by default, which the service writes to disk once)
+or takes an archive as it is, then uploads it in chunks (``tuspy`` creates the upload
+and reads its offset):
 
 * every chunk carries ``Upload-Checksum: sha256 …`` (the server discards a chunk that
-  arrives damaged, answering 460, and the chunk is sent again);
+  arrives damaged, answering 460, and the chunk is sent again); the next chunk is read
+  and hashed while the current one is sent (:class:`_ChunkReader`);
 * a dropped connection or a 5xx/409/423/460 answer is retried with exponential
   backoff, resuming from the offset the server reports on ``HEAD``;
 * the upload URL is kept in a small state file keyed by the archive's SHA-256, so
@@ -16,12 +18,14 @@ gives the same SHA-256) or takes an archive as it is, then uploads it in chunks 
 """
 from __future__ import annotations
 
+import base64
 import hashlib
 import json
 import os
 import sys
 import tempfile
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,6 +42,8 @@ UPLOADS_PATH = "/api/v1/uploads/"
 #: Answers after which the same request may succeed when repeated.
 RETRYABLE_STATUS = frozenset({408, 409, 423, 425, 429, 460, 500, 502, 503, 504, 507})
 MAX_BACKOFF_S = 30.0
+#: Connect, then read: the last chunk's answer waits for the bundle's whole validation.
+PATCH_TIMEOUT_S = (30.0, 900.0)
 
 
 class UploadError(RuntimeError):
@@ -107,6 +113,40 @@ class _Sha256Uploader(Uploader):
     CHECKSUM_ALGORITHM_PAIR = ("sha256", hashlib.sha256)
 
 
+class _ChunkReader:
+    """The archive's chunks with their SHA-256, the next one read ahead in a thread.
+
+    Reading and hashing a chunk before its PATCH leaves the connection (and, on one
+    machine, the server) idle for that time; ``hashlib`` releases the GIL on large
+    buffers, so the next chunk is hashed while the current one is being sent. At most
+    two chunks are held in memory.
+    """
+
+    def __init__(self, path: Path, size: int, chunk_bytes: int):
+        self._path, self._size, self._chunk_bytes = path, size, chunk_bytes
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="upload-read")
+        self._ahead: tuple[int, Future] | None = None
+
+    def _read(self, offset: int) -> tuple[bytes, bytes]:
+        with open(self._path, "rb") as f:
+            f.seek(offset)
+            data = f.read(min(self._chunk_bytes, self._size - offset))
+        return data, hashlib.sha256(data).digest()
+
+    def take(self, offset: int) -> tuple[bytes, bytes]:
+        """The chunk at ``offset`` and its SHA-256 digest; starts reading the next."""
+        ahead, self._ahead = self._ahead, None
+        chunk = ahead[1].result() if ahead is not None and ahead[0] == offset \
+            else self._read(offset)
+        following = offset + len(chunk[0])
+        if following < self._size:
+            self._ahead = (following, self._pool.submit(self._read, following))
+        return chunk
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
 def _status_of(error: Exception) -> int | None:
     return getattr(error, "status_code", None)
 
@@ -139,6 +179,18 @@ class _Session:
             chunk_size=self.chunk_bytes, upload_checksum=True,
             metadata={"filename": self.archive.name, "sha256": self.sha256},
         )
+
+    def _send_chunk(self, uploader: _Sha256Uploader, chunks: _ChunkReader) -> None:
+        """PATCH the chunk at the uploader's offset; its offset moves to the server's."""
+        data, digest = chunks.take(uploader.offset)
+        r = requests.patch(uploader.url, data=data, timeout=PATCH_TIMEOUT_S, headers=self.headers | {
+            "Tus-Resumable": "1.0.0", "Upload-Offset": str(uploader.offset),
+            "Content-Type": "application/offset+octet-stream",
+            "Upload-Checksum": "sha256 " + base64.b64encode(digest).decode("ascii")})
+        if r.status_code != 204:
+            raise TusCommunicationError(f"PATCH {uploader.url}: {r.status_code}", r.status_code,
+                                        r.content)
+        uploader.offset = int(r.headers["Upload-Offset"])
 
     def _sleep(self, attempt: int) -> None:
         time.sleep(min(self.backoff_s * 2 ** (attempt - 1), MAX_BACKOFF_S))
@@ -181,11 +233,12 @@ class _Session:
                    unit_divisor=1024, file=sys.stderr, disable=not self.progress,
                    desc=self.archive.name)
         attempt = 0
+        chunks = _ChunkReader(self.archive, self.size, self.chunk_bytes)
         try:
             while uploader.offset < self.size:
                 before = uploader.offset
                 try:
-                    uploader.upload_chunk()
+                    self._send_chunk(uploader, chunks)
                 except (TusCommunicationError, requests.RequestException) as exc:
                     status = _status_of(exc)
                     if status == 422:
@@ -209,6 +262,7 @@ class _Session:
                 attempt = 0
                 bar.update(uploader.offset - before)
         finally:
+            chunks.close()
             bar.close()
         return self._outcome(uploader.url)
 
@@ -258,14 +312,15 @@ class _Session:
 def upload_bundle(
     bundle: Path, url: str, key: str, *, chunk_bytes: int = 32 << 20,
     state_file: Path | None = None, retries: int = 8, backoff_s: float = 1.0,
-    progress: bool = True, fmt: str = "zip",
+    progress: bool = True, fmt: str = "tar",
 ) -> UploadResult:
     """Upload one bundle (directory or archive) to the service at ``url``.
 
     Parameters
     ----------
     bundle
-        A bundle directory (packed as ``fmt`` into a temporary archive) or an archive.
+        A bundle directory (packed as ``fmt`` into a temporary archive; a plain tar by
+        default, which the service writes to disk once) or an archive.
     url
         The service's base URL, e.g. ``https://tremor.clinic.example``.
     key

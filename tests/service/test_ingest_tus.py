@@ -240,7 +240,7 @@ def test_tremor_upload_resumes_from_its_state_file(
         real_patch = requests.patch
 
         def counting_patch(url, *args, **kwargs):
-            seen.append(int(kwargs["headers"]["upload-offset"]))
+            seen.append(int({k.lower(): v for k, v in kwargs["headers"].items()}["upload-offset"]))
             return real_patch(url, *args, **kwargs)
 
         requests.patch = counting_patch
@@ -277,7 +277,9 @@ def test_tremor_upload_command_packs_a_directory_and_prints_the_session(
     from tests.analysis.bundle_factory import make_bundle
 
     root = make_bundle(tmp_path / "bundle", station_id="station-a-1")
-    expected_sha = hashlib.sha256(pack_bundle(root, tmp_path / "ref.zip").read_bytes()).hexdigest()
+    # a directory is packed as a plain tar by default, deterministically
+    expected_sha = hashlib.sha256(pack_bundle(root, tmp_path / "ref.tar", "tar").read_bytes()
+                                  ).hexdigest()
     state = tmp_path / "state.json"
     with live_server(ingest_app) as base:
         code = main(["upload", str(root), "--url", base, "--key", actors.station_key,
@@ -508,3 +510,20 @@ def test_a_tar_upload_terminated_or_rejected_leaves_no_member_file(
     assert r.status_code == 422 and "payload.bin" in r.text
     assert not members.exists() and not spool.exists()
     assert data_files(ingest_app.state.settings.data_dir) == []
+
+
+def test_the_client_reads_each_chunk_and_its_digest_ahead_or_on_demand(tmp_path: Path) -> None:
+    import os
+
+    from app.client.upload import _ChunkReader
+
+    data = os.urandom(10_000)
+    (tmp_path / "a.tar").write_bytes(data)
+    chunks = _ChunkReader(tmp_path / "a.tar", len(data), 3000)
+    try:
+        for offset in (0, 3000, 6000, 9000, 4500, 7500):  # in order (read ahead), then a resume
+            body, digest = chunks.take(offset)
+            assert body == data[offset:offset + 3000]
+            assert digest == hashlib.sha256(body).digest()
+    finally:
+        chunks.close()
