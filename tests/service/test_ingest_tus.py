@@ -168,27 +168,35 @@ def _cut_patch(base: str, path: str, headers: dict, offset: int, data: bytes, se
     sock.close()
 
 
+@pytest.mark.parametrize("kind", ["zip", "tar"])
 def test_upload_cut_off_halfway_resumes_to_the_identical_bundle(
-        ingest_app: FastAPI, actors, bundle_zip: bytes, tmp_path: Path) -> None:
+        ingest_app: FastAPI, actors, tmp_path: Path, kind: str, request) -> None:
+    """Cut inside a member the tar walker diverts to its own file (tar), or not (zip)."""
     import requests
 
+    if kind == "zip":
+        bundle = request.getfixturevalue("bundle_zip")
+        cut = len(bundle) // 2
+    else:
+        bundle, (start, size) = request.getfixturevalue("bundle_tar")
+        cut = start + size // 2
     st = actors.headers("station")
-    sha = hashlib.sha256(bundle_zip).hexdigest()
+    sha = hashlib.sha256(bundle).hexdigest()
     with live_server(ingest_app) as base:
         r = requests.post(base + "/api/v1/uploads/", timeout=10,
-                          headers=st | TUS | {"Upload-Length": str(len(bundle_zip))})
+                          headers=st | TUS | {"Upload-Length": str(len(bundle))})
         url = base + r.headers["Location"]
-        _cut_patch(base, r.headers["Location"], st, 0, bundle_zip, len(bundle_zip) // 2)
+        _cut_patch(base, r.headers["Location"], st, 0, bundle, cut)
         for _ in range(50):  # the server notices the drop and releases the upload
             head = requests.head(url, headers=st | TUS, timeout=10)
             if head.status_code == 200:
                 break
             time.sleep(0.1)
         offset = int(head.headers["Upload-Offset"])
-        assert 0 < offset <= len(bundle_zip) // 2
+        assert 0 < offset <= cut
         # resume with tuspy from the server's offset
         archive = tmp_path / "bundle.zip"
-        archive.write_bytes(bundle_zip)
+        archive.write_bytes(bundle)
         uploader = TusClient(base + "/api/v1/uploads/", headers=st).uploader(
             str(archive), url=url, chunk_size=1 << 20, upload_checksum=True)
         assert uploader.offset == offset
