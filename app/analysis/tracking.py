@@ -1,12 +1,28 @@
 """Forearm point tracking and the rigid-limb fit (POFF steps 4a-4c).
 
 Points are laid along the forearm from the Kinect's elbow to its wrist, advanced every
-frame by the dense flow, and their motion is projected on the unit vector perpendicular
-to the forearm in the image. A forearm held out and trembling rotates about the elbow,
-so the perpendicular displacement of a point is linear in its distance from the elbow;
-fitting that line to all points every frame (after rejecting points whose motion does
-not follow it) and reading it at the wrist averages the flow noise of every point into
-one wrist displacement.
+frame by the dense flow's component perpendicular to the forearm in the image, and their
+motion is measured along that unit vector. A forearm held out and trembling rotates about
+the elbow, so the perpendicular displacement of a point is linear in its distance from
+the elbow; fitting that line to all points every frame (after rejecting points whose
+motion does not follow it) and reading it at the wrist averages the flow noise of every
+point into one wrist displacement.
+
+Why the points do not follow the flow along the forearm: the rigid fit reads each point
+at the position along the forearm where it was laid, and a rotation about the elbow
+moves it along by only ``s (1 - cos θ)`` (0.03 px at the wrist for 8 mm of tremor at 4
+m). The along component of the flow carries no tremor, and on plain cloth it is the
+flow's least reliable one (the aperture problem: the limb's strongest edges, its outline
+and a sleeve's seam, run along it and tell nothing of motion along it, which plain cloth
+shows only in faint folds): on the 8 mm, 4 m sleeve phantom DIS's along-axis flow is
+biased by up to 0.35 px per frame, on noise-free renders as on the decoded video, while
+its perpendicular flow is 0.92-1.08 of the truth at every sampled point. Followed, that
+bias let the points slide by up to 26 px of the 70 px forearm in a 4 s window, the
+wrist-side ones towards the elbow, and the fit, still reading them where they were laid,
+under-read the wrist by 10-18 %. An along-axis translation of the whole limb during a
+window is therefore not followed: a slide of ``δ`` reads the wrist ``δ / L`` of the
+forearm length ``L`` off (the phantom's limb does not slide; a real one may, within the
+10 cm of wrist travel a stationary window allows).
 """
 from __future__ import annotations
 
@@ -85,7 +101,8 @@ def place_forearm_points(elbow_px: np.ndarray, wrist_px: np.ndarray, n_along: in
 
 
 class PointTracker:
-    """Advances points frame by frame with the dense flow between consecutive frames.
+    """Advances points frame by frame with the dense flow between consecutive frames,
+    perpendicular to the forearm only (see the module docstring for why not along it).
 
     ``positions_px`` is ``(n_frames, N, 2)`` after ``n_frames - 1`` calls of
     :meth:`advance`; row 0 is where the points were laid.
@@ -96,14 +113,16 @@ class PointTracker:
         self._positions = [points.points_px.astype(np.float64).copy()]
 
     def advance(self, flow: np.ndarray, origin_px: tuple[float, float] = (0.0, 0.0)) -> None:
-        """Move every point by the flow at its position.
+        """Move every point by the flow at its position, projected on the forearm's normal.
 
         ``flow`` may cover a crop of the frame whose top-left corner is ``origin_px``
         (``(x0, y0)`` in frame pixels).
         """
         current = self._positions[-1]
         local = current - np.asarray(origin_px, float)
-        self._positions.append(current + sample_flow_px(flow, local))
+        normal = self.points.normal
+        step = sample_flow_px(flow, local) @ normal
+        self._positions.append(current + step[:, None] * normal)
 
     @property
     def positions_px(self) -> np.ndarray:

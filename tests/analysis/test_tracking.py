@@ -88,3 +88,35 @@ def test_resample_uniform_keeps_a_tone_on_uneven_frames():
     assert np.max(np.abs(v - np.sin(2 * np.pi * 5.0 * grid))) < 0.08
     with pytest.raises(ValueError, match="increase strictly"):
         resample_uniform(np.array([0, 1, 1, 2.0]), np.zeros(4), 30.0)
+
+
+def test_tracker_does_not_slide_along_the_forearm_with_a_biased_along_flow():
+    """A flow that is the exact rotation about the elbow plus an along-axis error on the
+    distal half of the forearm (towards the elbow, growing with the frame's motion, as
+    DIS's flow on a plain sleeve): points that followed it would slide up to 23 px towards
+    the elbow in 4 s and the rigid fit, reading them where they were laid, would
+    under-read the wrist by 10 %. The tracker keeps them in place along the forearm."""
+    from app.analysis.filters import bandpass
+
+    h, w = 120, 220
+    elbow, wrist = np.array([20.0, 60.0]), np.array([180.0, 60.0])
+    length = 160.0
+    fps = 30.0
+    t = np.arange(120) / fps
+    theta = 0.01 * np.sin(2 * np.pi * 6.0 * t + 0.3)  # ±1.6 px at the wrist
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    dx, dy = xx - elbow[0], yy - elbow[1]
+    distal = ((dx / length > 0.5) & (dx / length < 0.97)).astype(np.float32)
+    step_max = np.max(np.abs(np.diff(theta)))
+    tracker = PointTracker(place_forearm_points(elbow, wrist))
+    for k in range(t.size - 1):
+        d = theta[k + 1] - theta[k]
+        fx = np.cos(d) * dx - np.sin(d) * dy - dx - 0.3 * abs(d) / step_max * distal
+        fy = np.sin(d) * dx + np.cos(d) * dy - dy
+        tracker.advance(np.dstack([fx, fy]).astype(np.float32))
+    along_px = (tracker.positions_px[-1] - tracker.positions_px[0]) @ (wrist - elbow) / length
+    assert np.max(np.abs(along_px)) < 0.05
+    fit = fit_rigid_limb(tracker.perpendicular_px(), tracker.points.along, fs_hz=fps)
+    truth = length * (np.sin(theta) - np.sin(theta[0])) * np.sign(tracker.points.normal[1])
+    measured, true = bandpass(fit.wrist_px, fps)[30:-30], bandpass(truth, fps)[30:-30]
+    assert np.sum(measured * true) / np.sum(true * true) == pytest.approx(1.0, abs=0.01)
