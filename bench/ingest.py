@@ -169,21 +169,28 @@ def post_multipart(url: str, key: str, archive: Path) -> tuple[int, dict]:
     return response.status, body
 
 
+def client_cpu_s() -> float:
+    """CPU seconds (user + system) of this process: the upload client (and the RSS
+    sampler, a few ms)."""
+    t = os.times()
+    return t.user + t.system
+
+
 def run_post(work: Path, archive: Path) -> dict:
     server = Server(work, archive.stat().st_size + MiB)
     os.sync()  # no write-back of the bench's own files (the bundle, the last run) during the upload
     load = os.getloadavg()[0]
     try:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), client_cpu_s()
         status, body = post_multipart(server.url, server.key, archive)
-        elapsed = time.perf_counter() - t0
+        elapsed, client_cpu = time.perf_counter() - t0, client_cpu_s() - c0
     finally:
         server.stop()
     if status != 202:
         raise RuntimeError(f"POST answered {status}: {body}")
     return {"path": "POST /api/v1/sessions (multipart)", "seconds": elapsed,
             "peak_rss": server.peak_rss, "baseline_rss": server.baseline_rss, "hash_s": 0.0,
-            "cpu_s": server.cpu_used_s,
+            "cpu_s": server.cpu_used_s, "client_cpu_s": client_cpu,
             "load": (load, os.getloadavg()[0])}
 
 
@@ -196,11 +203,11 @@ def run_tus(work: Path, archive: Path, chunk_mb: int) -> dict:
     try:
         t0 = time.perf_counter()
         sha = sha256_file(archive)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), client_cpu_s()
         state = UploadStateFile.load(work / f"state-{uuid.uuid4().hex[:6]}.json")
         result = _Session(archive, sha, server.url, server.key, chunk_mb * MiB, state,
                           retries=3, backoff_s=0.5, progress=False).run()
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), client_cpu_s()
     finally:
         server.stop()
     if result.duplicate or result.sha256 != sha:
@@ -208,6 +215,7 @@ def run_tus(work: Path, archive: Path, chunk_mb: int) -> dict:
     return {"path": f"tus /api/v1/uploads/ ({chunk_mb} MiB chunks, sha256 checksums)",
             "seconds": t2 - t1, "peak_rss": server.peak_rss,
             "baseline_rss": server.baseline_rss, "hash_s": t1 - t0, "cpu_s": server.cpu_used_s,
+            "client_cpu_s": c2 - c1,
             "load": (load, os.getloadavg()[0])}
 
 
@@ -239,12 +247,13 @@ def table(rows: list[dict], size: int) -> str:
     lines = [f"Bundle: {size / 2**30:.2f} GiB tar (phantom session + incompressible "
              "`kinect/depth/` payload), loopback, 2 cores, SQLite.", "",
              "| path | time to session (s) | MB/s | server peak RSS (MB) | server RSS at start (MB) "
-             "| server CPU (s) | load average (1 min) before / after |",
-             "|---|---|---|---|---|---|---|"]
+             "| server CPU (s) | client CPU (s) | load average (1 min) before / after |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['path']} | {r['seconds']:.1f} | {size / 1e6 / r['seconds']:.0f} | "
                      f"{r['peak_rss'] / 1e6:.0f} | {r['baseline_rss'] / 1e6:.0f} | "
-                     f"{r['cpu_s']:.1f} | {r['load'][0]:.1f} / {r['load'][1]:.1f} |")
+                     f"{r['cpu_s']:.1f} | {r['client_cpu_s']:.1f} | "
+                     f"{r['load'][0]:.1f} / {r['load'][1]:.1f} |")
     hashes = [r["hash_s"] for r in rows if r["hash_s"]]
     if hashes:
         lines += ["", f"The tus client first hashes the archive locally: {hashes[0]:.1f} s "
