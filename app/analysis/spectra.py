@@ -11,7 +11,13 @@ Two estimators run on every band-passed, trimmed window:
   frequency of a tone in white noise, which reaches the Cramér-Rao bound on 2 s
   windows where Burg floors near 0.03 Hz (see ``bench/spectra.py``).
 
-:func:`spectral_snr_db` measures how much the peak stands out of the band.
+:func:`spectral_snr_db` measures how much the peak stands out of the band. It integrates
+the Burg model's analytic PSD (:class:`ArModel`, :meth:`ArModel.band_power`) exactly
+rather than summing the display grid's bins: on a clean tone the AR peak is far narrower
+than a bin of any practical ``nfft`` (a pole within 1e-4..1e-6 of the unit circle), so a
+bin sum misses or over-counts most of the peak's power depending on where the bins fall
+(an 8 mm phantom window read -4.9 dB at nfft 1024, -0.1 dB at 4096, 15.6 dB at 65536,
+against a 20.1 dB least-squares tone-to-residual ratio).
 
 **Peaks, not edges.** Displacement from slow voluntary motion (and from twice-integrated
 acceleration) has power falling steeply with frequency, tens of dB above a mild tremor
@@ -39,11 +45,13 @@ from app.analysis.errors import InvalidSignal
 from app.analysis.filters import DEFAULT_BAND_HZ, validate_band, validate_fs
 
 __all__ = [
+    "ArModel",
     "DEFAULT_BURG_ORDER",
     "DEFAULT_NFFT",
     "MIN_NFFT",
     "SinusoidFit",
     "burg_ar",
+    "burg_model",
     "burg_psd",
     "fixed_frequency_fit",
     "cramer_rao_frequency_std_hz",
@@ -72,6 +80,127 @@ def _as_signal(x: np.ndarray, min_samples: int, what: str = "signal") -> np.ndar
     return x
 
 
+@dataclass(frozen=True)
+class ArModel:
+    """An autoregressive model ``x_t = sum_i phi_i x_{t-i} + e_t``, ``var(e) = sigma2``,
+    of a signal sampled at ``fs_hz`` (as fitted by :func:`burg_model`).
+
+    Its power spectral density is analytic,
+    ``S(f) = sigma2 / (fs |A(e^{j2πf/fs})|²)`` with ``A(z) = 1 - sum_i phi_i z^-i``;
+    one-sided (doubled) it integrates over 0..fs/2 to the model's variance, which for
+    Burg's fit equals ``mean(x²)`` of the data. :meth:`psd_grid` samples it for display
+    (MATLAB ``pburg``); :meth:`band_power` integrates it exactly, whatever the grid.
+    """
+
+    phi: np.ndarray
+    sigma2: float
+    fs_hz: float
+
+    def poles(self) -> np.ndarray:
+        """Roots of ``A(z)`` (inside the unit circle for a Burg fit with ``|k| < 1``)."""
+        return np.roots(np.concatenate(([1.0], -np.asarray(self.phi, dtype=float))))
+
+    def psd_grid(self, nfft: int = DEFAULT_NFFT) -> tuple[np.ndarray, np.ndarray]:
+        """The one-sided PSD on ``nfft`` points of the unit circle (``nfft // 2 + 1``
+        bins, 0 to fs/2 in steps of fs / nfft), doubled except at DC and (even ``nfft``)
+        Nyquist, as MATLAB's ``pburg``. Unit: the signal's unit² per Hz."""
+        if isinstance(nfft, bool) or int(nfft) != nfft or nfft < MIN_NFFT:
+            raise InvalidSignal(f"nfft must be an integer >= {MIN_NFFT}, got {nfft!r}")
+        nfft = int(nfft)
+        a = np.concatenate(([1.0], -np.asarray(self.phi, dtype=float)))
+        big_a = np.fft.rfft(a, n=nfft)
+        psd = self.sigma2 / (self.fs_hz * np.maximum(np.abs(big_a) ** 2, np.finfo(float).tiny))
+        if nfft % 2 == 0:
+            psd[1:-1] *= 2.0
+        else:
+            psd[1:] *= 2.0
+        return np.arange(psd.size) * self.fs_hz / nfft, psd
+
+    def band_power(self, low_hz: float, high_hz: float) -> float:
+        """Power of the model between ``low_hz`` and ``high_hz`` (the one-sided PSD
+        integrated over frequency, the signal's unit²), ``0 <= low <= high <= fs/2``;
+        see :meth:`band_powers`."""
+        return float(self.band_powers((low_hz, high_hz))[0])
+
+    def band_powers(self, edges_hz) -> np.ndarray:
+        """Power of the model between consecutive ``edges_hz`` (non-decreasing, within
+        0..fs/2): the one-sided PSD integrated over frequency, the signal's unit².
+
+        Why not a grid: near a pole ``p = r e^{jθ}`` the PSD is a Lorentzian of half-width
+        ``1 - r`` rad/sample, and on clean tones ``1 - r`` is 1e-4..1e-6, far below the
+        bin of any display grid. The integral (trapezoid rule) is taken on the union of a
+        uniform grid (4096 intervals over 0..fs/2, for broad features), the edges, and,
+        for every pole sharper than 0.05 rad, the nodes ``θ + w sinh(s)`` with
+        ``w = 1 - r`` and ``s`` in steps of 0.02 out to ``±π``: spacing ``0.02 w`` in the
+        core and a geometric progression (ratio 1.02) along the tails, so a Lorentzian
+        of any width is resolved with a few thousand nodes at most. ``A`` itself is
+        evaluated from its coefficients as on the display grid (the poles only place the
+        nodes; near-repeated roots are found inaccurately, the polynomial is not); at
+        ``1 - r >= 1e-9`` its relative precision next to the pole is still better than
+        1e-4. Over 0..fs/2 the result reproduces the model's variance (``mean(x²)`` for
+        a Burg fit) to about 1e-4 (tests).
+
+        Well-posed for data with any noise: the model's total power is finite
+        (``mean(x²)``), so however close a pole comes to the unit circle its peak's
+        power is bounded and the integral converges. Only a noise-free tone (``|k| = 1``,
+        ``sigma2`` floored by :func:`burg_model`) is degenerate: the model is then exact
+        at order 2 and the higher orders place further poles on the circle arbitrarily,
+        so the split of power between them is not defined (a pure 5.2 Hz tone at
+        200 Hz, order 20, reads 15 dB; with noise of 1e-7 of its amplitude, 59 dB).
+        """
+        fs = float(self.fs_hz)
+        nyquist = 0.5 * fs
+        edges = np.asarray(edges_hz, dtype=float)
+        if edges.ndim != 1 or edges.size < 2 or not np.all(np.isfinite(edges)):
+            raise InvalidSignal(f"band edges must be >= 2 finite frequencies, got {edges_hz!r}")
+        if edges[0] < 0 or edges[-1] > nyquist * (1 + 1e-12) or np.any(np.diff(edges) < 0):
+            raise InvalidSignal(
+                f"band edges must be non-decreasing within 0..fs/2 = {nyquist:g} Hz, got {edges.tolist()}")
+        w_edges = 2.0 * math.pi * np.minimum(edges, nyquist) / fs
+        poles = self.poles()
+        radius = np.abs(poles)
+        nodes = [np.linspace(0.0, math.pi, 4097), w_edges]
+        for r, th in zip(radius, np.abs(np.angle(poles))):  # a conjugate pair peaks at the same |θ|
+            width = max(abs(1.0 - float(r)), 1e-12)
+            if width < 0.05:  # broader peaks are resolved by the uniform grid
+                s_max = math.asinh(math.pi / width)
+                nodes.append(th + width * np.sinh(np.linspace(-s_max, s_max, 2 * int(s_max / 0.02) + 1)))
+        omega = np.concatenate(nodes)
+        omega = np.unique(omega[(omega >= w_edges[0]) & (omega <= w_edges[-1])])
+        # A(e^jω) = sum_k a_k e^{-jωk} by Horner in z^-1, exactly the display grid's formula.
+        a = np.concatenate(([1.0], -np.asarray(self.phi, dtype=float)))
+        z_inv = np.exp(-1j * omega)
+        big_a = np.full(omega.shape, a[-1], dtype=complex)
+        for coef in a[-2::-1]:
+            big_a = big_a * z_inv + coef
+        a2 = np.abs(big_a) ** 2
+        # S_one(f) df = 2 sigma2 / (fs |A|²) * fs / (2π) dω = sigma2 / (π |A|²) dω
+        density = self.sigma2 / (math.pi * np.maximum(a2, np.finfo(float).tiny))
+        cumulative = np.concatenate(([0.0], np.cumsum(0.5 * (density[1:] + density[:-1]) * np.diff(omega))))
+        at_edges = cumulative[np.searchsorted(omega, w_edges)]
+        return np.diff(at_edges)
+
+
+def burg_model(x: np.ndarray, fs_hz: float, order: int = DEFAULT_BURG_ORDER) -> ArModel:
+    """Burg AR model of ``x`` (:func:`burg_ar`, no demeaning, as MATLAB ``arburg``).
+
+    A nearly noise-free oversampled tone drives a reflection coefficient to ``|k| = 1``:
+    ``sigma2 -> 0`` and ``A(e^jw) -> 0`` at the tone, and 0/0 would make the PSD NaN.
+    ``sigma2`` is floored at round-off level (``eps · mean(x²)``) so the peak stays finite
+    and in place (and :meth:`ArModel.psd_grid` floors ``|A|²``).
+    """
+    fs = validate_fs(fs_hz)
+    if isinstance(order, bool) or int(order) != order or order < 1:
+        raise InvalidSignal(f"Burg order must be an integer >= 1, got {order!r}")
+    order = int(order)
+    x = _as_signal(x, order + 2)
+    if not np.any(x != x[0]):
+        raise InvalidSignal("signal is constant; its Burg spectrum is undefined")
+    ar_phi, sigma2 = burg_ar(x, order)
+    sigma2 = max(float(sigma2), np.finfo(float).eps * float(np.dot(x, x)) / x.size)
+    return ArModel(phi=ar_phi, sigma2=sigma2, fs_hz=fs)
+
+
 def burg_psd(
     x: np.ndarray, fs_hz: float, order: int = DEFAULT_BURG_ORDER, nfft: int = DEFAULT_NFFT
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -79,12 +208,13 @@ def burg_psd(
 
     The AR coefficients ``a`` (``A(z) = 1 + a1 z^-1 + ... + ap z^-p``) and the
     prediction-error variance ``sigma2`` come from Burg's method *without* removing
-    the mean first, as MATLAB's ``arburg`` (:func:`burg_ar`; equal to statsmodels
-    ``burg(x, order, demean=False)`` where that is numerically sound).
+    the mean first, as MATLAB's ``arburg`` (:func:`burg_model`, :func:`burg_ar`; equal
+    to statsmodels ``burg(x, order, demean=False)`` where that is numerically sound).
     Then ``S(f) = sigma2 / (fs |A(e^{j2πf/fs})|²)``, evaluated on ``nfft`` points of
     the unit circle and folded to one side: doubled except at DC and (even
     ``nfft``) Nyquist, so that the PSD integrates over 0..fs/2 to the AR model's
-    variance.
+    variance (:meth:`ArModel.psd_grid`). This grid is for display and peak picking;
+    band powers come from :meth:`ArModel.band_power`, which does not depend on it.
 
     Parameters
     ----------
@@ -104,30 +234,9 @@ def burg_psd(
     psd : ndarray
         u²/Hz.
     """
-    fs = validate_fs(fs_hz)
-    if isinstance(order, bool) or int(order) != order or order < 1:
-        raise InvalidSignal(f"Burg order must be an integer >= 1, got {order!r}")
-    order = int(order)
     if isinstance(nfft, bool) or int(nfft) != nfft or nfft < MIN_NFFT:
         raise InvalidSignal(f"nfft must be an integer >= {MIN_NFFT}, got {nfft!r}")
-    nfft = int(nfft)
-    x = _as_signal(x, order + 2)
-    if not np.any(x != x[0]):
-        raise InvalidSignal("signal is constant; its Burg spectrum is undefined")
-    ar_phi, sigma2 = burg_ar(x, order)
-    a = np.concatenate(([1.0], -ar_phi))
-    big_a = np.fft.rfft(a, n=nfft)
-    # A nearly noise-free oversampled tone drives a reflection coefficient to |k| = 1:
-    # sigma2 -> 0 and A(e^jw) -> 0 at the tone, and 0/0 would make the PSD NaN.
-    # Floor both at round-off level so the peak stays finite and in place.
-    sigma2 = max(float(sigma2), np.finfo(float).eps * float(np.dot(x, x)) / x.size)
-    psd = sigma2 / (fs * np.maximum(np.abs(big_a) ** 2, np.finfo(float).tiny))
-    if nfft % 2 == 0:
-        psd[1:-1] *= 2.0
-    else:
-        psd[1:] *= 2.0
-    frequency_hz = np.arange(psd.size) * fs / nfft
-    return frequency_hz, psd
+    return burg_model(x, fs_hz, order).psd_grid(int(nfft))
 
 
 def burg_ar(x: np.ndarray, order: int) -> tuple[np.ndarray, float]:
@@ -251,31 +360,33 @@ def resolvable_band_hz(band_hz: tuple[float, float], duration_s: float) -> tuple
 
 
 def spectral_snr_db(
-    frequency_hz: np.ndarray,
-    psd: np.ndarray,
+    model: ArModel,
     peak_hz: float,
     band_hz: tuple[float, float] = DEFAULT_BAND_HZ,
     half_width_hz: float = 0.5,
 ) -> float:
     """Spectral SNR of the peak, dB: power within ``peak ± half_width_hz`` over the power
-    in the rest of ``band_hz`` (both integrated over the PSD with the trapezoid rule).
+    in the rest of ``band_hz``, both integrated exactly over the AR model's PSD
+    (:meth:`ArModel.band_power`), so the value does not depend on a display grid's
+    ``nfft``.
 
-    For a tone in band-limited noise this approximates the tone's power over the
-    in-band noise power, a time-domain SNR. +inf when the rest of the band holds no
-    power; -inf when the peak region holds none.
+    For a tone in band-limited noise this approximates the tone's power (plus the noise
+    within the peak's ±half-width) over the in-band noise power outside it, a
+    time-domain SNR. +inf when the rest of the band holds no power; -inf when the peak
+    region holds none.
     """
-    f = np.asarray(frequency_hz, dtype=float)
-    p = np.asarray(psd, dtype=float)
-    if f.shape != p.shape or f.ndim != 1:
-        raise InvalidSignal("frequency and PSD must be equal 1-D arrays")
-    idx = _band_indices(f, band_hz)
-    fb, pb = f[idx], p[idx]
-    in_peak = np.abs(fb - float(peak_hz)) <= float(half_width_hz)
-    step = float(f[1] - f[0]) if f.size > 1 else 1.0
-    # Bin-wise rectangle integration (equivalent to the trapezoid on a uniform grid
-    # apart from the two end bins) keeps the split between the regions exact.
-    signal_power = float(np.sum(pb[in_peak]) * step)
-    noise_power = float(np.sum(pb[~in_peak]) * step)
+    low, high = float(band_hz[0]), float(band_hz[1])
+    if not (0 <= low < high):
+        raise InvalidSignal(f"band must satisfy 0 <= low < high, got ({low:g}, {high:g}) Hz")
+    hw = float(half_width_hz)
+    if not (math.isfinite(hw) and hw > 0):
+        raise InvalidSignal(f"half_width_hz must be > 0, got {half_width_hz!r}")
+    peak = float(peak_hz)
+    p_lo = min(max(peak - hw, low), high)
+    p_hi = max(min(peak + hw, high), low)
+    below, signal_power, above = model.band_powers((low, p_lo, p_hi, high))
+    noise_power = float(below + above)
+    signal_power = float(signal_power)
     if noise_power <= 0:
         return math.inf
     if signal_power <= 0:

@@ -13,7 +13,8 @@ POFF, the Kinect baseline and the accelerometer ground truth each produce a raw
    leaking through the filter's skirt is not read as a tremor peak at the edge
    (:func:`~app.analysis.spectra.resolvable_band_hz`);
 5. the dominant frequency from the default estimator; amplitude, RMS and
-   peak-to-peak corrected for the band-pass gain there; the spectral SNR of the peak.
+   peak-to-peak corrected for the band-pass gain there; the spectral SNR of the peak
+   (the Burg model's PSD integrated exactly, independent of ``nfft``).
 """
 from __future__ import annotations
 
@@ -30,7 +31,7 @@ from app.analysis.spectra import (
     DEFAULT_BURG_ORDER,
     DEFAULT_NFFT,
     SinusoidFit,
-    burg_psd,
+    burg_model,
     lsq_sinusoid,
     peak_frequency_hz,
     resolvable_band_hz,
@@ -155,7 +156,8 @@ def analyse_window(
         raise InvalidSignal("window shows no motion in the band: the band-passed signal is zero")
 
     search = resolvable_band_hz(band, filtered.size / fs)
-    psd_f, psd_p = burg_psd(filtered, fs, burg_order, nfft)
+    model = burg_model(filtered, fs, burg_order)
+    psd_f, psd_p = model.psd_grid(nfft)
     # Each estimator may find no peak inside the search band (its spectrum only rises
     # towards an edge); the second one then reports none, the default one refuses the window.
     problems: dict[str, InvalidSignal] = {}
@@ -171,7 +173,8 @@ def analyse_window(
         raise problems[default_estimator]
     dominant = fit.frequency_hz if default_estimator == "lsq" else burg_f
     amp = amplitude_metrics(filtered, fs, dominant, band, order)
-    snr = spectral_snr_db(psd_f, psd_p, dominant, band)
+    # Integrated over the analytic AR PSD, not the nfft grid (which is for display).
+    snr = spectral_snr_db(model, dominant, band)
     return WindowMetrics(
         dominant_frequency_hz=float(dominant),
         burg_frequency_hz=None if burg_f is None else float(burg_f),

@@ -1,6 +1,8 @@
 """Burg PSD against a reference implementation; LSQ against the Cramér-Rao bound."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import spectrum
@@ -9,6 +11,7 @@ from scipy import signal
 from app.analysis.errors import InvalidSignal
 from app.analysis.spectra import (
     burg_ar,
+    burg_model,
     burg_psd,
     cramer_rao_frequency_std_hz,
     lsq_sinusoid,
@@ -151,10 +154,10 @@ def test_spectral_snr_orders_clean_noisy_and_pure_noise():
     for snr_db in (30, 10):
         x = _window(5.0, snr_db, rng, n=120)
         f, p = burg_psd(x, FS, 12)
-        values.append(spectral_snr_db(f, p, peak_frequency_hz(f, p), (1, 10)))
+        values.append(spectral_snr_db(burg_model(x, FS, 12), peak_frequency_hz(f, p), (1, 10)))
     noise = rng.standard_normal(120)
     f, p = burg_psd(noise, FS, 12)
-    values.append(spectral_snr_db(f, p, peak_frequency_hz(f, p), (1, 10)))
+    values.append(spectral_snr_db(burg_model(noise, FS, 12), peak_frequency_hz(f, p), (1, 10)))
     assert values[0] > values[1] > values[2]
     assert values[0] > 15 and values[2] < 0
 
@@ -170,6 +173,10 @@ def test_burg_psd_stays_finite_on_a_noise_free_oversampled_tone() -> None:
     f, p = burg_psd(x, fs_hz, order=20, nfft=1024)
     assert np.all(np.isfinite(p)) and np.all(p >= 0)
     assert abs(peak_frequency_hz(f, p, (1.0, 10.0)) - 5.2) < 0.3
+    # The degenerate model's SNR is not well defined (extra poles on the circle), but it
+    # must stay finite and call the tone a tone.
+    snr = spectral_snr_db(burg_model(x, fs_hz, 20), 5.2, (1.0, 10.0))
+    assert math.isfinite(snr) and snr > 6.0
 
 
 def test_a_maximum_at_the_band_edge_that_rises_beyond_it_is_not_a_peak():
@@ -193,3 +200,22 @@ def test_resolvable_band_is_one_resolution_cell_inside_the_edges():
     assert resolvable_band_hz((1.0, 10.0), 6.0) == pytest.approx((1 + 1 / 6, 10 - 1 / 6))
     with pytest.raises(InvalidSignal, match="longer windows"):
         resolvable_band_hz((1.0, 2.0), 1.0)
+
+
+def test_burg_band_powers_resolve_a_peak_far_narrower_than_a_bin():
+    """A clean 20 s tone puts a pole ~1e-5 from the unit circle: its peak is ~1/1000 of a
+    1024-point bin wide, yet the integrated powers must add up to the model's variance,
+    which for Burg's fit is mean(x²) (Levinson: sigma2 = mean(x²) prod(1 - k²))."""
+    rng = np.random.default_rng(11)
+    x = _window(5.13, 40.0, rng, n=600)
+    model = burg_model(x, FS, 12)
+    assert 1.0 - np.max(np.abs(model.poles())) < 1e-4  # sharper than any display grid
+    total = model.band_power(0.0, FS / 2)
+    assert total == pytest.approx(float(np.mean(x**2)), rel=1e-3)
+    parts = model.band_powers((0.0, 1.0, 4.63, 5.63, 10.0, FS / 2))
+    assert np.all(parts >= 0) and parts.sum() == pytest.approx(total, rel=1e-9)
+    assert parts[2] / total > 0.99  # the tone's ±0.5 Hz holds its power
+    with pytest.raises(InvalidSignal, match="non-decreasing"):
+        model.band_powers((2.0, 1.0))
+    with pytest.raises(InvalidSignal, match="fs/2"):
+        model.band_power(1.0, 20.0)

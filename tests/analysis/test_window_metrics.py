@@ -101,3 +101,56 @@ def test_a_tone_one_resolution_cell_inside_the_band_is_still_found():
     for f_hz in (1.7, 9.3):
         m = analyse_window(_raw(f_hz, 2.0, snr_db=30.0), FS)
         assert m.lsq_frequency_hz == pytest.approx(f_hz, abs=0.03)
+
+
+def _expected_spectral_snr_db(f_hz, amplitude_mm, sigma_mm, fs=FS, band=(1.0, 10.0), half_width_hz=0.5):
+    """What the spectral SNR should read for a tone in white noise of ``sigma_mm`` after the
+    chain's zero-phase band-pass (power gain |H|⁴): the tone's power plus the noise within
+    ±half-width, over the noise in the rest of the band."""
+    from scipy import signal
+
+    from app.analysis.filters import bandpass_sos
+
+    f = np.linspace(0.0, fs / 2, 300001)
+    _, h = signal.sosfreqz(bandpass_sos(fs, band, 4), worN=f, fs=fs)
+    noise = 2 * sigma_mm**2 / fs * np.abs(h) ** 4 * (f[1] - f[0])
+    in_band = (f >= band[0]) & (f <= band[1])
+    in_peak = in_band & (np.abs(f - f_hz) <= half_width_hz)
+    tone = amplitude_mm**2 / 2 * np.interp(f_hz, f, np.abs(h) ** 4)
+    return 10 * np.log10((tone + noise[in_peak].sum()) / noise[in_band & ~in_peak].sum())
+
+
+@pytest.mark.parametrize("snr_db", [10.0, 20.0])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_spectral_snr_reads_the_known_snr_whatever_the_nfft(snr_db, seed):
+    """The SNR integrates the Burg model, not the display grid: on an 8 s window (6 s
+    analysed) the AR peak is far narrower than a bin; on these six windows a bin sum
+    read 3.8-16.8 dB at nfft 256 and 12.3-29.9 dB at 1024 against the 13.2 / 23.1 dB
+    expected (now 12.9-13.7 / 22.6-23.6 dB at any nfft)."""
+    f_hz = 3.7 + 1.3 * seed
+    sigma = 2.0 * np.sqrt(1 / (2 * 10 ** (snr_db / 10)))
+    x = _raw(f_hz, 2.0, seconds=8.0, snr_db=snr_db, seed=seed)
+    coarse = analyse_window(x, FS, nfft=256)
+    fine = analyse_window(x, FS, nfft=4096)
+    assert coarse.psd_power.size != fine.psd_power.size
+    assert coarse.snr_db == pytest.approx(fine.snr_db, abs=0.05)
+    assert fine.snr_db == pytest.approx(_expected_spectral_snr_db(f_hz, 2.0, sigma), abs=2.0)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_pure_noise_windows_read_a_low_spectral_snr(seed):
+    """White noise and low-pass (correlated, as a skeleton's) noise hold no tone: their SNR
+    must stay below the 6 dB usable threshold. Over 200 seeds of these 4 s windows white
+    noise read at most 0.8 dB, the 4-sample moving average at most 5.9 dB (99th
+    percentile 3.4 dB): coloured noise is peakier, a 1 Hz region holds more of it."""
+    from app.analysis.quality import MIN_SNR_DB
+
+    rng = np.random.default_rng(100 + seed)
+    white = rng.standard_normal(int(4 * FS))
+    correlated = np.convolve(rng.standard_normal(int(4 * FS) + 3), np.ones(4) / 4, mode="valid")
+    for x, margin_db in ((white, 3.0), (correlated, 2.0)):
+        try:
+            m = analyse_window(x, FS)
+        except InvalidSignal:  # no peak in the band at all: also not a tone
+            continue
+        assert m.snr_db < MIN_SNR_DB - margin_db
