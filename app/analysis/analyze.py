@@ -43,7 +43,11 @@ from app.analysis.tracking import (PointTracker, RigidFit, fit_rigid_limb,
 from app.analysis.window_metrics import WindowMetrics, analyse_window
 from app.analysis.windows import Roi, WindowSpan, forearm_roi, plan_windows, wrist_travel_mm
 
-ALGORITHM_VERSION = "poff-1.0.0"
+#: Stored with every report. 1.1.0 (2026-12-13): the spectral peak is a local maximum one
+#: resolution cell inside the band (no edge artefacts from sub-band motion), tracked
+#: points advance perpendicular to the forearm only, the spectral SNR integrates the
+#: Burg model exactly; the same bundle can read otherwise than under 1.0.0.
+ALGORITHM_VERSION = "poff-1.1.0"
 
 #: Below this normalised cross-correlation peak the accelerometer clock is not trusted.
 MIN_ALIGNMENT_NCC = 0.5
