@@ -27,7 +27,10 @@ offset (``sparse``): it is written only once a PATCH's bytes are all in the file
 the walker's state is not at hand (another process, a restart, a discarded chunk), the
 holes are filled back from ``<id>.members/`` up to that offset
 (:func:`~app.ingest.spool.fill_holes`) and the upload goes on plain: ``<id>.bin`` is
-then the bytes received, and its size is the offset.
+then the bytes received, and its size is the offset. So while a PATCH is still being
+received (or torn down after a dropped connection), ``HEAD`` on a sparse upload answers
+the offset recorded when the previous one ended; a PATCH sent meanwhile gets 423, one
+at an outdated offset 409, and the client asks again.
 
 A second request on an upload that another request holds gets 423 (the client
 retries); a PATCH whose connection drops keeps the bytes received unless it carried a

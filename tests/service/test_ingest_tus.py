@@ -155,6 +155,34 @@ def test_tuspy_uploads_a_bundle_to_a_live_server(
     assert _session_count(ingest_app) == 1
 
 
+def _kept_offset(app: FastAPI, base: str, location: str, headers: dict,
+                 timeout_s: float = 20.0) -> int:
+    """The offset the server keeps once it has handled a dropped PATCH: HEAD answers at
+    once with what is kept so far (a tar's member bytes, and their offset, are recorded
+    only when the request ends), so wait until no request holds the upload's lock and
+    some bytes are kept."""
+    import fcntl
+
+    import requests
+
+    lock = Path(app.state.settings.data_dir) / "uploads" / (location.rsplit("/", 1)[1] + ".lock")
+    deadline = time.monotonic() + timeout_s
+    with open(lock, "rb") as f:
+        while True:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                pass
+            else:
+                fcntl.flock(f, fcntl.LOCK_UN)
+                head = requests.head(base + location, headers=headers | TUS, timeout=10)
+                offset = int(head.headers["Upload-Offset"])
+                if offset > 0:
+                    return offset
+            assert time.monotonic() < deadline, "the server kept nothing of the dropped PATCH"
+            time.sleep(0.05)
+
+
 def _cut_patch(base: str, path: str, headers: dict, offset: int, data: bytes, send: int) -> None:
     """A PATCH that announces ``len(data)`` bytes, sends ``send`` of them and drops."""
     u = urlsplit(base)
@@ -187,13 +215,8 @@ def test_upload_cut_off_halfway_resumes_to_the_identical_bundle(
                           headers=st | TUS | {"Upload-Length": str(len(bundle))})
         url = base + r.headers["Location"]
         _cut_patch(base, r.headers["Location"], st, 0, bundle, cut)
-        for _ in range(50):  # the server notices the drop and releases the upload
-            head = requests.head(url, headers=st | TUS, timeout=10)
-            if head.status_code == 200:
-                break
-            time.sleep(0.1)
-        offset = int(head.headers["Upload-Offset"])
-        assert 0 < offset <= cut
+        offset = _kept_offset(ingest_app, base, r.headers["Location"], st)
+        assert offset <= cut
         # resume with tuspy from the server's offset
         archive = tmp_path / "bundle.zip"
         archive.write_bytes(bundle)
