@@ -234,9 +234,7 @@ def burg_psd(
     psd : ndarray
         u²/Hz.
     """
-    if isinstance(nfft, bool) or int(nfft) != nfft or nfft < MIN_NFFT:
-        raise InvalidSignal(f"nfft must be an integer >= {MIN_NFFT}, got {nfft!r}")
-    return burg_model(x, fs_hz, order).psd_grid(int(nfft))
+    return burg_model(x, fs_hz, order).psd_grid(nfft)
 
 
 def burg_ar(x: np.ndarray, order: int) -> tuple[np.ndarray, float]:
