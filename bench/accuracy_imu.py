@@ -1,12 +1,11 @@
 """Accelerometer method on the real wrist IMU recordings in ``shared/samples/imu_tremor``.
 
 For each subject 001-010: the accelerometer columns (mg for 001, 002, 005, 006, 007,
-else m/s², 200 Hz; see that folder's README) go through
-:func:`app.analysis.accelerometer.accelerometer_displacement_mm` and
-:func:`~app.analysis.accelerometer.accelerometer_windows` (4 s windows, 2 s hop, 1 s
-trim, LSQ default estimator); the subject's frequency is the median over the windows
-the chain analyses (a window whose spectrum has no peak inside the search band is
-refused, as the report refuses it, and counted apart).
+else m/s², 200 Hz; see that folder's README) go through the report's accelerometer
+method, :func:`app.analysis.analyze.analyze_accelerometer` (default parameters: 4 s
+windows, 2 s hop, 1 s trim, LSQ default estimator); the subject's frequency is the
+median over the windows the chain analyses (a window whose spectrum has no peak inside
+the search band is refused, as in any report, and counted apart).
 It is compared with the table's ``mocap_raw_freq`` (optical motion capture, the
 issue's reference) and ``imu_raw_freq`` (the original authors' estimate from the
 same IMU recording).
@@ -20,15 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
-from app.analysis.accelerometer import accelerometer_displacement_mm, accelerometer_windows
-from app.analysis.errors import AnalysisError
+from app.analysis.analyze import analyze_accelerometer
 from app.analysis.recording import AccelRecording
 
 SAMPLES_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "samples"
 IMU_DIR = SAMPLES_DIR / "imu_tremor"
 MG_SUBJECTS = {"001", "002", "005", "006", "007"}
 G = 9.80665
-WINDOW_S, HOP_S = 4.0, 2.0
 TOLERANCE_HZ = 0.3
 
 
@@ -49,18 +46,9 @@ def imu_rows(imu_dir: Path = IMU_DIR) -> list[dict]:
     table = reference_table(imu_dir)
     rows = []
     for subject in sorted(table):
-        acc = load_imu_subject(subject, imu_dir)
-        disp = accelerometer_displacement_mm(acc)
-        starts = np.arange(disp.time_s[0], disp.time_s[-1] - WINDOW_S, HOP_S)
-        windows, n_refused = [], 0
-        for start in starts:  # one at a time, as the report does: a refused window is not fatal
-            try:
-                w = accelerometer_windows(disp, [start], WINDOW_S)[0]
-            except AnalysisError:
-                n_refused += 1
-                continue
-            if w is not None:
-                windows.append(w)
+        result = analyze_accelerometer(load_imu_subject(subject, imu_dir))
+        windows = [w for w in result.windows if w.dominant_frequency_hz is not None]
+        n_refused = len(result.windows) - len(windows)
         ours = float(np.median([w.dominant_frequency_hz for w in windows]))
         burg_values = [w.burg_frequency_hz for w in windows if w.burg_frequency_hz is not None]
         burg = float(np.median(burg_values)) if burg_values else float("nan")

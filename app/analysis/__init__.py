@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 _EXPORTS = {
     "ALGORITHM_VERSION": "app.analysis.analyze",
+    "analyze_accelerometer": "app.analysis.analyze",
     "analyze_accelerometer_file": "app.analysis.analyze",
     "analyze_bundle": "app.analysis.analyze",
     "analyze_session": "app.analysis.analyze",
@@ -33,8 +34,9 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 if TYPE_CHECKING:  # pragma: no cover
-    from app.analysis.analyze import (ALGORITHM_VERSION, analyze_accelerometer_file,
-                                      analyze_bundle, analyze_session)
+    from app.analysis.analyze import (ALGORITHM_VERSION, analyze_accelerometer,
+                                      analyze_accelerometer_file, analyze_bundle,
+                                      analyze_session)
     from app.analysis.errors import (AnalysisError, InvalidRecording, InvalidSignal,
                                      NothingToAnalyse, Problem)
     from app.analysis.io.bundle import open_bundle

@@ -35,7 +35,7 @@ from app.analysis.io.video import iter_gray_frames, iter_gray_roi_frames
 from app.analysis.kinect import wrist_perpendicular_mm
 from app.analysis.quality import (MIN_SNR_DB, compression_warning, snr_reason, stationarity_reason,
                                   summarize, window_quality)
-from app.analysis.recording import TRACKED, SessionRecording
+from app.analysis.recording import TRACKED, AccelRecording, SessionRecording
 from app.analysis.report import (AnalysisParameters, Alignment, MethodResult, Methods, Psd,
                                  Report, SessionFacts, Trace, WindowQuality, WindowResult)
 from app.analysis.tracking import (PointTracker, RigidFit, fit_rigid_limb,
@@ -396,23 +396,35 @@ def analyze_accelerometer_file(path: Path | str, format: str, units: str | None 
                                time_unit: str | None = None, channel: int | None = None,
                                params: AnalysisParameters | None = None,
                                progress: Progress | None = None) -> MethodResult:
-    """The accelerometer method alone on one file, windows on the file's own clock.
-
-    Windows of ``params.window_s`` every ``params.hop_s`` start ``trim_s`` after the
-    file's first sample (the displacement's own trim). ``start_s`` values are seconds
-    on the file's clock.
+    """The accelerometer method alone on one file (:func:`analyze_accelerometer` after
+    :func:`~app.analysis.io.accel.read_accel`).
 
     Raises :class:`InvalidRecording` for an unreadable file, a rate below 50 Hz, or a
     record too short for one window.
     """
-    from app.analysis.accelerometer import accelerometer_displacement_mm
     from app.analysis.io.accel import read_accel
 
-    params = params or AnalysisParameters()
     progress = progress or _noop
     progress("decode", 0.0)
     acc = read_accel(Path(path), format, channel=channel, units=units, time_unit=time_unit)
     progress("decode", 1.0)
+    return analyze_accelerometer(acc, params, progress)
+
+
+def analyze_accelerometer(acc: AccelRecording, params: AnalysisParameters | None = None,
+                          progress: Progress | None = None) -> MethodResult:
+    """The accelerometer method alone on one recording, windows on its own clock.
+
+    Windows of ``params.window_s`` every ``params.hop_s`` start ``trim_s`` after the
+    record's first sample (the displacement's own trim). ``start_s`` values are seconds
+    on the record's clock. A window the spectral chain refuses is reported with its
+    reason, not fatal. Raises :class:`NothingToAnalyse` for a record too short for one
+    window.
+    """
+    from app.analysis.accelerometer import accelerometer_displacement_mm
+
+    params = params or AnalysisParameters()
+    progress = progress or _noop
     progress("accelerometer", 0.0)
     disp = accelerometer_displacement_mm(acc, band_hz=params.band_hz, trim_s=params.trim_s)
     t0, t1 = float(disp.time_s[0]), float(disp.time_s[-1])
