@@ -104,13 +104,17 @@ class PointTracker:
     """Advances points frame by frame with the dense flow between consecutive frames,
     perpendicular to the forearm only (see the module docstring for why not along it).
 
-    ``positions_px`` is ``(n_frames, N, 2)`` after ``n_frames - 1`` calls of
-    :meth:`advance`; row 0 is where the points were laid.
+    The points only ever move along the forearm's normal, so what is kept per frame is
+    each point's displacement along it (:meth:`perpendicular_px`); ``positions_px``,
+    ``(n_frames, N, 2)`` after ``n_frames - 1`` calls of :meth:`advance`, follows from it
+    (row 0 is where the points were laid).
     """
 
     def __init__(self, points: ForearmPoints):
         self.points = points
-        self._positions = [points.points_px.astype(np.float64).copy()]
+        self._start = points.points_px.astype(np.float64).copy()
+        self._current = self._start.copy()
+        self._displacement = [np.zeros(self._start.shape[0])]
 
     def advance(self, flow: np.ndarray, origin_px: tuple[float, float] = (0.0, 0.0)) -> None:
         """Move every point by the flow at its position, projected on the forearm's normal.
@@ -118,24 +122,22 @@ class PointTracker:
         ``flow`` may cover a crop of the frame whose top-left corner is ``origin_px``
         (``(x0, y0)`` in frame pixels).
         """
-        current = self._positions[-1]
-        local = current - np.asarray(origin_px, float)
         normal = self.points.normal
-        step = sample_flow_px(flow, local) @ normal
-        self._positions.append(current + step[:, None] * normal)
+        step = sample_flow_px(flow, self._current - np.asarray(origin_px, float)) @ normal
+        self._displacement.append(self._displacement[-1] + step)
+        self._current = self._current + step[:, None] * normal
 
     @property
     def positions_px(self) -> np.ndarray:
-        return np.stack(self._positions)
+        return self._start + self.perpendicular_px()[:, :, None] * self.points.normal
 
     @property
     def n_frames(self) -> int:
-        return len(self._positions)
+        return len(self._displacement)
 
     def perpendicular_px(self) -> np.ndarray:
         """``(n_frames, N)`` displacement of each point from its start along the normal."""
-        pos = self.positions_px
-        return (pos - pos[0]) @ self.points.normal
+        return np.stack(self._displacement)
 
 
 @dataclass(frozen=True)
