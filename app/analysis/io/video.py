@@ -189,13 +189,13 @@ def _luma_is_gray(path: Path) -> bool:
     return bool(np.corrcoef(luma, gray)[0, 1] > 0.99)
 
 
-
 def _skip_frames(cap: cv2.VideoCapture, start: int, name: str) -> None:
     """Advance ``cap`` past its first ``start`` frames without decoding them."""
     for index in range(start):
         if not cap.grab():
             raise InvalidRecording(Problem(name, f"video ends at frame {index}, before the "
                                                  f"requested start frame {start}"))
+
 
 def iter_gray_frames(path: Path | str, start: int = 0, stop: int | None = None, *,
                      name: str | None = None) -> Iterator[np.ndarray]:
@@ -270,84 +270,6 @@ _STANDALONE = frozenset([0x01, *range(0xD0, 0xD8)])
 MJPEG_FOURCCS = frozenset(["MJPG"])
 
 
-def jpeg_sequential_sof_offset(packet: np.ndarray | bytes) -> int | None:
-    """Offset of the SOF0/SOF1 marker of a baseline or extended sequential 8-bit JPEG.
-
-    Walks the marker segments from SOI to the first SOS. Returns None for anything the
-    header trick of :func:`decode_jpeg_gray_rows` must not touch: not a JPEG, progressive
-    or lossless or arithmetic-coded, precision other than 8 bits, height given by a DNL
-    marker (0 in the SOF), or a truncated header.
-    """
-    buf = memoryview(packet).cast("B") if isinstance(packet, np.ndarray) else memoryview(packet)
-    n = len(buf)
-    if n < 4 or buf[0] != 0xFF or buf[1] != 0xD8:
-        return None
-    i = 2
-    while i + 4 <= n:
-        if buf[i] != 0xFF:
-            return None
-        marker = buf[i + 1]
-        if marker == 0xFF:  # fill byte
-            i += 1
-            continue
-        if marker in _STANDALONE:
-            i += 2
-            continue
-        if marker == 0xDA or marker == 0xD9:  # SOS or EOI before any SOF
-            return None
-        length = (buf[i + 2] << 8) | buf[i + 3]
-        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-            if marker not in _SEQUENTIAL_SOF or i + 9 > n:
-                return None
-            precision, height = buf[i + 4], (buf[i + 5] << 8) | buf[i + 6]
-            return i if precision == 8 and height > 0 else None
-        i += 2 + length
-    return None
-
-
-def _simplejpeg():
-    try:
-        import simplejpeg
-    except ImportError:  # optional at run time: the FFmpeg path below still works
-        return None
-    return simplejpeg
-
-
-def decode_jpeg_gray_rows(packet: np.ndarray, rows_px: int) -> np.ndarray:
-    """The top ``rows_px`` rows of a JPEG's gray (luma) image, as uint8 (rows_px, W).
-
-    Entropy-decodes only the rows needed (see the section comment above). ``packet`` is
-    a writable uint8 array holding one JPEG; its SOF height field is lowered in place.
-    JPEGs the trick cannot serve (progressive, arithmetic, DNL) are decoded whole and
-    cut. Raises ValueError if simplejpeg is missing or the data is not a decodable JPEG,
-    or if ``rows_px`` is not in [1, image height].
-    """
-    sj = _simplejpeg()
-    if sj is None:
-        raise ValueError("decode_jpeg_gray_rows needs the simplejpeg package")
-    buf = packet.reshape(-1)
-    sof = jpeg_sequential_sof_offset(buf)
-    if sof is None:
-        gray = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
-        if gray is None:
-            raise ValueError("the packet is not a decodable JPEG")
-        height = gray.shape[0]
-    else:
-        height = (int(buf[sof + 5]) << 8) | int(buf[sof + 6])
-    if not 1 <= rows_px <= height:
-        raise ValueError(f"rows_px must be in [1, {height}] (the image height), got {rows_px}")
-    if sof is None:
-        return gray[:rows_px]
-    if rows_px < height:
-        buf[sof + 5], buf[sof + 6] = rows_px >> 8, rows_px & 0xFF
-    try:
-        gray = sj.decode_jpeg(buf, colorspace="GRAY", strict=False)
-    finally:
-        if rows_px < height:
-            buf[sof + 5], buf[sof + 6] = height >> 8, height & 0xFF
-    return gray[:, :, 0]
-
-
 class _ScanHeader(NamedTuple):
     """What the restart decode needs from the markers before the first SOS."""
 
@@ -361,8 +283,10 @@ class _ScanHeader(NamedTuple):
 
 
 def _scan_header(buf: np.ndarray) -> _ScanHeader | None:
-    """Walk SOI .. first SOS of a sequential 8-bit JPEG; None for anything else (what
-    :func:`jpeg_sequential_sof_offset` refuses, checked in the same walk)."""
+    """Walk SOI .. first SOS of a sequential 8-bit JPEG; None for anything else.
+
+    The one walk of a frame's header: :func:`jpeg_sequential_sof_offset`, the top-down
+    row decode and the restart-segment decode all read its result."""
     n = buf.shape[0]
     if n < 4 or buf[0] != 0xFF or buf[1] != 0xD8:
         return None
@@ -410,10 +334,74 @@ def _scan_header(buf: np.ndarray) -> _ScanHeader | None:
     return None
 
 
+def _uint8(packet: np.ndarray | bytes) -> np.ndarray:
+    return packet.reshape(-1) if isinstance(packet, np.ndarray) else np.frombuffer(packet, np.uint8)
+
+
+def jpeg_sequential_sof_offset(packet: np.ndarray | bytes) -> int | None:
+    """Offset of the SOF0/SOF1 marker of a baseline or extended sequential 8-bit JPEG.
+
+    Walks the marker segments from SOI to the first SOS (:func:`_scan_header`). Returns
+    None for anything the header trick of :func:`decode_jpeg_gray_rows` must not touch:
+    not a JPEG, progressive or lossless or arithmetic-coded, precision other than 8
+    bits, height given by a DNL marker (0 in the SOF), or a truncated header.
+    """
+    head = _scan_header(_uint8(packet))
+    return None if head is None else head.sof
+
+
+def _simplejpeg():
+    try:
+        import simplejpeg
+    except ImportError:  # optional at run time: the FFmpeg path below still works
+        return None
+    return simplejpeg
+
+
+def decode_jpeg_gray_rows(packet: np.ndarray, rows_px: int) -> np.ndarray:
+    """The top ``rows_px`` rows of a JPEG's gray (luma) image, as uint8 (rows_px, W).
+
+    Entropy-decodes only the rows needed (see the section comment above). ``packet`` is
+    a writable uint8 array holding one JPEG; its SOF height field is lowered in place.
+    JPEGs the trick cannot serve (progressive, arithmetic, DNL) are decoded whole and
+    cut. Raises ValueError if simplejpeg is missing or the data is not a decodable JPEG,
+    or if ``rows_px`` is not in [1, image height].
+    """
+    buf = packet.reshape(-1)
+    return _decode_gray_rows(buf, rows_px, _scan_header(buf))
+
+
+def _decode_gray_rows(buf: np.ndarray, rows_px: int, head: _ScanHeader | None) -> np.ndarray:
+    """:func:`decode_jpeg_gray_rows` with the header already walked (``None``: not a
+    sequential 8-bit JPEG)."""
+    sj = _simplejpeg()
+    if sj is None:
+        raise ValueError("decode_jpeg_gray_rows needs the simplejpeg package")
+    sof = None if head is None else head.sof
+    if sof is None:
+        gray = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+        if gray is None:
+            raise ValueError("the packet is not a decodable JPEG")
+        height = gray.shape[0]
+    else:
+        height = (int(buf[sof + 5]) << 8) | int(buf[sof + 6])
+    if not 1 <= rows_px <= height:
+        raise ValueError(f"rows_px must be in [1, {height}] (the image height), got {rows_px}")
+    if sof is None:
+        return gray[:rows_px]
+    if rows_px < height:
+        buf[sof + 5], buf[sof + 6] = rows_px >> 8, rows_px & 0xFF
+    try:
+        gray = sj.decode_jpeg(buf, colorspace="GRAY", strict=False)
+    finally:
+        if rows_px < height:
+            buf[sof + 5], buf[sof + 6] = height >> 8, height & 0xFF
+    return gray[:, :, 0]
+
+
 def jpeg_restart_interval(packet: np.ndarray | bytes) -> int | None:
     """The restart interval (MCUs) of a sequential 8-bit JPEG, None without DRI or with 0."""
-    buf = packet.reshape(-1) if isinstance(packet, np.ndarray) else np.frombuffer(packet, np.uint8)
-    head = _scan_header(buf)
+    head = _scan_header(_uint8(packet))
     return head.restart_mcus if head is not None and head.restart_mcus > 0 else None
 
 
@@ -431,7 +419,7 @@ def jpeg_restart_band(packet: np.ndarray | bytes, y0_px: int, y1_px: int
     DRI interval and the image size give, with EOI after the last. Raises ValueError for
     rows outside the image.
     """
-    buf = packet.reshape(-1) if isinstance(packet, np.ndarray) else np.frombuffer(packet, np.uint8)
+    buf = _uint8(packet)
     head = _scan_header(buf)
     if head is None or head.restart_mcus <= 0:
         return None
@@ -508,7 +496,7 @@ def decode_jpeg_gray_band(packet: np.ndarray, y0_px: int, y1_px: int) -> np.ndar
                 gray = None
             if gray is not None and gray.shape[:2] == (offset + y1_px - y0_px, head.width_px):
                 return gray[offset:, :, 0]
-    return decode_jpeg_gray_rows(packet, y1_px)[y0_px:]
+    return _decode_gray_rows(buf, y1_px, head)[y0_px:]
 
 
 def roi_fast_path(path: Path | str) -> bool:
