@@ -19,7 +19,7 @@ from app.analysis.report import Report
 from app.api.deps import Principal, SessionDep, allow
 from app.audit.service import not_found, record_event
 from app.core.db import after_commit
-from app.core.errors import PROBLEM_RESPONSES, NotFound
+from app.core.errors import PROBLEM_RESPONSES
 from app.models import Outcome, Patient, RecordingSession, Role, SessionStatus
 from app.patients import repository as patients
 from app.pipeline import repository
@@ -137,13 +137,12 @@ def read_report(
     session = _session_or_404(db, request, principal, "session.report", session_id)
     stored = repository.run_report(db, session.id, run)
     if stored is None:
-        record_event(db, request, principal, "session.report", Outcome.not_found,
-                     patient_id=session.patient_id, session_id=session.id,
-                     detail=f"run {run}" if run else "no run yet")
-        if run is not None:
-            raise NotFound(f"session {session_id} has no run {run}")
         state = session.status.value + (f": {session.error}" if session.error else "")
-        raise NotFound(f"session {session_id} has no analysis yet ({state})")
+        raise not_found(db, request, principal, "session.report",
+                        f"session {session_id} has no run {run}" if run is not None
+                        else f"session {session_id} has no analysis yet ({state})",
+                        patient_id=session.patient_id, session_id=session.id,
+                        detail=f"run {run}" if run else "no run yet")
     report = Report.model_validate(stored.report)
     if not identified(principal):
         facts = report.session.model_copy(update={"acquired_at": _day(report.session.acquired_at)})
