@@ -22,7 +22,6 @@ missing object as a failed session rather than analysing something else.
 """
 from __future__ import annotations
 
-import hashlib
 import os
 import shutil
 import tempfile
@@ -135,45 +134,6 @@ class ObjectStore:
             shutil.rmtree(path, ignore_errors=True)
         else:
             path.unlink(missing_ok=True)
-
-
-class HashingWriter:
-    """Write a stream to a file while computing its SHA-256 and enforcing a size limit.
-
-    Used for upload spools: the body is never held whole in memory, and an upload
-    over ``max_bytes`` raises :class:`TooLarge` as soon as the limit is crossed.
-    """
-
-    def __init__(self, path: Path, max_bytes: int | None = None, *, append: bool = False):
-        self.path = path
-        self.max_bytes = max_bytes
-        self._hash = hashlib.sha256()
-        self.size = 0
-        self._f = open(path, "ab" if append else "xb", buffering=0)
-
-    def write(self, data: bytes | bytearray | memoryview) -> None:
-        """Hash and write ``data`` (one thread)."""
-        self.hash_part(data)
-        self.write_part(data)
-
-    def hash_part(self, data: bytes | bytearray | memoryview) -> None:
-        """The hashing half of :meth:`write` (may run in parallel with ``write_part``)."""
-        if self.max_bytes is not None and self.size + len(data) > self.max_bytes:
-            raise TooLarge(self.max_bytes)
-        self.size += len(data)
-        self._hash.update(data)
-
-    def write_part(self, data: bytes | bytearray | memoryview) -> None:
-        """The file half of :meth:`write`."""
-        view = memoryview(data)
-        while view:
-            view = view[self._f.write(view):]
-
-    def close(self) -> None:
-        self._f.close()
-
-    def hexdigest(self) -> str:
-        return self._hash.hexdigest()
 
 
 class TooLarge(Exception):

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from app.ingest.archive import ArchiveLimits, detect_format, extract_archive
-from app.ingest.storage import CreatedObjects, HashingWriter, ObjectStore, TooLarge
+from app.ingest.storage import CreatedObjects, ObjectStore
 from tests.service.ingest_helpers import tar_bytes, tar_special, zip_bytes, zip_symlink
 
 
@@ -125,15 +125,6 @@ def test_store_is_content_addressed_atomic_and_deduplicated(tmp_path: Path) -> N
     assert created.paths == [path]  # the second put found it: not "created" by this request
     created.discard()
     assert not path.exists() and list(store.tmp_dir.iterdir()) == []
-
-
-def test_hashing_writer_refuses_past_its_limit(tmp_path: Path) -> None:
-    writer = HashingWriter(tmp_path / "spool", max_bytes=10)
-    writer.write(b"12345")
-    with pytest.raises(TooLarge):
-        writer.write(b"678901")
-    writer.close()
-    assert writer.hexdigest() == hashlib.sha256(b"12345").hexdigest()
 
 
 def _multipart(parts: list[tuple[str, str | None, bytes]], boundary: str) -> bytes:
