@@ -107,12 +107,6 @@ class UploadStateFile:
             self._write()
 
 
-class _Sha256Uploader(Uploader):
-    """tuspy's uploader with SHA-256 chunk checksums (it defaults to SHA-1)."""
-
-    CHECKSUM_ALGORITHM_PAIR = ("sha256", hashlib.sha256)
-
-
 class _ChunkReader:
     """The archive's chunks with their SHA-256, the next one read ahead in a thread.
 
@@ -173,14 +167,13 @@ class _Session:
         self.progress = progress
         self.client = TusClient(self.endpoint, headers=self.headers)
 
-    def _uploader(self, url: str | None) -> _Sha256Uploader:
-        return _Sha256Uploader(
-            file_path=str(self.archive), client=self.client, url=url,
-            chunk_size=self.chunk_bytes, upload_checksum=True,
-            metadata={"filename": self.archive.name, "sha256": self.sha256},
-        )
+    def _uploader(self, url: str | None) -> Uploader:
+        """tuspy's uploader: it creates the upload and reads its offset (the chunks, with
+        their SHA-256 checksums, are sent by :meth:`_send_chunk`)."""
+        return Uploader(file_path=str(self.archive), client=self.client, url=url,
+                        metadata={"filename": self.archive.name, "sha256": self.sha256})
 
-    def _send_chunk(self, uploader: _Sha256Uploader, chunks: _ChunkReader) -> None:
+    def _send_chunk(self, uploader: Uploader, chunks: _ChunkReader) -> None:
         """PATCH the chunk at the uploader's offset; its offset moves to the server's."""
         data, digest = chunks.take(uploader.offset)
         r = requests.patch(uploader.url, data=data, timeout=PATCH_TIMEOUT_S, headers=self.headers | {
@@ -195,7 +188,7 @@ class _Session:
     def _sleep(self, attempt: int) -> None:
         time.sleep(min(self.backoff_s * 2 ** (attempt - 1), MAX_BACKOFF_S))
 
-    def _open(self) -> _Sha256Uploader:
+    def _open(self) -> Uploader:
         """Resume the stored upload if the server still has it, else create one."""
         url = self.state.get(self.sha256)
         if url is not None:
