@@ -236,7 +236,7 @@ def purge_expired(store: ObjectStore, now: datetime | None = None) -> int:
             paths.remove_data()
             for path in (paths.sidecar, paths.lock):
                 path.unlink(missing_ok=True)
-            _drop_hash(state.id)
+            _drop_running(state.id)
             removed += 1
         finally:
             lock.release()
@@ -284,9 +284,9 @@ class _Running:
 # disk, so it cannot follow an upload to another process: there, the upload goes on
 # plain (see the module docstring), the file is hashed once when it completes and the
 # members by ``check_bundle``.
-_HASHES: OrderedDict[str, tuple[int, _Running]] = OrderedDict()
-_HASHES_LOCK = threading.Lock()
-_HASHES_MAX = 64
+_RUNNING: OrderedDict[str, tuple[int, _Running]] = OrderedDict()
+_RUNNING_LOCK = threading.Lock()
+_RUNNING_MAX = 64
 
 
 def _with(paths: _Paths, state: UploadState, **update) -> UploadState:
@@ -304,8 +304,8 @@ def _take_running(paths: _Paths, state: UploadState, offset: int,
     upload is made plain first (blocking I/O: call in a worker thread). A new upload
     (offset 0) starts sparse; the sidecar says so before the first byte is written.
     """
-    with _HASHES_LOCK:
-        entry = _HASHES.pop(state.id, None)
+    with _RUNNING_LOCK:
+        entry = _RUNNING.pop(state.id, None)
     if entry is not None and entry[0] == offset and state.sparse == SparseMark(
             spool_id=entry[1].spool_id, offset=offset):
         entry[1].spool.resume()
@@ -335,14 +335,14 @@ def _keep(paths: _Paths, state: UploadState, running: _Running | None) -> Upload
         running.spool.pause(size)
     state = _with(paths, state, sparse=SparseMark(spool_id=running.spool_id, offset=size))
     if size < state.length:
-        _put_hash(state.id, size, running)
+        _put_running(state.id, size, running)
     return state
 
 
 def _rewind(paths: _Paths, state: UploadState, running: _Running | None,
             offset: int) -> UploadState:
     """Discard what a PATCH wrote past ``offset``; the upload goes on plain (blocking I/O)."""
-    _drop_hash(state.id)
+    _drop_running(state.id)
     if running is not None:
         running.spool.close()
     if state.sparse is None:
@@ -352,16 +352,16 @@ def _rewind(paths: _Paths, state: UploadState, running: _Running | None,
     return _with(paths, state, sparse=None)
 
 
-def _put_hash(upload_id: str, offset: int, h: _Running) -> None:
-    with _HASHES_LOCK:
-        _HASHES[upload_id] = (offset, h)
-        while len(_HASHES) > _HASHES_MAX:
-            _HASHES.popitem(last=False)
+def _put_running(upload_id: str, offset: int, h: _Running) -> None:
+    with _RUNNING_LOCK:
+        _RUNNING[upload_id] = (offset, h)
+        while len(_RUNNING) > _RUNNING_MAX:
+            _RUNNING.popitem(last=False)
 
 
-def _drop_hash(upload_id: str) -> None:
-    with _HASHES_LOCK:
-        _HASHES.pop(upload_id, None)
+def _drop_running(upload_id: str) -> None:
+    with _RUNNING_LOCK:
+        _RUNNING.pop(upload_id, None)
 
 
 def _truncate(path: Path, size: int) -> None:
@@ -651,22 +651,15 @@ async def upload_patch(upload_id: str, request: Request, db: SessionDep, setting
                 except OSError:
                     await _rewind_if_possible(paths, state, running, offset)
             return Response(status_code=400, headers={"Tus-Resumable": TUS_VERSION})
-        except OSError as exc:
+        except BaseException as exc:
             await sink.abandon()
             writer.close()
-            if storage_full(exc) is None:
-                if running is not None:
-                    running.spool.close()
-                _drop_hash(upload_id)
-                raise
-            await _rewind_if_possible(paths, state, running, offset)
-            raise _storage_error(exc, offset) from exc
-        except BaseException:
-            await sink.abandon()
-            writer.close()
+            if isinstance(exc, OSError) and storage_full(exc) is not None:
+                await _rewind_if_possible(paths, state, running, offset)
+                raise _storage_error(exc, offset) from exc
             if running is not None:  # the sidecar's offset stays: the next PATCH resumes there
                 running.spool.close()
-            _drop_hash(upload_id)
+            _drop_running(upload_id)
             raise
         writer.close()
         if checksum is not None and writer.chunk_hash is not None \
@@ -729,7 +722,7 @@ def upload_delete(upload_id: str, settings: SettingsDep, principal: StationUploa
         _load(paths, principal, upload_id)
         paths.remove_data()
         paths.sidecar.unlink(missing_ok=True)
-        _drop_hash(upload_id)
+        _drop_running(upload_id)
         paths.lock.unlink(missing_ok=True)
     finally:
         lock.release()

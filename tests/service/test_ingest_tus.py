@@ -495,11 +495,11 @@ def test_a_sparse_upload_whose_state_is_lost_goes_on_plain_to_the_identical_bund
     cut = start + 5000  # inside the payload: its file holds the first 5000 bytes
     assert _patch(ingest_client, loc, st, 0, data[:cut], _b64sha(data[:cut])).status_code == 204
     if how == "another_process":
-        tus._HASHES.clear()
+        tus._RUNNING.clear()
     elif how == "crashed_mid_patch":
         # what a process killed in the next PATCH may leave: more payload bytes in the
         # member file and bytes past the recorded offset in the upload file
-        tus._HASHES.clear()
+        tus._RUNNING.clear()
         with open(members / f"{start}-{size}", "ab") as f:
             f.write(data[cut:cut + 3000])
         with open(spool, "r+b") as f:
