@@ -306,8 +306,9 @@ def _copy_range_to_new_file(src_fd: int, dest: Path, offset: int, size: int) -> 
     filesystem allows, so the fsync that makes the bundle durable has nothing left to
     write. (``copy_file_range`` would fill the page cache and leave all of it to the
     kernel's write-back, at about half the disk's direct rate here.) The next piece is
-    read in a second thread while this one is written: the source (a tus upload, itself
-    written past the page cache) comes from the disk too."""
+    read in a second thread while this one is written, in case the source (a plain tar
+    the walker did not divert, e.g. a tus upload that went on plain) is read from the
+    disk."""
     from concurrent.futures import ThreadPoolExecutor
 
     step = MemberFile.STAGE_BYTES

@@ -1,8 +1,9 @@
 """Receive a request body to disk without holding it in memory.
 
-:class:`ThreadedSink` hands the received chunks (not copies) in 4 MiB buffers to
+:class:`ThreadedSink` hands the received chunks, joined once into 4 MiB buffers, to
 writer threads, one per writer, while the event loop keeps receiving, so network,
-SHA-256s and disk overlap on two cores with at most ``depth`` buffers in memory. :func:`spool_multipart_file` streams the one file field of a
+SHA-256s and disk overlap on two cores with at most ``depth`` buffers in memory.
+:func:`spool_multipart_file` streams the one file field of a
 ``multipart/form-data`` body through ``python-multipart``'s push parser (Starlette's
 ``request.form()`` would spool it too, but through its own temporary file: a second
 copy on disk). The parser finds boundaries with ``bytes.find``: about 2 GB/s of a
@@ -30,8 +31,9 @@ MAX_OTHER_FIELD_BYTES = 64 << 10
 class ThreadedSink:
     """Feed bytes from the event loop; each ``writer`` consumes them in a thread of its own.
 
-    Buffers are lists of the received chunks themselves, not copies (bytes, or
-    memoryviews of bytes, which nobody modifies), of about ``buffer_bytes`` each. Every
+    The received chunks are kept as they come (bytes, or memoryviews of bytes, which
+    nobody modifies) until about ``buffer_bytes`` are queued, then joined once into one
+    buffer that every writer reads (see :meth:`_submit`). Every
     writer (e.g. a SHA-256, the file write) has its own thread and goes through the
     buffers in order at its own pace: ``hashlib`` and file I/O release the GIL, so the
     two cores stay busy with whichever writer has work, instead of every writer waiting

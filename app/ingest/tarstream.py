@@ -1,7 +1,8 @@
 """SHA-256 of each tar member's data while the archive streams in (no second read).
 
 :class:`TarRangeHasher` is fed the archive's bytes in order (a writer of
-:class:`~app.ingest.streaming.ThreadedSink`, beside the bundle SHA-256) and walks the tar headers as they pass. For every regular member it records
+:class:`~app.ingest.streaming.ThreadedSink`, beside the bundle SHA-256) and walks the
+tar headers as they pass. For every regular member it records
 the SHA-256 of the member's data range, keyed by ``(offset_bytes, size_bytes)`` in the
 archive.
 
@@ -14,8 +15,8 @@ GNU sparse, anything odd) only yields a miss, and the file is then hashed by
 :func:`~app.analysis.io.bundle.check_bundle` as before. Nothing here can make a wrong
 digest be trusted; the walker just stops (``dead``) on what it does not follow.
 
-Given a :class:`~app.ingest.spool.SparseSpool`, the walker also *writes* the archive (the one-request
-upload's spool): the data of every large regular member it follows goes straight into
+Given a :class:`~app.ingest.spool.SparseSpool`, the walker also *writes* the archive (the
+upload's spool, for POST and tus alike): the data of every large regular member it follows goes straight into
 its own file (``diverted``, keyed by the same byte range) and only the rest (headers,
 pax records, small members, padding, and everything after the walker stops) into the
 spool at its offset. The spool is then the archive with holes where diverted data
