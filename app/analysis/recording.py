@@ -117,12 +117,19 @@ class Skeleton:
 
 @dataclass(frozen=True)
 class AccelRecording:
-    """Tri-axial acceleration in m/s², gravity included, on the file's own clock."""
+    """Tri-axial acceleration in m/s², gravity included, on the file's own clock;
+    with the same device's angular rate when the file has a gyroscope.
+
+    ``gyro_rad_s`` (N × 3, rad/s, sensor axes) is sampled at ``gyro_times_s`` on the
+    same clock (a device's gyroscope may run at its own rate); both ``None`` without one.
+    """
 
     times_s: np.ndarray
     accel_ms2: np.ndarray
     source: str
     channel: int | None = None
+    gyro_times_s: np.ndarray | None = None
+    gyro_rad_s: np.ndarray | None = None
 
     @property
     def rate_hz(self) -> float:

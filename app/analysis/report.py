@@ -163,9 +163,17 @@ class MethodResult(_Model):
 
 
 class Methods(_Model):
+    """One result per method (``app.analysis.method_names``); a method the session
+    cannot support (no IMU, no marker) is ``None``."""
+
     poff: MethodResult
     kinect: MethodResult
     accelerometer: MethodResult | None = None
+    marker: MethodResult | None = Field(
+        None, description="green-marker baseline (sessions whose manifest declares a marker)")
+    fusion: MethodResult | None = Field(
+        None, description="camera + IMU Kalman fusion (sessions with both a camera and an IMU); "
+                          "research only, never the clinical summary")
 
 
 class Alignment(_Model):

@@ -21,6 +21,8 @@ import numpy as np
 import plotly.graph_objects as go
 from pydantic import BaseModel, ConfigDict, Field
 
+from app.analysis.method_names import METHODS
+from app.analysis.method_names import MethodName as Method
 from app.analysis.report import MethodResult, Psd, Report
 from app.dashboard.palette import (
     ACCENT,
@@ -31,11 +33,8 @@ from app.dashboard.palette import (
     METHOD_LEGEND,
     METHOD_SHORT,
     METHOD_SYMBOLS,
-    METHODS,
     OKABE_ITO,
 )
-
-Method = Literal["poff", "kinect", "accelerometer"]
 
 #: Clinical amplitude scale (MDS-UPDRS items 3.15-3.17): limits of the tremor's
 #: PEAK-TO-PEAK excursion, in mm: < 1 cm slight, 1-3 cm mild, 3-10 cm moderate, > 10 cm severe.
@@ -131,7 +130,7 @@ def _peak_power(psd: Psd, frequency_hz: float) -> float:
 
 
 def _present_methods(report: Report) -> list[tuple[str, MethodResult]]:
-    out = []
+    out: list[tuple[str, MethodResult]] = []
     for name in METHODS:
         result = getattr(report.methods, name)
         if result is not None:

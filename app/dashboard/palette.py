@@ -25,29 +25,36 @@ OKABE_ITO: Final[dict[str, str]] = {
 }
 
 #: Methods in drawing order.
-METHODS: Final[tuple[str, ...]] = ("poff", "kinect", "accelerometer")
-
 METHOD_LABELS: Final[dict[str, str]] = {
     "poff": "POFF (video + pose)",
     "kinect": "Kinect skeleton (baseline)",
     "accelerometer": "Accelerometer (ground truth)",
+    "marker": "Green marker (baseline)",
+    "fusion": "Camera + IMU fusion (research)",
 }
 #: Short names for legends (the plots are narrow).
 METHOD_LEGEND: Final[dict[str, str]] = {
     "poff": "POFF", "kinect": "Kinect skeleton (baseline)",
-    "accelerometer": "Accelerometer (truth)",
+    "accelerometer": "Accelerometer (truth)", "marker": "Marker", "fusion": "Fusion",
 }
 METHOD_SHORT: Final[dict[str, str]] = {
     "poff": "POFF", "kinect": "Kinect", "accelerometer": "Accelerometer",
+    "marker": "Marker", "fusion": "Fusion",
 }
 METHOD_COLOURS: Final[dict[str, str]] = {
     "poff": OKABE_ITO["blue"],
     "kinect": OKABE_ITO["orange"],
     "accelerometer": OKABE_ITO["bluish_green"],
+    "marker": OKABE_ITO["reddish_purple"],
+    "fusion": OKABE_ITO["sky_blue"],
 }
-METHOD_DASHES: Final[dict[str, str]] = {"poff": "solid", "kinect": "dash", "accelerometer": "dot"}
+METHOD_DASHES: Final[dict[str, str]] = {
+    "poff": "solid", "kinect": "dash", "accelerometer": "dot",
+    "marker": "dashdot", "fusion": "longdash",
+}
 METHOD_SYMBOLS: Final[dict[str, str]] = {
     "poff": "circle", "kinect": "square", "accelerometer": "diamond",
+    "marker": "cross", "fusion": "x",
 }
 
 #: Shades behind the clinical amplitude bands (light greys: they must not compete with data).

@@ -15,13 +15,14 @@ from functools import lru_cache
 
 from sqlalchemy.orm import Session
 
+from app.analysis.method_names import METHODS
 from app.analysis.report import Report
 from app.auth.principal import Principal
 from app.dashboard import figures, repository
 from app.dashboard.context import ContextPoint, medication_response, session_context
 from app.dashboard.figures import TrendPoint, limb_label
 from app.dashboard.notes import note_counts
-from app.dashboard.palette import METHOD_LABELS, METHODS
+from app.dashboard.palette import METHOD_LABELS
 from app.dashboard.schemas import (
     Comparison,
     Difference,

@@ -9,8 +9,9 @@ from __future__ import annotations
 import re
 from statistics import median
 
+from app.analysis.method_names import METHODS
 from app.analysis.report import LIMITED_BELOW_S, MethodResult, MethodSummary, Report, WindowResult
-from app.dashboard.palette import METHOD_SHORT, METHODS
+from app.dashboard.palette import METHOD_SHORT
 
 #: Fraction of Inferred wrist frames above which a window or session is flagged.
 INFERRED_FLAG_FRACTION = 0.10

@@ -105,6 +105,8 @@ class LimbHistory(BaseModel):
     poff: list[HistoryPoint] = []
     kinect: list[HistoryPoint] = []
     accelerometer: list[HistoryPoint] = []
+    marker: list[HistoryPoint] = []
+    fusion: list[HistoryPoint] = []
 
 
 class PatientHistory(BaseModel):

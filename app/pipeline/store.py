@@ -16,6 +16,7 @@ from typing import Any
 from sqlalchemy import func, insert, select, text, update
 from sqlalchemy.orm import Session
 
+from app.analysis.method_names import METHODS
 from app.analysis.report import MethodResult, Report
 from app.models import RecordingSession
 from app.models.analysis import (
@@ -24,8 +25,6 @@ from app.models.analysis import (
     AnalysisWindow,
     SessionSummary,
 )
-
-METHODS = ("poff", "kinect", "accelerometer")
 
 
 @dataclass(frozen=True)

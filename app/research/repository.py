@@ -16,6 +16,7 @@ from datetime import UTC, date, datetime, time, timedelta
 from sqlalchemy import ScalarSelect, Select, false, select
 from sqlalchemy.orm import InstrumentedAttribute, Session, aliased
 
+from app.analysis.method_names import REFERENCE_METHOD
 from app.models import Patient, RecordingSession, Site
 from app.models.analysis import AnalysisRun, SessionSummary
 from app.research.pseudonym import MAX_DATE_SHIFT_DAYS
@@ -23,7 +24,6 @@ from app.research.schemas import CohortFilters
 
 #: Rows fetched per round trip while streaming.
 YIELD_PER = 1000
-REFERENCE_METHOD = "accelerometer"
 
 
 @dataclass(frozen=True)

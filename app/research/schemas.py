@@ -11,7 +11,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-Method = Literal["poff", "kinect", "accelerometer"]
+from app.analysis.method_names import MethodName as Method
+
 Verdict = Literal["tremor", "no_tremor", "not_measurable"]
 Limb = Literal["right_forearm", "left_forearm"]
 Format = Literal["json", "csv", "parquet"]
