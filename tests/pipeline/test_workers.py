@@ -114,10 +114,14 @@ def test_redis_restarted_empty_with_sessions_queued_all_end_done(
                            queue=queue_name, pause_at="flow", pause_dir=pause), "w")
         _reached(pause, "flow", 90, workers.all)
 
+        first_run_id = redis.Redis.from_url(url).info("server")["run_id"]
         server.kill()  # restarted empty: the two queued messages are gone
         server.wait(timeout=10)
         server = start_redis()
-        assert redis.Redis.from_url(url).llen(queue_name) == 0
+        # A new server process without persistence (--save "", no AOF) starts empty.
+        # Its queue length cannot be read here without a race: the sweep may already
+        # have re-sent the lost messages to it.
+        assert redis.Redis.from_url(url).info("server")["run_id"] != first_run_id
         (pause / "flow.go").touch()
         states = wait_terminal(pg_factory, sids, 180, lambda: _logs(workers.all))
     finally:
