@@ -122,6 +122,8 @@ class AccelRecording:
 
     ``gyro_rad_s`` (N × 3, rad/s, sensor axes) is sampled at ``gyro_times_s`` on the
     same clock (a device's gyroscope may run at its own rate); both ``None`` without one.
+    ``notes``: what the reader chose or noticed (the gyroscope channel it picked, a
+    saturated axis), in words for the report's warnings.
     """
 
     times_s: np.ndarray
@@ -130,6 +132,7 @@ class AccelRecording:
     channel: int | None = None
     gyro_times_s: np.ndarray | None = None
     gyro_rad_s: np.ndarray | None = None
+    notes: tuple[str, ...] = ()
 
     @property
     def rate_hz(self) -> float:

@@ -132,7 +132,7 @@ def test_csv_bad(tmp_path, text, match):
 
 def test_csv_units_checked_and_required(tmp_path):
     with pytest.raises(ValueError, match="units must be"):
-        read_accel_csv("x.csv", units="mg", time_unit="s")
+        read_accel_csv("x.csv", units="ft/s2", time_unit="s")
     plain = _csv(tmp_path, "time,x,y,z\n0,1,1,1\n0.01,1,1,1\n")
     with pytest.raises(InvalidRecording, match="acceleration unit is unknown") as exc:
         read_accel(plain, "csv", units=None, time_unit="s")
@@ -174,7 +174,7 @@ def test_csv_header_units_in_m_s2_and_us_and_column_order(tmp_path):
     ("Time (us),X (g),Y (g),Z (g)", "g", "s", "gives time in us but the manifest says s"),
     ("Time (ms),X (g),Y (g),Z (g)", None, None, "time in ms is not supported"),
     ("Time (s),X (g),Y (m/s2),Z (g)", None, None, "different units: x in g, y in m/s2, z in g"),
-    ("Time (s),X (mg),Y (mg),Z (mg)", None, None, "unknown acceleration unit 'mg'"),
+    ("Time (s),X (ft/s2),Y (ft/s2),Z (ft/s2)", None, None, "unknown acceleration unit 'ft/s2'"),
     ("Time (h),X (g),Y (g),Z (g)", None, None, "unknown time unit 'h'"),
 ])
 def test_csv_header_units_conflicting_or_unknown_are_problems(tmp_path, header, units,

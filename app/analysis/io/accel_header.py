@@ -1,18 +1,24 @@
-"""The header of an accelerometer CSV as devices write it: time and three axes, units optional.
+"""The header of an accelerometer CSV as devices write it: time, three acceleration axes
+and, optionally, three gyroscope axes; units optional.
 
 Accepted column names (any case, surrounding spaces ignored):
 
 * time: ``time``, ``t``, ``timestamp``, ``elapsed``, with an optional unit;
 * axes: ``x``, ``y``, ``z``, optionally led by ``a``, ``acc``, ``accel`` or
-  ``acceleration`` (``ax``, ``acc_x``, ``Acceleration X``), with an optional unit.
+  ``acceleration`` (``ax``, ``acc_x``, ``Acceleration X``), with an optional unit;
+* gyroscope axes (all three or none): ``x``, ``y``, ``z`` led by ``g``, ``gyr``,
+  ``gyro``, ``gyroscope``, ``rot`` or ``rotation`` (``gx``, ``gyrox``, ``gyro_x``,
+  ``Gyroscope X``), with an optional unit.
 
 A unit is written in parentheses or brackets (``Time (s)``, ``X (g)``, ``ax [m/s^2]``,
 as the Slam Stick's own export writes it) or after an underscore (``time_s``, ``x_g``).
 Time units: ``s`` and ``us`` (also ``sec``, ``µs``, ``microseconds``); other time units
 (``ms``, ``ns``) are named but refused, since the manifest's ``time_unit`` is ``s`` or
-``us``. Acceleration units: ``g`` and ``m/s2`` (also ``m/s^2``, ``m/s²``, ``m s-2``,
-``m/s/s``). Units in the header are compared with the manifest's: a conflict is a
-problem, never a guess.
+``us``. Acceleration units: ``g``, ``mg`` and ``m/s2`` (also ``m/s^2``, ``m/s²``,
+``m s-2``, ``m/s/s``). Angular rate units: ``deg/s`` (also ``°/s``, ``dps``,
+``deg s-1``) and ``rad/s`` (also ``rad s-1``, ``rad/sec``); ``rps`` and ``rpm`` are
+refused (revolutions or radians per second? and a unit no IMU writes). Units in the
+header are compared with the manifest's: a conflict is a problem, never a guess.
 """
 from __future__ import annotations
 
@@ -23,10 +29,12 @@ from app.analysis.errors import Problem
 
 __all__ = ["AccelHeader", "parse_accel_header", "EXPECTED_HEADER"]
 
-EXPECTED_HEADER = "time, x, y, z (units optional, e.g. 'Time (s),X (g),Y (g),Z (g)')"
+EXPECTED_HEADER = ("time, x, y, z and optionally gx, gy, gz (units optional, e.g. "
+                   "'Time (s),X (g),Y (g),Z (g),gx (deg/s),gy (deg/s),gz (deg/s)')")
 
 _TIME_NAMES = frozenset({"time", "t", "timestamp", "elapsed", "elapsed time"})
 _AXIS_RE = re.compile(r"^(?:a|acc|accel|acceleration)?[ _-]?([xyz])$")
+_GYRO_RE = re.compile(r"^(?:g|gyr|gyro|gyroscope|rot|rotation)[ _-]?([xyz])$")
 _BRACKETED_RE = re.compile(r"^(?P<name>.*?)\s*[(\[](?P<unit>[^)\]]*)[)\]]$")
 
 _TIME_UNITS = {"s": "s", "sec": "s", "secs": "s", "second": "s", "seconds": "s",
@@ -36,7 +44,11 @@ _TIME_UNITS = {"s": "s", "sec": "s", "secs": "s", "second": "s", "seconds": "s",
 _ACCEL_UNITS = {"g": "g", "gn": "g", "g0": "g",
                 "m/s2": "m/s2", "m/s^2": "m/s2", "m/s²": "m/s2", "m s-2": "m/s2",
                 "m*s^-2": "m/s2", "ms-2": "m/s2", "ms^-2": "m/s2", "m/s/s": "m/s2",
-                "mps2": "m/s2", "ms2": "m/s2"}
+                "mps2": "m/s2", "ms2": "m/s2", "mg": "mg", "milli-g": "mg"}
+_GYRO_UNITS = {"deg/s": "deg/s", "°/s": "deg/s", "dps": "deg/s", "deg s-1": "deg/s",
+               "deg*s^-1": "deg/s", "deg/sec": "deg/s", "degrees/s": "deg/s",
+               "rad/s": "rad/s", "rad s-1": "rad/s", "rad*s^-1": "rad/s", "rad/sec": "rad/s",
+               "radians/s": "rad/s"}
 
 
 @dataclass(frozen=True)
@@ -47,6 +59,10 @@ class AccelHeader:
     columns: tuple[int, int, int, int]
     time_unit: str | None
     units: str | None
+    #: Column indices of the gyroscope's x, y, z; ``None`` without gyroscope columns.
+    gyro_columns: tuple[int, int, int] | None = None
+    #: ``"deg/s"`` or ``"rad/s"`` as the header names it, else ``None``.
+    gyro_units: str | None = None
 
 
 def _split(cell: str) -> tuple[str, str | None]:
@@ -58,7 +74,7 @@ def _split(cell: str) -> tuple[str, str | None]:
         return m["name"].strip(), m["unit"].strip()
     if "_" in text:
         name, _, unit = text.rpartition("_")
-        if unit in _TIME_UNITS or unit in _ACCEL_UNITS:
+        if unit in _TIME_UNITS or unit in _ACCEL_UNITS or unit in _GYRO_UNITS:
             return name.strip(), unit
     return text, None
 
@@ -67,7 +83,10 @@ def _role(name: str) -> str | None:
     if name in _TIME_NAMES:
         return "time"
     m = _AXIS_RE.match(name)
-    return m[1] if m else None
+    if m:
+        return m[1]
+    m = _GYRO_RE.match(name)
+    return "g" + m[1] if m else None
 
 
 def _unit_problems(cells: list[str], roles: dict[str, tuple[int, str | None]],
@@ -92,7 +111,7 @@ def _unit_problems(cells: list[str], roles: dict[str, tuple[int, str | None]],
         unit = _ACCEL_UNITS.get(raw)
         if unit is None:
             problems.append(f"column {cells[roles[axis][0]]!r}: unknown acceleration unit "
-                            f"{raw!r} (g or m/s2)")
+                            f"{raw!r} (g, mg or m/s2)")
         else:
             axis_units[axis] = unit
     if len(set(axis_units.values())) > 1:
@@ -100,6 +119,26 @@ def _unit_problems(cells: list[str], roles: dict[str, tuple[int, str | None]],
             f"{a} in {u}" for a, u in axis_units.items()))
     units = next(iter(axis_units.values())) if len(set(axis_units.values())) == 1 else None
     return time_unit, units, problems
+
+
+def _gyro_unit(cells: list[str], roles: dict[str, tuple[int, str | None]]
+               ) -> tuple[str | None, list[str]]:
+    problems: list[str] = []
+    found = {}
+    for axis in ("gx", "gy", "gz"):
+        raw = roles[axis][1]
+        if raw is None:
+            continue
+        unit = _GYRO_UNITS.get(raw)
+        if unit is None:
+            problems.append(f"column {cells[roles[axis][0]]!r}: unknown angular rate unit "
+                            f"{raw!r} (deg/s or rad/s)")
+        else:
+            found[axis] = unit
+    if len(set(found.values())) > 1:
+        problems.append("the gyroscope axes are in different units: " + ", ".join(
+            f"{a} in {u}" for a, u in found.items()))
+    return (next(iter(found.values())) if len(set(found.values())) == 1 else None), problems
 
 
 def parse_accel_header(cells: list[str], name: str) -> tuple[AccelHeader | None, list[Problem]]:
@@ -131,6 +170,9 @@ def parse_accel_header(cells: list[str], name: str) -> tuple[AccelHeader | None,
             continue
         roles[role] = (i, unit)
     missing = [r for r in ("time", "x", "y", "z") if r not in roles]
+    gyro = [r for r in ("gx", "gy", "gz") if r in roles]
+    if gyro and len(gyro) < 3:
+        missing += ["gyroscope " + r[1] for r in ("gx", "gy", "gz") if r not in roles]
     if missing or unknown:
         what = []
         if missing:
@@ -140,6 +182,12 @@ def parse_accel_header(cells: list[str], name: str) -> tuple[AccelHeader | None,
         return None, [Problem(name, f"header {','.join(c.strip() for c in cells)!r}: "
                                     f"{'; '.join(what)}; expected {EXPECTED_HEADER}")]
     time_unit, units, messages = _unit_problems(cells, roles)
+    gyro_columns, gyro_units = None, None
+    if gyro:
+        gyro_columns = (roles["gx"][0], roles["gy"][0], roles["gz"][0])
+        gyro_units, more = _gyro_unit(cells, roles)
+        messages += more
     header = AccelHeader(columns=(roles["time"][0], roles["x"][0], roles["y"][0], roles["z"][0]),
-                         time_unit=time_unit, units=units)
+                         time_unit=time_unit, units=units, gyro_columns=gyro_columns,
+                         gyro_units=gyro_units)
     return header, [Problem(name, m) for m in messages]

@@ -156,7 +156,11 @@ def _check_content(root: Path, m: Manifest, present: set[str], found: _Inspectio
     if m.accelerometer is not None and m.accelerometer.file in present:
         a = m.accelerometer
         found.accelerometer = found.run(read_accel, root / a.file, a.format, channel=a.channel,
-                                        units=a.units, time_unit=a.time_unit, name=a.file)
+                                        units=a.units, time_unit=a.time_unit,
+                                        gyroscope_channel=a.gyroscope_channel,
+                                        gyroscope_units=a.gyroscope_units, name=a.file)
+        if found.accelerometer is not None:
+            found.notes += found.accelerometer.notes
 
 
 def _check_azure_kinect(root: Path, m: Manifest, present: set[str], found: _Inspection

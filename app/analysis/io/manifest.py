@@ -101,8 +101,14 @@ class AccelerometerPart(_Strict):
     file: str
     format: Literal["ide", "csv"]
     channel: int | None = Field(None, ge=0, le=255)
-    units: Literal["g", "m/s2"] | None = None
+    units: Literal["g", "mg", "m/s2"] | None = None
     time_unit: Literal["s", "us"] | None = None
+    #: This service's extension (``docs/pipeline.md``): the IDE channel holding the
+    #: angular rate; default the file's only rotation channel.
+    gyroscope_channel: int | None = Field(None, ge=0, le=255)
+    #: This service's extension: the unit of a csv's gyroscope columns when their header
+    #: does not name it.
+    gyroscope_units: Literal["deg/s", "rad/s"] | None = None
     device: text(128) | None = None  # type: ignore[valid-type]
     placement: text(128) | None = None  # type: ignore[valid-type]
 
@@ -110,6 +116,14 @@ class AccelerometerPart(_Strict):
     @classmethod
     def _relative(cls, v: str) -> str:
         return check_bundle_path(v)
+
+    @model_validator(mode="after")
+    def _gyroscope_fields_match_format(self) -> AccelerometerPart:
+        if self.format == "csv" and self.gyroscope_channel is not None:
+            raise ValueError("gyroscope_channel is for an ide file (a csv has gyroscope columns)")
+        if self.format == "ide" and self.gyroscope_units is not None:
+            raise ValueError("gyroscope_units is for a csv file (an ide channel names its unit)")
+        return self
 
     # A csv accelerometer's units come from here or from its header (``Time (s)``,
     # ``X (g)``); the reader reports a unit named nowhere, or named twice differently.
