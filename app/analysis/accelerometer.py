@@ -14,12 +14,19 @@ The chain (each step a function below):
    ``(0, 0, |g|)`` and then the remaining mean (sensor bias and residual
    misalignment). Integrating without this step is what makes the thesis's five
    naive steps drift into metres: a 0.01 m/s² bias alone becomes 18 m in 60 s.
+   With a gyroscope (:func:`gyro_on_grid`), gravity is not one constant vector but
+   follows the sensor's orientation over time
+   (:func:`app.analysis.orientation.gravity_in_sensor_frame`), so the forearm's
+   turning at the tremor frequency and a slow drift of the posture do not leak
+   gravity into the dynamic acceleration (:func:`dynamic_acceleration_gyro`).
 4. the axis: in a session, the forearm normal of :mod:`app.analysis.geometry` rotated
    into the sensor frame by the clock alignment's rotation
    (:func:`app.analysis.alignment.sensor_axis`), so the accelerometer measures what
    POFF and the Kinect baseline measure, with the same sign; for a record analysed
    alone, :func:`tremor_axis`, the principal component of the band-passed dynamic
-   acceleration (its sign is arbitrary).
+   acceleration (its sign is arbitrary) — with a gyroscope in the de-rotated frame
+   (the sensor's orientation at its first sample), where a fixed direction in space
+   stays fixed while the forearm turns.
 5. :func:`integrate_displacement_m` — trapezoid integration twice
    (:func:`scipy.integrate.cumulative_trapezoid`), removing a linear trend from the
    velocity and from the position.
@@ -42,9 +49,11 @@ from typing import NamedTuple
 import numpy as np
 from scipy import signal
 from scipy.integrate import cumulative_trapezoid
+from scipy.spatial.transform import Rotation
 
 from app.analysis.errors import InvalidRecording, InvalidSignal
 from app.analysis.filters import DEFAULT_BAND_HZ, DEFAULT_ORDER, bandpass, validate_band
+from app.analysis.orientation import GRAVITY_CUTOFF_HZ, gravity_in_sensor_frame
 from app.analysis.recording import AccelRecording
 from app.analysis.spectra import DEFAULT_NFFT
 from app.analysis.window_metrics import DEFAULT_ESTIMATOR, Estimator, WindowMetrics, analyse_window
@@ -59,7 +68,9 @@ __all__ = [
     "accelerometer_displacement_mm",
     "accelerometer_windows",
     "dynamic_acceleration",
+    "dynamic_acceleration_gyro",
     "estimate_gravity",
+    "gyro_on_grid",
     "integrate_displacement_m",
     "kinect_time_s",
     "resample_accel",
@@ -71,29 +82,29 @@ MIN_ACCEL_RATE_HZ = 50.0
 #: Burg order for 200 Hz windows (2 s analysed = 400 samples).
 ACCEL_BURG_ORDER = 20
 STANDARD_GRAVITY_MS2 = 9.80665
-GRAVITY_CUTOFF_HZ = 0.5
 
 
-def _check_recording(times_s: np.ndarray, accel_ms2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _check_recording(times_s: np.ndarray, accel_ms2: np.ndarray, what: str = "accelerometer"
+                     ) -> tuple[np.ndarray, np.ndarray]:
     t = np.asarray(times_s, dtype=float)
     a = np.asarray(accel_ms2, dtype=float)
     if t.ndim != 1 or a.ndim != 2 or a.shape != (t.size, 3):
         raise InvalidRecording(
-            f"accelerometer needs times (N,) and accelerations (N, 3); got {t.shape} and {a.shape}"
+            f"{what} needs times (N,) and values (N, 3); got {t.shape} and {a.shape}"
         )
     if t.size < 16:
         raise InvalidRecording(
-            f"accelerometer recording has {t.size} samples; at least 16 are needed"
+            f"{what} recording has {t.size} samples; at least 16 are needed"
         )
     keep = np.isfinite(t) & np.all(np.isfinite(a), axis=1)
     if keep.sum() < 16:
-        raise InvalidRecording("accelerometer recording has fewer than 16 finite samples")
+        raise InvalidRecording(f"{what} recording has fewer than 16 finite samples")
     t, a = t[keep], a[keep]
     steps = np.diff(t)
     if np.any(steps < 0):
         i = int(np.flatnonzero(steps < 0)[0])
         raise InvalidRecording(
-            f"accelerometer times must increase; sample {i + 1} ({t[i + 1]:.6f} s) "
+            f"{what} times must increase; sample {i + 1} ({t[i + 1]:.6f} s) "
             f"is before sample {i} ({t[i]:.6f} s)"
         )
     if np.any(steps == 0):  # duplicated timestamps: keep the first
@@ -118,10 +129,15 @@ def resample_accel(
     times or too few samples.
     """
     t, a = _check_recording(acc.times_s, acc.accel_ms2)
+    return _resample(t, a, fs_out_hz, "accelerometer")
+
+
+def _resample(t: np.ndarray, a: np.ndarray, fs_out_hz: float, what: str
+              ) -> tuple[np.ndarray, np.ndarray]:
     fs_native = 1.0 / float(np.median(np.diff(t)))
     if fs_native < MIN_ACCEL_RATE_HZ:
         raise InvalidRecording(
-            f"accelerometer sample rate {fs_native:.3g} Hz is below the "
+            f"{what} sample rate {fs_native:.3g} Hz is below the "
             f"{MIN_ACCEL_RATE_HZ:g} Hz minimum"
         )
     if not (math.isfinite(fs_out_hz) and fs_out_hz >= MIN_ACCEL_RATE_HZ):
@@ -222,6 +238,59 @@ def dynamic_acceleration(accel_ms2: np.ndarray, gravity: GravityEstimate) -> np.
     return level - level.mean(axis=0)
 
 
+class GyroDynamic(NamedTuple):
+    """Dynamic acceleration with gravity followed by the gyroscope, m/s², (N, 3).
+
+    ``sensor``: in the sensor's own (turning) frame; ``derotated``: the same vectors in
+    the frame of the sensor at the first sample; ``orientation``: sensor to that frame
+    at each sample.
+    """
+
+    sensor: np.ndarray
+    derotated: np.ndarray
+    orientation: Rotation
+
+
+def dynamic_acceleration_gyro(accel_ms2: np.ndarray, rate_rad_s: np.ndarray, fs_hz: float
+                              ) -> GyroDynamic:
+    """Acceleration minus gravity as the gyroscope turns it
+    (:func:`~app.analysis.orientation.gravity_in_sensor_frame`), then minus the mean.
+
+    The record's mean angular rate is taken as the gyroscope's bias and removed first.
+    A MEMS gyroscope's zero-rate offset (about 0.5 deg/s) would turn the de-rotated
+    frame by 15° in 30 s and the tremor axis with it; a held posture, on the other
+    hand, ends about where it began, and what it does turn on the whole is followed
+    by the gravity low-pass as without a gyroscope.
+    """
+    a = np.asarray(accel_ms2, dtype=float)
+    w = np.asarray(rate_rad_s, dtype=float)
+    gravity_ms2, orientation = gravity_in_sensor_frame(a, w - w.mean(axis=0), fs_hz)
+    sensor = a - gravity_ms2
+    sensor -= sensor.mean(axis=0)
+    derotated = orientation.apply(sensor)
+    return GyroDynamic(sensor, derotated - derotated.mean(axis=0), orientation)
+
+
+def gyro_on_grid(acc: AccelRecording, time_s: np.ndarray, fs_hz: float, margin_s: float
+                 ) -> tuple[np.ndarray | None, tuple[str, ...]]:
+    """The recording's angular rate on the accelerometer's uniform grid ``time_s``, rad/s.
+
+    Resampled like the acceleration (:func:`resample_accel`), then linearly interpolated
+    onto ``time_s`` (a device's gyroscope runs on its own sample times). ``None`` without
+    a gyroscope, and, with a note, when the gyroscope does not cover the grid to within
+    ``margin_s`` (the trim) at each end; inside that margin its end values are held.
+    """
+    if acc.gyro_rad_s is None or acc.gyro_times_s is None:
+        return None, ()
+    tg, w = _check_recording(acc.gyro_times_s, acc.gyro_rad_s, "gyroscope")
+    t0, t1 = float(time_s[0]), float(time_s[-1])
+    if tg[0] > t0 + margin_s or tg[-1] < t1 - margin_s:
+        return None, (f"the gyroscope covers {tg[0]:.2f}-{tg[-1]:.2f} s of the accelerometer's "
+                      f"{t0:.2f}-{t1:.2f} s: gravity removed as one constant vector",)
+    tu, wu = _resample(tg, w, fs_hz, "gyroscope")
+    return np.column_stack([np.interp(time_s, tu, wu[:, k]) for k in range(3)]), ()
+
+
 def tremor_axis(
     dynamic_ms2: np.ndarray,
     fs_hz: float,
@@ -273,12 +342,16 @@ class AccelDisplacement(NamedTuple):
 
     ``time_s``: the accelerometer file's own clock, uniform at the output rate;
     ``displacement_mm``: band-passed (not gain-corrected); ``tremor_axis``: unit
-    vector in the sensor frame.
+    vector in the sensor frame (with a gyroscope and no given axis: the sensor frame
+    at the first sample); ``gyroscope``: whether gravity followed the gyroscope;
+    ``notes``: why a recording's gyroscope was not used, in words.
     """
 
     time_s: np.ndarray
     displacement_mm: np.ndarray
     tremor_axis: np.ndarray
+    gyroscope: bool = False
+    notes: tuple[str, ...] = ()
 
 
 def accelerometer_displacement_mm(
@@ -289,11 +362,18 @@ def accelerometer_displacement_mm(
     order: int = DEFAULT_ORDER,
     trim_s: float = 1.0,
     axis: Sequence[float] | None = None,
+    use_gyroscope: bool = True,
 ) -> AccelDisplacement:
     """Wrist displacement along the tremor axis, mm, on the accelerometer's own clock.
 
     Steps 1-6 of the module docstring. ``axis`` (sensor frame, any length) replaces
-    the principal component when given, e.g. the axis perpendicular to the forearm.
+    the principal component when given, e.g. the axis perpendicular to the forearm as
+    the clock alignment rotates it into the sensor frame (a fit over the whole record:
+    the sensor's mean orientation). With a gyroscope that axis is carried into the
+    de-rotated frame by the sensor's mean orientation there, so that a slow roll of
+    the forearm, which turns the sensor but not the tremor's direction in space, does
+    not turn it. ``use_gyroscope=False`` ignores a recording's gyroscope (gravity as
+    one constant vector).
     The result is band-passed with :func:`~app.analysis.filters.bandpass` (``band_hz``,
     ``order``) and trimmed by ``trim_s`` at each end; feed windows of it to
     :func:`~app.analysis.window_metrics.analyse_window` with ``prefiltered=True``
@@ -307,24 +387,39 @@ def accelerometer_displacement_mm(
             f"accelerometer recording of {t[-1] - t[0]:.3g} s is too short: at least "
             f"{4 + 2 * trim_s:g} s are needed"
         )
-    gravity = estimate_gravity(t, a)
-    dyn_level = dynamic_acceleration(a, gravity)
-    if axis is None:
-        axis_level = tremor_axis(dyn_level, fs_out_hz, band_hz, order)
-        axis_sensor = gravity.rotation.T @ axis_level
-    else:
-        axis_sensor = np.asarray(axis, dtype=float).reshape(3)
-        norm = float(np.linalg.norm(axis_sensor))
+    gravity = estimate_gravity(t, a)  # also refuses wrong units
+    rate, notes = gyro_on_grid(acc, t, fs_out_hz, trim_s) if use_gyroscope else (None, ())
+    given = None
+    if axis is not None:
+        given = np.asarray(axis, dtype=float).reshape(3)
+        norm = float(np.linalg.norm(given))
         if not norm > 0:
             raise InvalidSignal(f"tremor axis must be a non-zero 3-vector, got {axis!r}")
-        axis_sensor = axis_sensor / norm
-        axis_level = gravity.rotation @ axis_sensor
-    along = dyn_level @ axis_level
+        given = given / norm
+    if rate is not None:
+        dyn = dynamic_acceleration_gyro(a, rate, fs_out_hz)
+        if given is None:
+            axis_sensor = tremor_axis(dyn.derotated, fs_out_hz, band_hz, order)
+            along = dyn.derotated @ axis_sensor
+        else:
+            axis_ref = dyn.orientation.apply(given).mean(axis=0)
+            axis_ref /= np.linalg.norm(axis_ref)
+            axis_sensor, along = given, dyn.derotated @ axis_ref
+    else:
+        dyn_level = dynamic_acceleration(a, gravity)
+        if given is None:
+            axis_level = tremor_axis(dyn_level, fs_out_hz, band_hz, order)
+            axis_sensor = gravity.rotation.T @ axis_level
+        else:
+            axis_sensor = given
+            axis_level = gravity.rotation @ axis_sensor
+        along = dyn_level @ axis_level
     displacement_mm = 1000.0 * bandpass(
         integrate_displacement_m(along, fs_out_hz), fs_out_hz, band_hz, order
     )
     keep = slice(n_trim, t.size - n_trim)
-    return AccelDisplacement(t[keep], displacement_mm[keep], axis_sensor)
+    return AccelDisplacement(t[keep], displacement_mm[keep], axis_sensor,
+                             gyroscope=rate is not None, notes=notes)
 
 
 def accel_time_s(kinect_t_s, offset_s: float, drift_ppm: float | None = None):

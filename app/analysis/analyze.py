@@ -41,7 +41,7 @@ from app.analysis.errors import (
 from app.analysis.filters import bandpass, trim_edges
 from app.analysis.flow import DenseFlow, flow_after_probe
 from app.analysis.geometry import forearm_normal_m
-from app.analysis.io.accel import validate_accel
+from app.analysis.io.accel import validate_accel, validate_gyro
 from app.analysis.io.body import interpolate_joint, limb_joints
 from app.analysis.io.calibration import joints_to_color_px, nominal_extrinsics_notes
 from app.analysis.io.video import iter_gray_frames, iter_gray_roi_frames
@@ -492,15 +492,16 @@ def _align(acc: AccelRecording, limb: LimbAtFrames, facts: list[_SpanFacts],
 def _accelerometer(rec: SessionRecording, limb: LimbAtFrames, facts: list[_SpanFacts],
                    poff_segments: list[tuple[np.ndarray, np.ndarray]],
                    params: AnalysisParameters, warnings: list[str], progress: Progress
-                   ) -> tuple[MethodResult | None, Alignment | None]:
+                   ) -> tuple[MethodResult | None, Alignment | None, bool | None]:
     """Align the accelerometer's clock (:func:`_align`), then analyse its windows on the
     same starts as POFF (Kinect time base), its displacement measured along the forearm
     normal rotated into the sensor frame (``alignment.axis_sensor``). When the alignment
     fails or is weak the accelerometer is left out with a warning, never reported on
-    its own clock next to the others."""
+    its own clock next to the others. The third value: whether gravity removal
+    followed the gyroscope (``None`` without accelerometer results)."""
     acc = rec.accelerometer
     if acc is None:
-        return None, None
+        return None, None, None
     from app.analysis.accelerometer import accelerometer_displacement_mm
 
     progress("alignment", 0.0)
@@ -509,21 +510,23 @@ def _accelerometer(rec: SessionRecording, limb: LimbAtFrames, facts: list[_SpanF
     except AnalysisError as exc:
         warnings.append(f"the accelerometer could not be aligned to the Kinect clock ({exc}): "
                         "accelerometer results omitted")
-        return None, None
+        return None, None, None
     progress("alignment", 1.0)
     if not alignment.ncc_peak >= MIN_ALIGNMENT_NCC:
         warnings.append(f"the accelerometer could not be aligned to the Kinect clock (NCC peak "
                         f"{alignment.ncc_peak:.2f} below {MIN_ALIGNMENT_NCC:.2f}; was the wrist "
                         "shaken at the start?): accelerometer results omitted")
-        return None, alignment
+        return None, alignment, None
     progress("accelerometer", 0.0)
     disp = accelerometer_displacement_mm(acc, band_hz=params.band_hz, trim_s=params.trim_s,
                                          axis=alignment.axis_sensor)
+    warnings.extend(disp.notes)
     progress("accelerometer", 0.5)
     spans = [f.span for f in facts]
     windows = _accel_windows(disp, spans, params, alignment.offset_s, alignment.drift_ppm)
     progress("accelerometer", 1.0)
-    return _accel_method(windows, spans, [f.travel_mm for f in facts], params), alignment
+    return (_accel_method(windows, spans, [f.travel_mm for f in facts], params), alignment,
+            disp.gyroscope)
 
 
 def _accel_windows(disp, spans: list[WindowSpan], params: AnalysisParameters, offset_s: float,
@@ -549,7 +552,9 @@ def _accel_windows(disp, spans: list[WindowSpan], params: AnalysisParameters, of
 def analyze_accelerometer_file(path: Path | str, format: str, units: str | None = None,
                                time_unit: str | None = None, channel: int | None = None,
                                params: AnalysisParameters | None = None,
-                               progress: Progress | None = None) -> MethodResult:
+                               progress: Progress | None = None, *,
+                               gyroscope_channel: int | None = None,
+                               gyroscope_units: str | None = None) -> MethodResult:
     """The accelerometer method alone on one file (:func:`analyze_accelerometer` after
     :func:`~app.analysis.io.accel.read_accel`).
 
@@ -560,27 +565,31 @@ def analyze_accelerometer_file(path: Path | str, format: str, units: str | None 
 
     progress = progress or _noop
     progress("decode", 0.0)
-    acc = read_accel(Path(path), format, channel=channel, units=units, time_unit=time_unit)
+    acc = read_accel(Path(path), format, channel=channel, units=units, time_unit=time_unit,
+                     gyroscope_channel=gyroscope_channel, gyroscope_units=gyroscope_units)
     progress("decode", 1.0)
     return analyze_accelerometer(acc, params, progress)
 
 
 def analyze_accelerometer(acc: AccelRecording, params: AnalysisParameters | None = None,
-                          progress: Progress | None = None) -> MethodResult:
+                          progress: Progress | None = None, *, use_gyroscope: bool = True
+                          ) -> MethodResult:
     """The accelerometer method alone on one recording, windows on its own clock.
 
     Windows of ``params.window_s`` every ``params.hop_s`` start ``trim_s`` after the
     record's first sample (the displacement's own trim). ``start_s`` values are seconds
     on the record's clock. A window the spectral chain refuses is reported with its
     reason, not fatal. Raises :class:`NothingToAnalyse` for a record too short for one
-    window.
+    window. ``use_gyroscope=False`` ignores the recording's gyroscope (gravity removed
+    as one constant vector).
     """
     from app.analysis.accelerometer import accelerometer_displacement_mm
 
     params = params or AnalysisParameters()
     progress = progress or _noop
     progress("accelerometer", 0.0)
-    disp = accelerometer_displacement_mm(acc, band_hz=params.band_hz, trim_s=params.trim_s)
+    disp = accelerometer_displacement_mm(acc, band_hz=params.band_hz, trim_s=params.trim_s,
+                                         use_gyroscope=use_gyroscope)
     t0, t1 = float(disp.time_s[0]), float(disp.time_s[-1])
     spans: list[WindowSpan] = []
     while t0 + len(spans) * params.hop_s + params.window_s <= t1 + 1e-9:
@@ -688,9 +697,11 @@ def analyze_session(rec: SessionRecording, params: AnalysisParameters | None = N
     timings: dict[str, float] = {}
     warnings: list[str] = list(rec.notes)
     if rec.accelerometer is not None:  # the reader's checks, for recordings built in memory
-        problems = validate_accel(rec.accelerometer.times_s, rec.accelerometer.accel_ms2,
-                                  rec.manifest.accelerometer.file if rec.manifest.accelerometer
-                                  else "accelerometer")
+        acc = rec.accelerometer
+        name = rec.manifest.accelerometer.file if rec.manifest.accelerometer else "accelerometer"
+        problems = validate_accel(acc.times_s, acc.accel_ms2, name)
+        if acc.gyro_rad_s is not None and acc.gyro_times_s is not None:
+            problems += validate_gyro(acc.gyro_times_s, acc.gyro_rad_s, name)
         if problems:
             raise InvalidRecording(problems)
     limb = limb_at_frames(rec)
@@ -752,8 +763,8 @@ def analyze_session(rec: SessionRecording, params: AnalysisParameters | None = N
     poff_segments = _segments(still, poff_signal)
 
     t0 = time.perf_counter()
-    accel, alignment = _accelerometer(rec, limb, facts, poff_segments, params, warnings,
-                                      progress)
+    accel, alignment, gyroscope = _accelerometer(rec, limb, facts, poff_segments, params,
+                                                 warnings, progress)
     timings["accelerometer"] = time.perf_counter() - t0
 
     warning = compression_warning(rec.video)
@@ -764,7 +775,8 @@ def analyze_session(rec: SessionRecording, params: AnalysisParameters | None = N
     wrist_tracked = float(np.mean(limb.wrist_state == TRACKED))
     if wrist_tracked < 0.5:
         warnings.append(f"the wrist is tracked in only {100 * wrist_tracked:.0f} % of frames")
-    return Report(algorithm_version=ALGORITHM_VERSION, session=_session_facts(rec, limb),
+    session = _session_facts(rec, limb).model_copy(update={"accelerometer_gyroscope": gyroscope})
+    return Report(algorithm_version=ALGORITHM_VERSION, session=session,
                   parameters=params, methods=Methods(poff=poff, kinect=kinect, accelerometer=accel),
                   alignment=alignment, warnings=warnings, flow_used=flow_used,
                   timings_s={k: round(v, 3) for k, v in timings.items()})

@@ -85,7 +85,9 @@ def _run_analyze_accel(args: argparse.Namespace) -> int:
     try:
         result = analyze_accelerometer_file(Path(args.file), args.format, units=args.units,
                                             time_unit=args.time_unit, channel=args.channel,
-                                            params=_params(args), progress=_StderrProgress())
+                                            params=_params(args), progress=_StderrProgress(),
+                                            gyroscope_channel=args.gyroscope_channel,
+                                            gyroscope_units=args.gyroscope_units)
     except AnalysisError as exc:
         print(f"tremor analyze-accel: {exc}", file=sys.stderr)
         return 2
@@ -122,8 +124,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                           "file, windows on the file's own clock.")
     q.add_argument("file", help=".IDE or .csv file")
     q.add_argument("--format", choices=["csv", "ide"], required=True)
-    q.add_argument("--units", choices=["g", "m/s2"], default=None, help="csv only")
+    q.add_argument("--units", choices=["g", "mg", "m/s2"], default=None, help="csv only")
     q.add_argument("--time-unit", choices=["s", "us"], default=None, help="csv only")
     q.add_argument("--channel", type=int, default=None, help="IDE channel (default 32, else 80)")
+    q.add_argument("--gyroscope-units", choices=["deg/s", "rad/s"], default=None,
+                   help="csv only: the gyroscope columns' unit when the header names none")
+    q.add_argument("--gyroscope-channel", type=int, default=None,
+                   help="IDE rotation channel (default: the file's only one)")
     _window_options(q)
     q.set_defaults(func=_run_analyze_accel)

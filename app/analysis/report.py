@@ -226,6 +226,10 @@ class SessionFacts(_Model):
     wrist_depth_m: float | None = None
     accelerometer_device: str | None = None
     accelerometer_rate_hz: float | None = None
+    #: Whether the accelerometer's gravity removal followed its gyroscope (true), or was
+    #: one constant vector (false: no gyroscope, or one that does not cover the record);
+    #: ``None`` without accelerometer results.
+    accelerometer_gyroscope: bool | None = None
 
 
 class AnalysisParameters(_Model):

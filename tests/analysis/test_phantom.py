@@ -202,8 +202,9 @@ def test_skeleton_has_the_joints_noise_and_projection(phantom):
 def test_accelerometer_gravity_clock_and_tremor(phantom):
     b = phantom.bundle_dir
     data = np.loadtxt(b / "accel/recording.csv", delimiter=",", skiprows=1)
-    assert (b / "accel/recording.csv").read_text().splitlines()[0] == "time,x,y,z"
-    t_acc, a_g = data[:, 0], data[:, 1:]
+    assert (b / "accel/recording.csv").read_text().splitlines()[0] == "time,x,y,z,gx,gy,gz"
+    assert phantom.manifest["accelerometer"]["gyroscope_units"] == "rad/s"
+    t_acc, a_g = data[:, 0], data[:, 1:4]
     acc = phantom.truth["accelerometer"]
     np.testing.assert_allclose(np.diff(t_acc), 1 / 200, atol=2e-6)
     k = 1 + acc["drift_ppm"] * 1e-6
@@ -418,9 +419,18 @@ def test_accelerometer_is_the_sensor_s_second_derivative_minus_gravity(phantom):
     w = np.cross(scene.arm.direction, scene.arm.perpendicular)
     f_arm = np.stack([np.sum(specific * u_t, 1), np.sum(specific * n_t, 1), specific @ w], 1)
     expected_g = f_arm @ np.array(acc["orientation_in_forearm_frame"]) / 9.80665 + acc["bias_g"]
-    resid = data[:, 1:] - expected_g
+    resid = data[:, 1:4] - expected_g
     assert np.abs(resid.mean(axis=0)).max() < 0.002
     assert resid.std(axis=0) == pytest.approx([acc["noise_g"]] * 3, rel=0.15)
+    # the gyroscope: the forearm angle's rate (central differences) about the elbow axis,
+    # the forearm frame's third axis, in the sensor's axes, plus its bias
+    gyro = acc["gyroscope"]
+    rate = (scene.motion.angle_rad(t_k + h)[0] - scene.motion.angle_rad(t_k - h)[0]) / (2 * h)
+    w_arm = np.column_stack([0 * rate, 0 * rate, rate])
+    expected_rad_s = w_arm @ np.array(acc["orientation_in_forearm_frame"]) + gyro["bias_rad_s"]
+    resid = data[:, 4:7] - expected_rad_s
+    assert np.abs(resid.mean(axis=0)).max() < 3e-4
+    assert resid.std(axis=0) == pytest.approx([gyro["noise_rad_s"]] * 3, rel=0.15)
 
 
 # ------------------------------------------------------------- Table 6.1's conditions

@@ -101,6 +101,15 @@ class SimulationParams(BaseModel):
     accel_bias_g: float = Field(0.02, ge=0.0, le=0.5,
                                 description="std of the per-axis constant bias")
     accel_noise_g: float = Field(0.005, ge=0.0, le=0.5, description="white noise rms per axis")
+    gyroscope: bool = Field(True, description="the wrist IMU also records its angular rate")
+    gyro_bias_rad_s: float = Field(0.01, ge=0.0, le=0.5,
+                                   description="std of the gyroscope's per-axis constant bias")
+    gyro_noise_rad_s: float = Field(0.002, ge=0.0, le=0.5,
+                                    description="gyroscope white noise rms per axis")
+    posture_roll_deg: float = Field(
+        0.0, ge=0.0, le=60.0,
+        description="peak of a slow (0.1 Hz) roll of the forearm about its long axis, which "
+                    "turns the IMU (and gravity in its frame) without moving the wrist")
     shake_s: float = Field(3.0, ge=0.0, le=10.0,
                            description="voluntary shake duration at the start")
     shake_start_s: float = Field(0.5, ge=0.0, le=30.0)

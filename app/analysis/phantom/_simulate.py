@@ -12,8 +12,10 @@ import numpy as np
 from app.analysis.io.bundle_writer import ArchiveFormat, pack_bundle, write_manifest_hashes
 from app.analysis.io.calibration import camera_to_color_px
 from app.analysis.phantom._accel import (
+    ROLL_FREQ_HZ,
     SENSOR_ALONG_M,
     SENSOR_OFF_M,
+    SimulatedGyro,
     simulate_accel,
     write_accel_csv,
 )
@@ -77,7 +79,7 @@ class SimulationResult:
 def _streams(seed: int) -> dict[str, np.random.Generator]:
     """Independent random streams per component (adding one never shifts the others)."""
     names = ("geometry", "motion", "frames", "render", "noise", "skeleton", "accel", "passer_by",
-             "jitter")
+             "jitter", "gyro")
     seqs = np.random.SeedSequence(seed).spawn(len(names))
     return {n: np.random.default_rng(s) for n, s in zip(names, seqs, strict=True)}
 
@@ -155,10 +157,22 @@ def _manifest(params: SimulationParams, video_rel: str) -> dict:
         "files": {},
     }
     if params.accelerometer:
-        m["accelerometer"] = {"file": ACCEL_PATH, "format": "csv", "channel": None, "units": "g",
-                              "time_unit": "s", "device": "phantom (simulated Slam Stick X)",
-                              "placement": "dorsal forearm near wrist"}
+        part: dict[str, object] = {
+            "file": ACCEL_PATH, "format": "csv", "channel": None, "units": "g",
+            "time_unit": "s", "device": "phantom (simulated Slam Stick X)",
+            "placement": "dorsal forearm near wrist"}
+        if params.gyroscope:
+            part.update(gyroscope_units="rad/s",
+                        device="phantom (simulated wrist IMU with gyroscope)")
+        m["accelerometer"] = part
     return m
+
+
+def _gyro(params: SimulationParams) -> SimulatedGyro | None:
+    if not params.gyroscope:
+        return None
+    return SimulatedGyro(bias_rad_s=params.gyro_bias_rad_s, noise_rad_s=params.gyro_noise_rad_s,
+                         roll_deg=params.posture_roll_deg, roll_freq_hz=ROLL_FREQ_HZ)
 
 
 def _round_list(a: np.ndarray, digits: int) -> list:
@@ -254,7 +268,7 @@ def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
         acc = simulate_accel(motion, arm, duration_s=params.seconds, rate_hz=params.accel_rate_hz,
                              offset_s=params.accel_offset_s, drift_ppm=params.accel_drift_ppm,
                              bias_g=params.accel_bias_g, noise_g=params.accel_noise_g,
-                             rng=rng["accel"])
+                             rng=rng["accel"], gyro=_gyro(params), gyro_rng=rng["gyro"])
         write_accel_csv(bundle / ACCEL_PATH, acc)
         accel_truth = {
             "offset_s": params.accel_offset_s, "drift_ppm": params.accel_drift_ppm,
@@ -267,6 +281,11 @@ def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
             "perpendicular_amplitude_ratio": SENSOR_ALONG_M / FOREARM_LENGTH_M,
             "total_amplitude_ratio": float(np.hypot(SENSOR_ALONG_M, SENSOR_OFF_M)
                                            / FOREARM_LENGTH_M),
+            "gyroscope": None if acc.gyro_bias_rad_s is None else {
+                "bias_rad_s": _round_list(acc.gyro_bias_rad_s, 6),
+                "noise_rad_s": params.gyro_noise_rad_s,
+                "posture_roll_deg": params.posture_roll_deg,
+                "posture_roll_freq_hz": ROLL_FREQ_HZ},
         }
 
     manifest = write_manifest_hashes(bundle, _manifest(params, video_rel))

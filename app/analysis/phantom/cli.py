@@ -57,6 +57,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--body-format", choices=["long", "labanotation_wide"], default=d.body_format)
     p.add_argument("--no-accelerometer", action="store_true",
                    help="a routine (contactless) session")
+    p.add_argument("--no-gyroscope", action="store_true",
+                   help="the wrist IMU records acceleration only")
+    p.add_argument("--posture-roll-deg", type=float, default=d.posture_roll_deg,
+                   help="peak of a slow forearm roll that turns the IMU (degrees)")
     p.add_argument("--archive", choices=["zip", "tar", "tar.gz"], default=None,
                    help="also pack the bundle as OUT/bundle.<fmt>")
     p.set_defaults(func=_run)
@@ -71,7 +75,9 @@ def _run(args: argparse.Namespace) -> int:
                                   seed=args.seed,
                                   width=args.width, height=args.height,
                                   body_format=args.body_format, shake_s=args.shake_s,
-                                  accelerometer=not args.no_accelerometer)
+                                  accelerometer=not args.no_accelerometer,
+                                  gyroscope=not args.no_gyroscope,
+                                  posture_roll_deg=args.posture_roll_deg)
     except ValidationError as exc:
         for err in exc.errors():
             loc = ".".join(str(x) for x in err["loc"]) or "parameters"
