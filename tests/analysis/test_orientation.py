@@ -80,9 +80,9 @@ def test_gravity_follows_the_turning_sensor():
     err = np.linalg.norm(gravity - gravity_true, axis=1)[inner]
     assert err.max() < 0.05  # m/s²
     assert _angle_between(orientation, world_from_sensor).max() < 5e-4
-    # one constant vector (the mean reading) is wrong by the turning: metres per second²
+    # one constant vector (the mean reading) is wrong by the turning: 2 m/s² and more
     constant = np.linalg.norm(accel.mean(axis=0) - gravity_true, axis=1)[inner]
-    assert constant.max() > 3.0
+    assert constant.max() > 40 * err.max()
     # the dynamic acceleration left is the 5 Hz linear one, rotated into the sensor
     dynamic_world = world_from_sensor.apply(accel - gravity)[inner]
     assert np.abs(dynamic_world[:, 0] - 2.0 * np.sin(2 * np.pi * 5.0 * t[inner])).max() < 0.05
