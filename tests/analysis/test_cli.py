@@ -30,6 +30,9 @@ def test_analyze_prints_the_report_json_and_progress(small_phantom, capsys):
     assert report.parameters.hop_s == 1.0 and report.parameters.mode == "roi"
     assert report.methods.poff.summary.dominant_frequency_hz == pytest.approx(truth["frequency_hz"],
                                                                               abs=0.1)
+    # the phantom's IMU has a gyroscope (declared in its manifest) and the report used it
+    assert report.session.accelerometer_gyroscope is True
+    assert report.methods.accelerometer is not None
     assert "flow 100 %" in err and "spectra" in err
     assert "{" not in err  # the JSON goes to stdout only
 
@@ -45,7 +48,10 @@ def test_analyze_accel_on_the_phantom_csv(small_phantom, capsys):
     bundle, truth = small_phantom
     csv = bundle / "accel" / "recording.csv"
     assert main(["analyze-accel", str(csv), "--format", "csv", "--units", "g", "--time-unit", "s",
-                 "--json"]) == 0
+                 "--json"]) == 2  # the gyroscope columns' unit is in the manifest only
+    assert "angular rate unit is unknown" in capsys.readouterr().err
+    assert main(["analyze-accel", str(csv), "--format", "csv", "--units", "g", "--time-unit", "s",
+                 "--gyroscope-units", "rad/s", "--json"]) == 0
     result = MethodResult.model_validate_json(capsys.readouterr().out)
     steady = [w for w in result.windows if w.start_s > truth["accelerometer"]["offset_s"] + 3.0]
     assert any(w.usable for w in steady)
