@@ -14,17 +14,29 @@ Nothing in the chain was chosen on these recordings: the detection rule's consta
 from first principles and synthetic noise (``app/analysis/detection.py``,
 ``app/analysis/verdict.py``, ``docs/benchmarks.md``).
 
-Run: ``.venv/bin/python bench/accuracy_imu.py``.
+With ``--gyroscope``: the same recordings read through the product's reader
+(:func:`app.analysis.io.accel.read_accel`, the units a manifest would declare: ``mg``
+and ``deg/s``, or ``m/s2`` and ``rad/s``, per the samples README), analysed twice, with
+gravity as one constant vector and with gravity followed by the gyroscope
+(``analyze_accelerometer(..., use_gyroscope=...)``); beside them ``imu_raw_freq`` and
+the Welch peak of \|a\| computed by the README's recipe (:func:`welch_peak_hz`).
+Nothing of the gyroscope path was chosen on these recordings (``bench/accuracy_gyro.py``
+says how its constants were).
+
+Run: ``.venv/bin/python bench/accuracy_imu.py [--gyroscope]``.
 """
 from __future__ import annotations
 
+import argparse
 import csv
 import math
 from pathlib import Path
 
 import numpy as np
+from scipy import signal
 
 from app.analysis.analyze import analyze_accelerometer
+from app.analysis.io.accel import read_accel
 from app.analysis.recording import AccelRecording
 
 SAMPLES_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "samples"
@@ -40,6 +52,42 @@ def load_imu_subject(subject: str, imu_dir: Path = IMU_DIR) -> AccelRecording:
     scale = G / 1000.0 if subject in MG_SUBJECTS else 1.0
     return AccelRecording(times_s=data[:, 0], accel_ms2=data[:, 1:4] * scale,
                           source=f"imu_tremor/{subject}")
+
+
+def read_imu_subject(subject: str, imu_dir: Path = IMU_DIR) -> AccelRecording:
+    """``subject_<id>.csv`` through the product's reader, with the units its manifest
+    would declare (the header names none): accelerometer and gyroscope."""
+    units, gyro_units = ("mg", "deg/s") if subject in MG_SUBJECTS else ("m/s2", "rad/s")
+    return read_accel(imu_dir / f"subject_{subject}.csv", "csv", units=units,
+                      gyroscope_units=gyro_units)
+
+
+def welch_peak_hz(acc: AccelRecording) -> float:
+    """The samples README's Welch peak of \|a\|, 1-12 Hz: fs 200, 10 s Hann segments,
+    50 % overlap, linear detrend (0.1 Hz resolution)."""
+    mag = np.linalg.norm(acc.accel_ms2, axis=1)
+    f, p = signal.welch(mag, fs=200.0, window="hann", nperseg=2000, noverlap=1000,
+                        detrend="linear")
+    band = (f >= 1.0) & (f <= 12.0)
+    return float(f[band][np.argmax(p[band])])
+
+
+def gyro_rows(imu_dir: Path = IMU_DIR) -> list[dict]:
+    """One row per subject: verdict, frequency and peak-to-peak without and with the
+    gyroscope, the table's ``imu_raw_freq`` and the Welch peak."""
+    table = reference_table(imu_dir)
+    rows = []
+    for subject in sorted(table):
+        acc = read_imu_subject(subject, imu_dir)
+        row: dict = {"subject": subject, "imu_raw_freq": table[subject]["imu_raw_freq"],
+                     "welch": welch_peak_hz(acc), "notes": list(acc.notes)}
+        for key, use in (("const", False), ("gyro", True)):
+            s = analyze_accelerometer(acc, use_gyroscope=use).summary
+            row[key] = {"verdict": s.verdict, "usable": f"{s.n_windows}/{s.n_windows_total}",
+                        "freq": _or_nan(s.dominant_frequency_hz),
+                        "pp": _or_nan(s.peak_to_peak_mm)}
+        rows.append(row)
+    return rows
 
 
 def reference_table(imu_dir: Path = IMU_DIR) -> dict[str, dict[str, float]]:
@@ -89,7 +137,35 @@ def _f(value: float, fmt: str = ".2f") -> str:
     return "-" if value is None or not math.isfinite(value) else format(value, fmt)
 
 
+def main_gyroscope() -> None:
+    rows = gyro_rows()
+    print("| subject | `imu_raw_freq` Hz | Welch peak of \\|a\\| Hz | verdict (constant g / "
+          "gyroscope) | usable windows | Hz, constant g | Hz, gyroscope | gyroscope - constant "
+          "Hz | mm p-p, constant g | mm p-p, gyroscope |")
+    print("|---|---:|---:|---|---:|---:|---:|---:|---:|---:|")
+    for r in rows:
+        c, g = r["const"], r["gyro"]
+        print(f"| {r['subject']} | {r['imu_raw_freq']:.1f} | {r['welch']:.1f} | "
+              f"{c['verdict']} / {g['verdict']} | {c['usable']} / {g['usable']} | "
+              f"{_f(c['freq'])} | {_f(g['freq'])} | {_f(g['freq'] - c['freq'], '+.2f')} | "
+              f"{_f(c['pp'])} | {_f(g['pp'])} |")
+    for key in ("const", "gyro"):
+        n = sum(abs(r[key]["freq"] - r["imu_raw_freq"]) <= TOLERANCE_HZ for r in rows)
+        m = sum(abs(r[key]["freq"] - r["welch"]) <= TOLERANCE_HZ for r in rows)
+        print(f"{key}: within {TOLERANCE_HZ} Hz of imu_raw_freq {n}/{len(rows)}, "
+              f"of the Welch peak {m}/{len(rows)}")
+    for r in rows:
+        for note in r["notes"]:
+            print(f"{r['subject']}: {note}")
+
+
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--gyroscope", action="store_true",
+                        help="compare the method without and with the gyroscope")
+    if parser.parse_args().gyroscope:
+        main_gyroscope()
+        return
     rows = imu_rows()
     print("| subject | verdict | usable windows | ours (LSQ) Hz | `imu_raw_freq` Hz "
           "| ours - imu Hz "
