@@ -12,7 +12,10 @@ Content
     ``n_frames`` (20), ``width``/``height`` (64x48), ``fourcc`` ("MJPG") and
     ``video_name`` ("kinect/color.avi"); ``limb`` ("right_forearm"); ``station_id``;
     ``body_format`` ("long" or "labanotation_wide"); ``accel``: None, "csv" (200 Hz,
-    in g, seconds) or "ide" (a copy of the real ``SSX_Data.IDE`` sample, channel 32);
+    in g, seconds), "csv_gyro" (the same with ``gx,gy,gz`` in deg/s, the unit in the
+    manifest's ``gyroscope_units``), "ide" (a copy of the real ``SSX_Data.IDE`` sample,
+    channel 32) or "ide_gyro" (a copy of ``XS5E25D40.IDE``: channel 80 and its rotation
+    channel 84, found by the reader);
     ``accel_rate_hz`` (CSV rate, 200.0); ``depth`` (True: a ``kinect/depth/`` folder
     with one 16-bit PNG); ``video_source``: copy this video file instead of writing
     one (it must have ``n_frames`` frames of ``width`` x ``height``).
@@ -172,20 +175,31 @@ def make_bundle(root: Path, *, n_frames: int = 20, width: int = 64, height: int 
                    "calibration": "kinect/calibration.json", "depth": None},
         "accelerometer": None, "files": {},
     }
-    if accel == "csv":
+    if accel in ("csv", "csv_gyro"):
         (root / "accel").mkdir(exist_ok=True)
         n = int(accel_rate_hz * 2)
         t = 10.0 + np.arange(n) / accel_rate_hz
-        (root / "accel/recording.csv").write_text("time, x, y, z\n" + "".join(
-            f"{ti:.6f}, {0.01 * np.sin(2 * np.pi * 5 * ti):.6f}, 0.0, 1.0\n" for ti in t))
+        gyro = accel == "csv_gyro"
+        (root / "accel/recording.csv").write_text(
+            ("time, x, y, z, gx, gy, gz\n" if gyro else "time, x, y, z\n") + "".join(
+                f"{ti:.6f}, {0.01 * np.sin(2 * np.pi * 5 * ti):.6f}, 0.0, 1.0"
+                + (f", {2.0 * np.cos(2 * np.pi * 5 * ti):.6f}, 0.5, -0.5" if gyro else "")
+                + "\n" for ti in t))
         manifest["accelerometer"] = {"file": "accel/recording.csv", "format": "csv",
                                      "units": "g", "time_unit": "s", "device": "test",
                                      "placement": "dorsal forearm near wrist"}
+        if gyro:
+            manifest["accelerometer"]["gyroscope_units"] = "deg/s"
     elif accel == "ide":
         (root / "accel").mkdir(exist_ok=True)
         shutil.copyfile(SAMPLES_DIR / "slamstick" / "SSX_Data.IDE", root / "accel/recording.IDE")
         manifest["accelerometer"] = {"file": "accel/recording.IDE", "format": "ide",
                                      "channel": 32, "device": "Slam Stick X"}
+    elif accel == "ide_gyro":
+        (root / "accel").mkdir(exist_ok=True)
+        shutil.copyfile(SAMPLES_DIR / "slamstick" / "XS5E25D40.IDE", root / "accel/recording.IDE")
+        manifest["accelerometer"] = {"file": "accel/recording.IDE", "format": "ide",
+                                     "channel": 80, "device": "enDAQ S5-E25D40"}
     elif accel is not None:
         raise ValueError(f"accel {accel!r}")
     if depth:
