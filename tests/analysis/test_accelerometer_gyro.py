@@ -47,7 +47,8 @@ def _fundamental_pp(t: np.ndarray, x: np.ndarray, f: float) -> float:
 def _amplitude_error(rec, sim, truth_mm, f, axis, use_gyroscope):
     d = accelerometer_displacement_mm(rec, axis=axis, use_gyroscope=use_gyroscope)
     ref = np.interp(d.time_s, sim.times_s, truth_mm)
-    return _fundamental_pp(d.time_s, d.displacement_mm, f) / _fundamental_pp(d.time_s, ref, f) - 1, d
+    ratio = _fundamental_pp(d.time_s, d.displacement_mm, f) / _fundamental_pp(d.time_s, ref, f)
+    return ratio - 1, d
 
 
 def test_gyroscope_removes_the_tremor_s_own_gravity_leakage():
