@@ -46,10 +46,11 @@ MIN_CLIPPED_SAMPLES = 3
 
 def validate_accel(times_s: np.ndarray, accel_ms2: np.ndarray, name: str,
                    what: str = "") -> list[Problem]:
-    """Problems with an acceleration (or, ``what="gyroscope: "``, angular rate) series:
-    shape, NaNs, time order, rate below 50 Hz."""
+    """Problems with an acceleration (or, ``what="gyroscope"``, angular rate) series:
+    shape, NaNs, time order, rate below 50 Hz. ``what`` is added to ``name`` in
+    brackets."""
     problems = []
-    name = name if not what else f"{name} ({what.rstrip(': ')})"
+    name = f"{name} ({what})" if what else name
     if times_s.ndim != 1 or accel_ms2.shape != (times_s.size, 3):
         return [Problem(name, f"expected N times and N x 3 values, got {times_s.shape} and "
                               f"{accel_ms2.shape}")]

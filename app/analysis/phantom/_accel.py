@@ -16,8 +16,9 @@ tremor and the wrist's slow drift included) plus ``phi'`` about the forearm's lo
 where ``phi`` is an optional slow roll of the forearm (pronation / supination) of peak
 ``roll_deg``; then a constant per-axis bias and white noise. The roll turns the sensor's
 axes (so gravity turns in them) but its 3 cm off-axis position is kept: the
-acceleration that neglects, ``0.03 m * phi''``, is about 1 mm/s² for a 20° roll at
-0.1 Hz, far below the accelerometer's noise (0.005 g = 49 mm/s²) and the 1 Hz band edge.
+acceleration that neglects, ``0.03 m * phi''`` and ``0.03 m * phi'^2``, peaks at 4 and
+1.5 mm/s² for a 20° roll at 0.1 Hz, below the accelerometer's noise (0.005 g =
+49 mm/s²) and a decade below the 1 Hz band edge.
 """
 from __future__ import annotations
 
