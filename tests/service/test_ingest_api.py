@@ -17,7 +17,7 @@ from sqlalchemy.exc import OperationalError
 from app.ingest.storage import ObjectStore
 from app.models import AuditEvent, Outcome, Patient, RecordingSession, StoredFile
 from app.pipeline import handoff
-from tests.analysis.bundle_factory import FRAME_STEP_US, TIMESTAMP0_US, make_bundle
+from tests.analysis.bundle_factory import DELETE, FRAME_STEP_US, TIMESTAMP0_US, make_bundle
 from tests.service.ingest_helpers import data_files, pack, row_counts
 from tests.service.test_ingest_rejects import assert_rejected_cleanly, post_bundle
 
@@ -91,6 +91,9 @@ CONTENT_CASES = {
                                                          "kinect/frames.csv has 20 rows")]),
     "missing wrist joint": (dict(drop_joints={"WristRight"}),
                             [("kinect/body.csv", "lacks the right_forearm joint(s) WristRight")]),
+    "gyroscope unit named nowhere": (dict(accel="csv_gyro", manifest_overrides={
+                                         "accelerometer": {"gyroscope_units": DELETE}}),
+                                     [("accel/recording.csv", "angular rate unit is unknown")]),
     "accelerometer below 50 Hz": (dict(accel="csv", accel_rate_hz=40.0),
                                   [("accel/recording.csv", "below the minimum of 50 Hz")]),
     "station_id mismatch": (dict(station_id="station-b-1"),
@@ -143,6 +146,13 @@ def test_a_valid_bundle_is_stored_once_queued_and_handed_over_after_commit(
         events = s.scalars(select(AuditEvent).where(AuditEvent.action == "session.upload")).all()
         assert [(e.outcome, e.session_id) for e in events] == [(Outcome.allowed, session.id)]
     assert [p for p in data_files(store.data_dir) if not p.startswith("objects/")] == []
+
+
+@pytest.mark.parametrize("accel", ["csv_gyro", "ide_gyro"])
+def test_a_bundle_whose_imu_has_a_gyroscope_is_accepted(
+        ingest_client: TestClient, actors, tmp_path: Path, accel: str) -> None:
+    r = post_bundle(ingest_client, actors.headers("station"), bundle(tmp_path, accel=accel))
+    assert r.status_code == 202, r.text
 
 
 def test_duplicate_bundle_answers_200_with_the_existing_session(
