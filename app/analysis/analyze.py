@@ -17,8 +17,9 @@ Steps (thesis chapter 3; see each module):
    :func:`~app.analysis.window_metrics.analyse_window`;
 5. the accelerometer, when the bundle has one: its clock aligned on the Kinect wrist
    track and refined on POFF's displacement (no skeleton latency), its displacement
-   measured along the forearm normal rotated into the sensor frame, then windowed on
-   the same starts as POFF;
+   measured along the forearm normal rotated into the sensor frame (gravity removed
+   along the sensor's orientation when it has a gyroscope:
+   ``session.accelerometer_gyroscope``), then windowed on the same starts as POFF;
 6. quality and summaries (:mod:`~app.analysis.quality`).
 """
 from __future__ import annotations
