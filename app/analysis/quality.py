@@ -51,6 +51,32 @@ def motion_codec_caveat(video: ColorVideo) -> str | None:
             "shows does not mean there is no tremor")
 
 
+#: The minus sign of numbers in words: a hyphen before a number reads as a dash or as
+#: the join of a range ("-5.3--4.7") once similar reasons are merged.
+MINUS = "\u2212"
+
+
+def number_in_words(value: float, digits: int) -> str:
+    """``value`` with ``digits`` decimals, a true minus sign (:data:`MINUS`) and no
+    negative zero (a value that rounds to zero has no sign): ``-0.04`` → ``0.0``,
+    ``-5.25`` → ``−5.2``."""
+    text = f"{value:.{digits}f}"
+    if float(text) == 0.0:
+        return text.lstrip("-")
+    return text.replace("-", MINUS)
+
+
+def level_over_floor_in_words(level_db: float) -> str:
+    """Where a peak stands against the noise floor, without signed decibels:
+    ``8.0 dB over the floor``, ``3.2 dB under the floor``, ``level with the floor``."""
+    if not math.isfinite(level_db):  # no power beside the peak, or none at it
+        return f"far {'over' if level_db > 0 else 'under'} the floor"
+    size = number_in_words(abs(level_db), 1)
+    if float(size) == 0.0:
+        return "level with the floor"
+    return f"{size} dB {'over' if level_db > 0 else 'under'} the floor"
+
+
 def _fraction(mask: np.ndarray) -> float:
     return float(np.mean(mask)) if mask.size else 0.0
 
@@ -67,8 +93,9 @@ def no_peak_reason(detection: Detection, no_peak: str | None = None) -> str:
     limit = f"a tremor of {detection.detection_limit_mm:.2f} mm peak-to-peak would have shown"
     if no_peak:
         return f"no tremor peak ({no_peak}); {limit}"
-    return (f"no tremor peak above the noise floor (peak {detection.peak_over_floor_db:.1f} dB "
-            f"over the floor, {detection.threshold_db:.1f} dB needed); {limit}")
+    level = level_over_floor_in_words(detection.peak_over_floor_db)
+    return (f"no tremor peak above the noise floor (peak {level}, "
+            f"{number_in_words(detection.threshold_db, 1)} dB needed); {limit}")
 
 
 def peak_evidence(detection: Detection | None, no_peak: str | None = None
@@ -118,8 +145,8 @@ def window_quality(wrist_state: np.ndarray, elbow_state: np.ndarray, travel_mm: 
     # The rigid-limb fit judges an oscillation; where the window shows none, its R² (of
     # noise) says nothing, and the window still measured the absence of a tremor.
     if flow_r2 is not None and flow_r2 < MIN_FLOW_R2 and not peak_reason:
-        reasons.append(f"forearm points do not move as one limb (R² {flow_r2:.2f} below "
-                       f"{MIN_FLOW_R2:.2f})")
+        reasons.append(f"forearm points do not move as one limb (R² {number_in_words(flow_r2, 2)} "
+                       f"below {MIN_FLOW_R2:.2f})")
     if n_points is not None and n_points < MIN_KEPT_POINTS:
         reasons.append(f"only {n_points} forearm points tracked (need {MIN_KEPT_POINTS})")
     return WindowQuality(

@@ -10,6 +10,7 @@ import re
 from statistics import median
 
 from app.analysis.method_names import METHODS
+from app.analysis.quality import MINUS
 from app.analysis.report import LIMITED_BELOW_S, MethodResult, MethodSummary, Report, WindowResult
 from app.dashboard.palette import METHOD_SHORT
 
@@ -102,17 +103,29 @@ def _method_flags(name: str, result: MethodResult, max_travel_mm: float) -> list
     return words
 
 
-_NUMBER = re.compile(r"[-+]?\d+(?:\.\d+)?")
+#: A number in a reason; its sign is the analysis's minus (``−``, see
+#: :func:`app.analysis.quality.number_in_words`) or, in reports stored before it, a hyphen
+#: that follows no digit or letter (``1.00-10.00 Hz`` is a range of two positive numbers).
+_NUMBER = re.compile(r"(?<![\w.])[-+\u2212]?\d+(?:\.\d+)?|\d+(?:\.\d+)?")
+
+
+def _value(number: str) -> float:
+    return float(number.replace(MINUS, "-"))
 
 
 def _tidy(number: str) -> str:
-    """``-0.0`` → ``0.0``: a rounded zero has no sign."""
-    return number.lstrip("-+") if float(number) == 0.0 else number
+    """A number of a stored reason as words: a true minus sign, and a rounded zero has
+    none (reports stored before the analysis wrote them so carry ``-0.0`` and ``-5.3``)."""
+    if _value(number) == 0.0:
+        return number.lstrip("-+" + MINUS)
+    return number.replace("-", MINUS)
 
 
 def _number_range(lo: str, hi: str) -> str:
-    """``4.0-5.6``; with a negative end ``-5.3 to -4.7`` (a hyphen would read as a minus)."""
-    return f"{lo} to {hi}" if lo.startswith("-") or hi.startswith("-") else f"{lo}-{hi}"
+    """``4.0-5.6``; with a negative end ``from −5.3 to −4.7`` (a hyphen would read as a minus)."""
+    if lo.startswith(MINUS) or hi.startswith(MINUS):
+        return f"from {lo} to {hi}"
+    return f"{lo}-{hi}"
 
 
 def merge_similar(reasons: list[str]) -> list[tuple[str, int]]:
@@ -131,8 +144,8 @@ def merge_similar(reasons: list[str]) -> list[tuple[str, int]]:
         text = parts[0]
         for i, tail in enumerate(parts[1:]):
             values = [_tidy(n[i]) for n in numbers]
-            lo, hi = min(values, key=float), max(values, key=float)
-            text += lo if float(lo) == float(hi) else _number_range(lo, hi)
+            lo, hi = min(values, key=_value), max(values, key=_value)
+            text += lo if _value(lo) == _value(hi) else _number_range(lo, hi)
             text += tail
         merged.append((text, len(members)))
     merged.sort(key=lambda item: -item[1])

@@ -82,9 +82,40 @@ def test_evidence_and_verdict_in_words():
 
 
 def test_merged_ranges_of_negative_numbers_and_signless_zero_read_right():
-    merged = wording.merge_similar(["peak SNR -5.3 dB below 6 dB", "peak SNR -4.7 dB below 6 dB"])
-    assert merged == [("peak SNR -5.3 to -4.7 dB below 6 dB", 2)]
-    assert wording.merge_similar(["peak SNR -0.0 dB below 6 dB"]) == \
-        [("peak SNR 0.0 dB below 6 dB", 1)]
-    assert wording.merge_similar(["peak SNR -0.0 dB below 6 dB", "peak SNR 2.5 dB below 6 dB"]) == \
-        [("peak SNR 0.0-2.5 dB below 6 dB", 2)]
+    # reasons as the analysis words them (true minus sign) and as older stored reports hold them
+    for minus in ("\u2212", "-"):
+        merged = wording.merge_similar([f"R² {minus}0.35 below 0.50", f"R² {minus}0.20 below 0.50"])
+        assert merged == [("R² from \u22120.35 to \u22120.20 below 0.50", 2)]
+    assert wording.merge_similar(["R² -0.00 below 0.50"]) == [("R² 0.00 below 0.50", 1)]
+    assert wording.merge_similar(["peak -0.0 dB over the floor", "peak 2.5 dB over the floor"]) == \
+        [("peak 0.0-2.5 dB over the floor", 2)]
+    assert wording.merge_similar(["R² \u22120.10 below 0.50", "R² 0.30 below 0.50"]) == \
+        [("R² from \u22120.10 to 0.30 below 0.50", 2)]
+
+
+def test_a_hyphen_between_numbers_is_a_range_not_a_minus():
+    reasons = ["the Burg peak lies on the search bound (1.00 Hz of 1.00-10.00 Hz): no peak inside",
+               "the Burg peak lies on the search bound (10.00 Hz of 1.00-10.00 Hz): no peak inside"]
+    assert wording.merge_similar(reasons) == [
+        ("the Burg peak lies on the search bound (1.00-10.00 Hz of 1.00-10.00 Hz): no peak inside",
+         2)]
+
+
+def test_analysis_reasons_merge_into_readable_ranges():
+    from app.analysis.detection import Detection
+    from app.analysis.quality import no_peak_reason
+
+    def reason(level_db):
+        return no_peak_reason(Detection(frequency_hz=5.0, peak_over_floor_db=level_db,
+                                        threshold_db=6.0, floor_mm2_per_hz=1e-4,
+                                        detection_limit_mm=0.4, n_floor_bins=20, p_value=0.3))
+
+    merged = wording.merge_similar([reason(-5.3), reason(-4.7), reason(-0.01), reason(1.2)])
+    texts = sorted(text for text, _ in merged)
+    assert texts == sorted([
+        "no tremor peak above the noise floor (peak 4.7-5.3 dB under the floor, 6.0 dB needed); "
+        "a tremor of 0.40 mm peak-to-peak would have shown",
+        "no tremor peak above the noise floor (peak level with the floor, 6.0 dB needed); "
+        "a tremor of 0.40 mm peak-to-peak would have shown",
+        "no tremor peak above the noise floor (peak 1.2 dB over the floor, 6.0 dB needed); "
+        "a tremor of 0.40 mm peak-to-peak would have shown"])
