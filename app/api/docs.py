@@ -11,11 +11,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import fastapi_offline
-from fastapi import APIRouter
-from fastapi.responses import FileResponse, RedirectResponse
+from fastapi import APIRouter, Request
+from fastapi.responses import FileResponse, RedirectResponse, Response
 
 from app.core.errors import NotFound
-from app.dashboard.endpoints import FRONTEND_DIR, PAGE_HEADERS
+from app.dashboard.endpoints import html_page
 
 #: Swagger UI's script, style sheet and icon as installed.
 SWAGGER_UI_DIR = Path(fastapi_offline.__file__).resolve().parent / "static"
@@ -26,8 +26,8 @@ router = APIRouter(include_in_schema=False)
 
 
 @router.get("/docs")
-def swagger_ui() -> FileResponse:
-    return FileResponse(FRONTEND_DIR / "docs.html", media_type="text/html", headers=PAGE_HEADERS)
+def swagger_ui(request: Request) -> Response:
+    return html_page(request, "docs.html")
 
 
 @router.get("/api/v1/docs")

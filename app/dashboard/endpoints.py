@@ -1,7 +1,9 @@
 """The clinician dashboard: pages, static files, and its JSON and figure endpoints.
 
 Pages (``/``, ``/patients``, ``/patients/{id}``, ``/sessions/{id}``) are static HTML
-from ``frontend/``; their data comes from the endpoints below with the bearer token
+from ``frontend/`` (``no-cache`` with an entity tag) naming their scripts and style
+sheets by content-versioned URLs that are cached as immutable
+(:mod:`app.dashboard.assets`); their data comes from the endpoints below with the bearer token
 the login page keeps in ``sessionStorage``. ``/static/vendor/`` holds plotly.js's
 "basic" partial bundle (scatter traces are all the figures use; fetched from npm by
 ``scripts/vendor-plotly-basic`` at the version the Python ``plotly`` package ships):
@@ -16,19 +18,22 @@ object outside the caller's site with 404.
 from __future__ import annotations
 
 import gzip
+import hashlib
 import uuid
 from functools import lru_cache
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Query, Request, status
 from fastapi.responses import FileResponse, Response
+from pydantic import BaseModel
 
 from app.api.deps import Principal, SessionDep, allow, audited
 from app.audit.service import AuditedAccess, not_found, record_event
 from app.core.errors import PROBLEM_RESPONSES, BadRequest, Conflict, NotFound
 from app.core.limits import NO_CONTROL_PATTERN
 from app.dashboard import notes, service
+from app.dashboard.assets import assets_of
 from app.dashboard.schemas import (
     Acknowledgement,
     Comparison,
@@ -91,39 +96,54 @@ CompareReader = Annotated[Principal, Depends(allow(Role.clinician,
 
 # --------------------------------------------------------------------------- pages and files
 
-def _page(name: str) -> FileResponse:
-    return FileResponse(FRONTEND_DIR / name, media_type="text/html", headers=PAGE_HEADERS)
+def etag_matches(request: Request, etag: str) -> bool:
+    """Whether the request's ``If-None-Match`` names ``etag`` (or ``*``)."""
+    given = request.headers.get("if-none-match")
+    if not given:
+        return False
+    tags = {t.strip().removeprefix("W/") for t in given.split(",")}
+    return "*" in tags or etag in tags
+
+
+def html_page(request: Request, name: str) -> Response:
+    """A page of ``frontend/`` naming the versioned scripts and styles (:mod:`assets`):
+    ``no-cache`` with an entity tag, so a reload costs a 304 when the page is unchanged."""
+    page = assets_of(FRONTEND_DIR).page(name)
+    headers = {**PAGE_HEADERS, "ETag": page.etag}
+    if etag_matches(request, page.etag):
+        return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers=headers)
+    return Response(page.body, media_type="text/html", headers=headers)
 
 
 @router.get("/", include_in_schema=False)
-def login_page() -> FileResponse:
-    return _page("login.html")
+def login_page(request: Request) -> Response:
+    return html_page(request, "login.html")
 
 
 @router.get("/patients", include_in_schema=False)
-def patients_page() -> FileResponse:
-    return _page("patients.html")
+def patients_page(request: Request) -> Response:
+    return html_page(request, "patients.html")
 
 
 @router.get("/patients/{patient_id}", include_in_schema=False)
-def patient_page(patient_id: uuid.UUID) -> FileResponse:
-    return _page("patient.html")
+def patient_page(request: Request, patient_id: uuid.UUID) -> Response:
+    return html_page(request, "patient.html")
 
 
 @router.get("/sessions/{session_id}", include_in_schema=False)
-def session_page(session_id: uuid.UUID) -> FileResponse:
-    return _page("session.html")
+def session_page(request: Request, session_id: uuid.UUID) -> Response:
+    return html_page(request, "session.html")
 
 
 @router.get("/research", include_in_schema=False)
-def research_page() -> FileResponse:
+def research_page(request: Request) -> Response:
     """The researchers' cohort page (data from ``/api/v1/research``)."""
-    return _page("research.html")
+    return html_page(request, "research.html")
 
 
 @router.get("/compare", include_in_schema=False)
-def compare_page() -> FileResponse:
-    return _page("compare.html")
+def compare_page(request: Request) -> Response:
+    return html_page(request, "compare.html")
 
 
 @lru_cache(maxsize=8)
@@ -146,8 +166,20 @@ def vendor_file(request: Request, name: str) -> Response:
 
 
 @router.get("/static/{path:path}", include_in_schema=False)
-def static_file(path: str) -> FileResponse:
-    """A file under ``frontend/``; nothing outside it (no ``..``, no absolute paths)."""
+def static_file(request: Request, path: str) -> Response:
+    """A file under ``frontend/``; nothing outside it (no ``..``, no absolute paths).
+
+    A versioned name (``js/api.<hash>.js``, :mod:`app.dashboard.assets`) is immutable and
+    gzip-compressed when the browser takes it; a plain name is ``no-cache``.
+    """
+    asset = assets_of(FRONTEND_DIR).files.get(path)
+    if asset is not None:
+        headers = {"Cache-Control": IMMUTABLE, "X-Content-Type-Options": "nosniff",
+                   "Vary": "Accept-Encoding"}
+        if "gzip" in request.headers.get("accept-encoding", ""):
+            return Response(asset.gzipped, media_type=asset.media_type,
+                            headers={**headers, "Content-Encoding": "gzip"})
+        return Response(asset.body, media_type=asset.media_type, headers=headers)
     root = FRONTEND_DIR.resolve()
     if "\x00" in path:  # not a file name on any system (and resolve() would raise)
         raise NotFound(f"no static file {path!r}")
@@ -161,36 +193,56 @@ def static_file(path: str) -> FileResponse:
 
 # --------------------------------------------------------------------------- JSON views
 
+def conditional_json(request: Request, access: AuditedAccess, view: BaseModel,
+                     **audit: Any) -> Response:
+    """``view`` as JSON with an entity tag (a hash of the body), audited as served.
+
+    A request whose ``If-None-Match`` names the tag of the view it would get is answered
+    304 without a body and without an audit event: nothing is disclosed that the caller
+    was not served (and audited) before. Scope and role are checked as for any request,
+    and a refusal is still recorded.
+    """
+    body = view.model_dump_json().encode("utf-8")
+    etag = '"' + hashlib.sha256(body).hexdigest()[:32] + '"'
+    if etag_matches(request, etag):
+        return Response(status_code=status.HTTP_304_NOT_MODIFIED, headers={"ETag": etag})
+    access.allowed(**audit)
+    return Response(body, media_type="application/json", headers={"ETag": etag})
+
+
 @api.get("/dashboard/patients", response_model=PatientList)
 def dashboard_patients(
-    access: PatientsReader,
+    request: Request, access: PatientsReader,
     q: Annotated[str | None, Query(max_length=128, pattern=NO_CONTROL_PATTERN,
                                    description="search by hospital id (substring)")] = None,
-) -> PatientList:
-    """The site's patients: last session, latest POFF per limb, sessions needing a look."""
+) -> Response:
+    """The site's patients: last session, latest POFF per limb, sessions needing a look.
+
+    Conditional (``ETag`` / ``If-None-Match``: 304 when unchanged), as the page polls it."""
     result = service.list_patients(access.db, access.principal, q.strip() if q else None)
-    access.allowed(detail=f"{len(result.patients)} patients")
-    return result
+    return conditional_json(request, access, result, detail=f"{len(result.patients)} patients")
 
 
 @api.get("/dashboard/patients/{patient_id}", response_model=PatientPage)
-def dashboard_patient(patient_id: uuid.UUID, access: PatientReader) -> PatientPage:
-    """One patient's sessions with status in words and their POFF summary."""
+def dashboard_patient(request: Request, patient_id: uuid.UUID, access: PatientReader
+                      ) -> Response:
+    """One patient's sessions with status in words and their POFF summary (conditional)."""
     page = service.patient_page(access.db, access.principal, patient_id)
     if page is None:
         raise access.not_found(f"no patient {patient_id}", patient_id=patient_id)
-    access.allowed(patient_id=page.id)
-    return page
+    return conditional_json(request, access, page, patient_id=page.id)
 
 
 @api.get("/dashboard/sessions/{session_id}", response_model=SessionPage)
-def dashboard_session(session_id: uuid.UUID, access: SessionReader) -> SessionPage:
-    """A session: progress while processing, the reason in words when failed, the report view."""
+def dashboard_session(request: Request, session_id: uuid.UUID, access: SessionReader
+                      ) -> Response:
+    """A session: progress while processing, the reason in words when failed, the report
+    view (conditional)."""
     page = service.session_page(access.db, access.principal, session_id)
     if page is None:
         raise access.not_found(f"no session {session_id}", session_id=session_id)
-    access.allowed(patient_id=page.patient_id, session_id=page.id)
-    return page
+    return conditional_json(request, access, page, patient_id=page.patient_id,
+                            session_id=page.id)
 
 
 # --------------------------------------------------------------------------- figures

@@ -107,6 +107,30 @@ export async function api(path, options = {}) {
   return response.json();
 }
 
+// GET a JSON resource the page polls, conditionally: the last answer's ETag goes with
+// the request, and a 304 (nothing changed, no audit event written) gives back the body
+// kept from that answer. Resolves to { body, changed }.
+const polled = new Map();
+
+export async function apiPoll(path) {
+  const last = polled.get(path);
+  const headers = last ? { "If-None-Match": last.etag } : {};
+  const response = await apiFetch(path, { headers, cache: "no-store" });
+  if (response.status === 304 && last) return { body: last.body, changed: false };
+  if (!response.ok) {
+    let detail = "";
+    try {
+      const body = await response.json();
+      detail = body.detail || body.title || "";
+    } catch (e) { /* not JSON */ }
+    throw new ApiError(response.status, detail);
+  }
+  const body = await response.json();
+  const etag = response.headers.get("ETag");
+  if (etag) polled.set(path, { etag, body }); else polled.delete(path);
+  return { body, changed: true };
+}
+
 // Small DOM helpers: text only (never innerHTML with data).
 export function el(tag, attrs = {}, ...children) {
   const node = document.createElement(tag);

@@ -1,5 +1,5 @@
-import { api, el, fmt, fmtDate, requireLogin, showError, statusBadge } from "./api.js";
-import { drawFigure } from "./plots.js";
+import { api, apiPoll, el, fmt, fmtDate, requireLogin, showError, statusBadge } from "./api.js";
+import { drawFigure, markPlotsDrawn } from "./plots.js";
 
 const patientId = location.pathname.split("/").filter(Boolean)[1];
 const title = document.getElementById("patient-title");
@@ -60,6 +60,7 @@ async function loadTrends() {
   const body = await api(`/api/v1/figures/patients/${patientId}/trends${query}`);
   if (!body.limbs.length) {
     trends.replaceChildren(el("p", { class: "muted" }, "No analysed session yet: the trends appear after the first analysis."));
+    await markPlotsDrawn(0);
     return;
   }
   trends.replaceChildren();
@@ -83,6 +84,7 @@ async function loadTrends() {
       });
     }
   }
+  await markPlotsDrawn(2 * body.limbs.length);
 }
 
 // The page follows new sessions by itself: every REFRESH_MS while one is waiting or
@@ -102,7 +104,7 @@ async function load() {
     return;
   }
   try {
-    const patient = await api(`/api/v1/dashboard/patients/${patientId}`);
+    const { body: patient } = await apiPoll(`/api/v1/dashboard/patients/${patientId}`);
     title.textContent = `Patient ${patient.external_id}`;
     document.title = `${patient.external_id} · Tremor clinic`;
     const snapshot = JSON.stringify([patient.sessions, taskFilter.value, medicationFilter.value]);

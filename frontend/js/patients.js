@@ -1,4 +1,4 @@
-import { api, el, fmt, fmtDate, requireLogin, showError } from "./api.js";
+import { apiPoll, el, fmt, fmtDate, requireLogin, showError } from "./api.js";
 
 const form = document.getElementById("search-form");
 const input = document.getElementById("search");
@@ -58,7 +58,7 @@ async function load(query, quiet = false) {
   if (!quiet) status.textContent = "Loading…";
   const url = "/api/v1/dashboard/patients" + (query ? "?q=" + encodeURIComponent(query) : "");
   try {
-    const body = await api(url);
+    const { body } = await apiPoll(url);
     const snapshot = JSON.stringify(body.patients);
     if (snapshot !== shown) {  // redraw only on change: keyboard focus stays where it is
       shown = snapshot;

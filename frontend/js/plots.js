@@ -27,6 +27,16 @@ export async function drawFigure(node, figure) {
   return node;
 }
 
+// Say that every plot of the page is drawn: `data-plots-drawn` on <body> (the number of
+// plots) and the User Timing mark "plots-drawn" (ms since navigation start), set in
+// the frame after the last plot was drawn. Browser tests and bench/dashboard_browser.py
+// read them.
+export async function markPlotsDrawn(count) {
+  await new Promise((resolve) => requestAnimationFrame(() => resolve()));
+  if (!document.body.dataset.plotsDrawn) performance.mark("plots-drawn");
+  document.body.dataset.plotsDrawn = String(count);
+}
+
 // Printing: each plot is drawn again at its print size (the print stylesheet's), so it
 // prints whole; and the page margin names what is printed on every page.
 // Smaller type on paper: a plot is 93 mm wide there.

@@ -1,5 +1,5 @@
-import { api, el, fmt, fmtDate, requireLogin, showError } from "./api.js";
-import { drawFigure, printHeader } from "./plots.js";
+import { api, apiPoll, el, fmt, fmtDate, requireLogin, showError } from "./api.js";
+import { drawFigure, markPlotsDrawn, printHeader } from "./plots.js";
 import { noteForm, showNotes } from "./notes.js";
 
 const sessionId = location.pathname.split("/").filter(Boolean)[1];
@@ -114,7 +114,9 @@ async function showReport(s) {
   }));
   windowTable();
   const figures = await api(`/api/v1/figures/sessions/${sessionId}`);
-  for (const kind of ["psd", "displacement", "alignment"]) await drawFigure(document.getElementById(kind), figures[kind]);
+  const kinds = ["psd", "displacement", "alignment"];
+  for (const kind of kinds) await drawFigure(document.getElementById(kind), figures[kind]);
+  await markPlotsDrawn(kinds.length);
 }
 
 let polling = false;
@@ -122,7 +124,11 @@ let notesShown = false;
 
 async function load() {
   try {
-    const s = await api(`/api/v1/dashboard/sessions/${sessionId}`);
+    const { body: s, changed } = await apiPoll(`/api/v1/dashboard/sessions/${sessionId}`);
+    if (!changed) {  // 304: nothing new since the last answer
+      if (polling) setTimeout(load, POLL_MS);
+      return;
+    }
     document.getElementById("session-title").textContent = `Session of ${fmtDate(s.acquired_at)} · ${s.limb_label}`;
     document.title = `${s.external_id} ${fmtDate(s.acquired_at, false)} · Tremor clinic`;
     const link = document.getElementById("patient-link");
@@ -138,6 +144,8 @@ async function load() {
       setTimeout(load, POLL_MS);
     } else if (s.report) {
       await showReport(s);
+    } else {
+      await markPlotsDrawn(0);
     }
   } catch (e) {
     if (e.status === 404) {
