@@ -1,8 +1,9 @@
 """Dashboard request times with many sessions: trends, patient page, session report.
 
 One patient with ``--sessions`` analysed sessions (default 200), each stored exactly as
-a worker stores a run (``app.pipeline.store.store_run``) with a synthetic 16 s report
-(``tests.dashboard.synthetic``: POFF, Kinect and accelerometer, 3 200-sample traces).
+a worker stores a run (``app.pipeline.run.Run.claim`` then ``Run.store``) with a
+synthetic 16 s report (``tests.dashboard.synthetic``: POFF, Kinect and accelerometer,
+3 200-sample traces).
 The app is called in-process (FastAPI's TestClient: no network), as a signed-in
 clinician; each request is sent ``--repeat`` + 1 times: the first (cold: the figure
 caches empty) time, then the median and 95th percentile of the rest are printed.
@@ -25,14 +26,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app.pipeline.dispatch import ensure_upload_request  # noqa: E402
-from app.pipeline.leases import claim_request  # noqa: E402
 from fastapi.testclient import TestClient  # noqa: E402
 
+from app.auth.sessions import issue_token  # noqa: E402
 from app.core.config import Settings  # noqa: E402
 from app.core.db import session_scope  # noqa: E402
 from app.core.migrate import upgrade_head  # noqa: E402
-from app.core.security import create_access_token, hash_password  # noqa: E402
+from app.core.security import hash_password  # noqa: E402
 from app.main import create_app  # noqa: E402
 from app.models import (  # noqa: E402
     Patient,
@@ -42,9 +42,10 @@ from app.models import (  # noqa: E402
     Site,
     Station,
     User,
-    utcnow,  # noqa: E402
 )
-from app.pipeline.store import store_run  # noqa: E402
+from app.pipeline.config import PipelineSettings  # noqa: E402
+from app.pipeline.requests import ensure_upload_request  # noqa: E402
+from app.pipeline.run import Run  # noqa: E402
 from tests.dashboard.synthetic import synthetic_report  # noqa: E402
 
 SECRET = "bench-secret-" + "x" * 40
@@ -78,10 +79,12 @@ def seed(factory, n_sessions: int) -> tuple[uuid.UUID, uuid.UUID, uuid.UUID]:
             db.flush()
             request_id = ensure_upload_request(db, s.id)
             session_ids.append(s.id)
-        claim_request(factory, request_id, "bench", lease_s=30, max_interruptions=3)
+        assert request_id is not None
+        # the worker's own claim and store (app.pipeline.run.Run), without the analysis
+        run = Run.claim(factory, request_id, f"bench/{uuid.uuid4().hex}", PipelineSettings())
+        assert run.held
         report = synthetic_report(5.0 + 0.002 * i, 2.0 + 0.01 * i, seed=i)
-        store_run(factory, request_id=request_id, owner="bench", session_id=s.id, report=report,
-                  parameters={}, timings_s={}, started_at=utcnow())
+        run.store(report, report.parameters.model_dump(mode="json"), {})
     return ids[0], ids[2], session_ids[-1]
 
 
@@ -105,14 +108,15 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench-dashboard-") as tmp:
         url = args.database_url or f"sqlite:///{Path(tmp) / 'bench.db'}"
         upgrade_head(url)
-        settings = Settings(env="test", database_url=url, secret_key=SECRET,
+        settings = Settings(env="test", database_url=url, secret_key=SECRET, research_key=SECRET,
                             data_dir=Path(tmp) / "data", broker_url=None)
         app = create_app(settings)
         start = time.perf_counter()
         user_id, patient_id, session_id = seed(app.state.sessionmaker, args.sessions)
         seeded_s = time.perf_counter() - start
         print(f"seeded {args.sessions} sessions in {seeded_s:.1f} s ({url.split(':')[0]})")
-        token = create_access_token(user_id, secret=SECRET, lifetime=timedelta(hours=1))
+        with session_scope(app.state.sessionmaker) as db:
+            token, _ = issue_token(db, user_id, settings, lifetime=timedelta(hours=1))
         headers = {"Authorization": f"Bearer {token}"}
         with TestClient(app) as client:
             rows = [("trends", f"/api/v1/figures/patients/{patient_id}/trends"),

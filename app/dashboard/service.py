@@ -11,7 +11,6 @@ import json
 import threading
 import uuid
 from collections import OrderedDict, defaultdict
-from functools import lru_cache
 
 from sqlalchemy.orm import Session
 
@@ -150,37 +149,40 @@ def context_of(s: RecordingSession) -> SessionContext:
                            s.acquired_at)
 
 
+#: One trend point as read (:data:`repository.TREND_COLUMNS`, then the POFF quartiles of
+#: frequency and peak to peak): plain values, hashable, the key of the figures' cache.
+TrendRow = tuple
+
+
+def trend_rows(db: Session, patient: Patient, task: str | None = None) -> tuple[TrendRow, ...]:
+    """Every method's current session summary of ``patient`` with its session's context,
+    POFF with the quartiles of its usable windows; only sessions of ``task`` when given.
+    Two indexed queries at most (the quartiles of runs already seen are kept)."""
+    rows = [r for r in repository.trend_rows(db, patient.id, task) if r[4] in METHODS]
+    quartiles = repository.run_window_quartiles(db, {r[1] for r in rows if r[4] == "poff"})
+    out = []
+    for r in rows:
+        q = quartiles.get(r[1], {}) if r[4] == "poff" else {}
+        out.append((*r, q.get("frequency_hz"), q.get("peak_to_peak_mm")))
+    return tuple(out)
+
+
+def trend_point(row: TrendRow) -> TrendPoint:
+    """The :class:`TrendPoint` of one row of :func:`trend_rows`."""
+    (session_id, _run_id, acquired_at, limb, method, frequency_hz, peak_to_peak_mm, n_windows,
+     usable_s, limited, task, medication, stimulation, fq, aq) = row
+    return TrendPoint(
+        session_id=str(session_id), acquired_at=acquired_at, limb=limb, method=method,
+        frequency_hz=frequency_hz, peak_to_peak_mm=peak_to_peak_mm,
+        frequency_q1_hz=fq[0] if fq else None, frequency_q3_hz=fq[1] if fq else None,
+        peak_to_peak_q1_mm=aq[0] if aq else None, peak_to_peak_q3_mm=aq[1] if aq else None,
+        n_windows=n_windows, usable_s=usable_s, limited=bool(limited),
+        task=task, medication_state=medication, stimulation=stimulation)
+
+
 def trend_points(db: Session, patient: Patient, task: str | None = None) -> list[TrendPoint]:
-    """Every method's session summaries of ``patient`` (the pipeline's history rows),
-    POFF with the quartiles of its usable windows, each with its session's context;
-    only sessions of ``task`` when given."""
-    history = pipeline.history_rows(db, patient.id)
-    contexts = repository.session_contexts(db, patient.id)
-    poff_sessions = {r.session_id for methods in history.values() for r in methods.get("poff", [])}
-    quartiles = repository.window_quartiles(db, poff_sessions)
-    points = []
-    for limb, methods in history.items():
-        for method, rows in methods.items():
-            if method not in METHODS:
-                continue
-            for r in rows:
-                session_task, medication, stimulation = contexts.get(
-                    r.session_id, ("postural", "unknown", "unknown"))
-                if task is not None and session_task != task:
-                    continue
-                q = quartiles.get(r.session_id, {}) if method == "poff" else {}
-                fq, aq = q.get("frequency_hz"), q.get("peak_to_peak_mm")
-                points.append(TrendPoint(
-                    session_id=str(r.session_id), acquired_at=r.acquired_at, limb=limb,
-                    method=method,
-                    frequency_hz=r.dominant_frequency_hz, peak_to_peak_mm=r.peak_to_peak_mm,
-                    frequency_q1_hz=fq[0] if fq else None, frequency_q3_hz=fq[1] if fq else None,
-                    peak_to_peak_q1_mm=aq[0] if aq else None,
-                    peak_to_peak_q3_mm=aq[1] if aq else None,
-                    n_windows=r.n_windows, usable_s=r.usable_s, limited=bool(r.limited),
-                    task=session_task, medication_state=medication, stimulation=stimulation,
-                ))
-    return points
+    """The trend points of ``patient`` (sessions of ``task`` only, when given)."""
+    return [trend_point(r) for r in trend_rows(db, patient, task)]
 
 
 def _figure_dict(fig) -> dict[str, object]:
@@ -194,13 +196,30 @@ def patient_trends_json(db: Session, principal: Principal, patient_id: uuid.UUID
     patient = patients.get_patient(db, principal, patient_id)
     if patient is None:
         return None
-    return trends_json(tuple(trend_points(db, patient, task)))
+    key = (patient.id, task, repository.trend_summary_ids(db, patient.id, task))
+    with _TRENDS_LOCK:
+        if key in _TRENDS:
+            _TRENDS.move_to_end(key)
+            return _TRENDS[key]
+    body = trends_json(trend_rows(db, patient, task))
+    with _TRENDS_LOCK:
+        _TRENDS[key] = body
+        while len(_TRENDS) > _TRENDS_MAX:
+            _TRENDS.popitem(last=False)
+    return body
 
 
-@lru_cache(maxsize=256)
-def trends_json(points: tuple[TrendPoint, ...]) -> str:
-    """The trend figures of ``points``, built once per distinct set of points (they are
-    frozen and hashable): a patient's trends are drawn again only when a run is stored."""
+#: Trend figures JSON by (patient, task, the ids of the summaries drawn): those ids name
+#: what the figures show (:func:`repository.trend_summary_ids`), so a request reads them
+#: only, and the points and figures are built again once a run is stored.
+_TRENDS: OrderedDict[tuple[uuid.UUID, str | None, tuple[int, ...]], str] = OrderedDict()
+_TRENDS_MAX = 256
+_TRENDS_LOCK = threading.Lock()
+
+
+def trends_json(rows: tuple[TrendRow, ...]) -> str:
+    """:class:`TrendFigures` JSON of ``rows`` (:func:`trend_rows`)."""
+    points = [trend_point(r) for r in rows]
     limbs = sorted({p.limb for p in points}, key=_limb_order)
     return TrendFigures(limbs=[
         LimbTrends(limb=limb, label=limb_label(limb),

@@ -9,6 +9,8 @@ and their page images are saved under ``artifacts/print/``.
 from __future__ import annotations
 
 import json
+import re
+from datetime import UTC, datetime
 from pathlib import Path
 
 import pypdfium2 as pdfium
@@ -235,6 +237,77 @@ def test_patient_page_and_list_show_a_new_session_by_themselves(page, live_serve
     expect(row.locator(".marks")).to_contain_text("1 waiting")
 
 
+def _upload_over_http(live_server, tmp_path: Path, external_id: str) -> dict:
+    """A phantom session of ``external_id`` uploaded as a station does: POST
+    /api/v1/sessions over HTTP to the running server, with a station key of site A."""
+    import uuid as uuid_mod
+
+    import httpx
+    from sqlalchemy import select
+
+    from app.analysis.phantom import simulate_bundle
+    from app.core.db import session_scope
+    from app.core.security import hash_station_key
+    from app.dashboard.demo import DemoVisit, _with_context, phantom_params
+    from app.models import Station
+
+    key = f"tsk_live-list-{uuid_mod.uuid4().hex}"
+    with session_scope(live_server.factory) as db:
+        site_id = db.scalar(select(Station.site_id))
+        station = Station(name="a-live", station_id=f"clinic-a-live-{uuid_mod.uuid4().hex[:6]}",
+                          site_id=site_id, key_hash=hash_station_key(key), key_prefix=key[:12])
+        db.add(station)
+        db.flush()
+        station_tag = station.station_id
+    visit = DemoVisit(days_ago=0.05, limb_side="right", freq_hz=5.0, peak_to_peak_mm=8.0,
+                      seconds=3.0, accelerometer=False, shake_s=0.5)
+    acquired_at = datetime.now(UTC).replace(microsecond=0)
+    params = phantom_params(visit, station_id=station_tag, external_id=external_id,
+                            acquired_at=acquired_at, seed=4000, width_px=320, height_px=180)
+    result = simulate_bundle(tmp_path / "live-list", params)
+    archive = _with_context(result.bundle_dir, visit.manifest_context(acquired_at))
+    with archive.open("rb") as body:
+        response = httpx.post(f"{live_server.base_url}/api/v1/sessions",
+                              headers={"Authorization": f"Bearer {key}"},
+                              files={"bundle": (archive.name, body, "application/zip")},
+                              timeout=60.0)
+    assert response.status_code == 202, response.text
+    return response.json()
+
+
+def test_patients_list_shows_a_new_session_without_a_reload(page, live_server, tmp_path):
+    """The list page stays open while a station uploads a session through the API (no
+    executor runs in this process now: it stays queued); the row changes by itself."""
+    login(page, live_server.base_url)
+    page.goto(f"{live_server.base_url}/patients")
+    row = page.locator("#patients tbody tr", has_text="MRN-2002")
+    expect(row).to_have_count(1)
+    before = int(row.locator("td.num").inner_text())
+    page.evaluate("window.stillTheSamePage = true")
+    _upload_over_http(live_server, tmp_path, "MRN-2002")
+    expect(row.locator("td.num")).to_have_text(str(before + 1), timeout=30_000)
+    expect(row.locator(".marks")).to_contain_text(f"{before + 1} waiting")
+    assert page.evaluate("window.stillTheSamePage === true")  # no reload, no navigation
+
+
+def test_pages_mark_their_plots_drawn(page, live_server):
+    """Every Plotly plot of the patient and the session page is drawn when the page says
+    so (``data-plots-drawn``, the "plots-drawn" timing mark): what the browser bench times."""
+    login(page, live_server.base_url)
+    pages = [(f"/patients/{live_server.patient_id}", 2),
+             (f"/sessions/{live_server.sessions['latest'].id}", 3)]
+    for path, n_plots in pages:
+        page.goto(live_server.base_url + path)
+        page.wait_for_selector(f"body[data-plots-drawn='{n_plots}']", timeout=20_000)
+        drawn = page.evaluate("[...document.querySelectorAll('.plot')].map(n =>"
+                              " [n.dataset.ready || '', n.querySelectorAll('.main-svg').length,"
+                              " n.querySelectorAll('.scatterlayer .trace').length])")
+        assert len(drawn) == n_plots, drawn
+        assert all(ready == "1" and svgs > 0 and traces > 0 for ready, svgs, traces in drawn), drawn
+        marks = page.evaluate("performance.getEntriesByName('plots-drawn').length")
+        assert marks == 1
+
+
 def test_api_docs_are_served_offline_at_the_path_the_readme_names(page, live_server, traffic):
     readme = (REPO_DIR / "README.md").read_text(encoding="utf-8")
     assert "`/docs`" in readme
@@ -295,4 +368,8 @@ def test_patient_page_transfer_first_load_and_reload(browser, live_server):
     assert any("plotly-basic" in u for u in first), first
     assert sum(first.values()) <= FIRST_LOAD_MAX_BYTES, first
     assert not any("plotly-basic" in u and n > 0 for u, n in again.items()), again  # cached
+    # the pages' own scripts and style sheets: versioned names, kept by the browser
+    own = [u for u in first if "/static/js/" in u or "/static/css/" in u]
+    assert own and all(re.search(r"\.[0-9a-f]{12}\.(js|css)$", u) for u in own), own
+    assert not any(u in own and n > 0 for u, n in again.items()), again
     assert sum(again.values()) <= RELOAD_MAX_BYTES, again
