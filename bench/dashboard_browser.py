@@ -5,8 +5,8 @@ PostgreSQL database of ``--database-url``) with one patient of ``--sessions`` an
 sessions stored exactly as a worker stores a run (``bench/dashboard_speed.py``'s seed:
 a synthetic 16 s report each, POFF, Kinect and accelerometer). Debian's Chromium
 (``/usr/bin/chromium``, headless, driven by Playwright, 1366x768) signs in as the
-clinician and opens the patient page (two trend plots over ``--sessions`` points and
-the table of sessions) and the latest session's report (PSD, displacement and
+clinician and opens the patient page (four trend plots, frequency and amplitude of
+each forearm, over ``--sessions`` sessions, and the table of sessions) and the latest session's report (PSD, displacement and
 alignment plots), ``--repeat`` + 1 times each.
 
 The figure is the page's own User Timing mark ``plots-drawn`` (``frontend/js/plots.js``:
@@ -56,9 +56,13 @@ def sign_in(page, base_url: str) -> None:
 
 
 def plots_drawn_ms(page, url: str, n_plots: int) -> float:
-    """Navigate to ``url``; ms from navigation start to the page's ``plots-drawn`` mark."""
+    """Navigate to ``url``; ms from navigation start to the page's ``plots-drawn`` mark
+    (which must count ``n_plots`` plots, each with its SVG drawn)."""
     page.goto(url, wait_until="commit")
-    page.wait_for_selector(f"body[data-plots-drawn='{n_plots}']", timeout=60_000)
+    page.wait_for_selector("body[data-plots-drawn]", timeout=60_000)
+    drawn = page.evaluate("[document.body.dataset.plotsDrawn,"
+                          " document.querySelectorAll('.plot[data-ready=\"1\"] .main-svg').length]")
+    assert drawn[0] == str(n_plots) and drawn[1] >= n_plots, (url, drawn)
     return float(page.evaluate("performance.getEntriesByName('plots-drawn')[0].startTime"))
 
 
@@ -80,7 +84,8 @@ def main() -> None:
         _, patient_id, session_id = seed(app.state.sessionmaker, args.sessions)
         print(f"seeded {args.sessions} sessions in {time.perf_counter() - start:.1f} s "
               f"({url.split(':')[0]})")
-        pages = [("patient page", f"/patients/{patient_id}", 2),
+        # the seed's sessions are of both forearms: two trend plots each
+        pages = [("patient page", f"/patients/{patient_id}", 4),
                  ("session page", f"/sessions/{session_id}", 3)]
         with live_server(app) as base_url, sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, headless=True,

@@ -55,9 +55,27 @@ function medicationResponse(rows) {
     { "data-task": r.task, "data-limb": r.limb }, el("span", { class: "limb" }, `${r.limb_label}, ${r.task}: `), r.words)));
 }
 
-async function loadTrends() {
+function trendsUrl() {
   const query = taskFilter.value ? `?task=${encodeURIComponent(taskFilter.value)}` : "";
-  const body = await api(`/api/v1/figures/patients/${patientId}/trends${query}`);
+  return `/api/v1/figures/patients/${patientId}/trends${query}`;
+}
+
+// The first trends request goes out with the page's first data request (not after it):
+// the plots wait for it, not for the sessions table.
+let early = null;
+
+function requestTrends() {
+  const url = trendsUrl();
+  if (early && early.url === url) {
+    const { request } = early;
+    early = null;
+    return request;
+  }
+  return api(url);
+}
+
+async function loadTrends() {
+  const body = await requestTrends();
   if (!body.limbs.length) {
     trends.replaceChildren(el("p", { class: "muted" }, "No analysed session yet: the trends appear after the first analysis."));
     await markPlotsDrawn(0);
@@ -102,6 +120,11 @@ async function load() {
   if (analysed >= 0 && document.hidden) {
     refresh = setTimeout(load, IDLE_REFRESH_MS);
     return;
+  }
+  if (analysed < 0 && !early) {
+    const request = api(trendsUrl());
+    request.catch(() => {});  // its failure is reported where it is awaited (or moot: 404)
+    early = { url: trendsUrl(), request };
   }
   try {
     const { body: patient } = await apiPoll(`/api/v1/dashboard/patients/${patientId}`);

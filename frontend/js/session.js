@@ -138,7 +138,10 @@ async function load() {
     printHeader(`Patient ${s.external_id} · session ${fmtDate(s.acquired_at)} · ${s.limb_label} · ${s.context.words}`);
     document.getElementById("compare-link").href = `/patients/${s.patient_id}?compare=${sessionId}`;
     showState(s);
-    if (!notesShown) { notesShown = true; await showNotes(sessionId); }
+    // the notes load beside the report's figures, not before them
+    const notes = notesShown ? null : showNotes(sessionId);
+    if (notes) notes.catch(() => {});  // reported where it is awaited, below
+    notesShown = true;
     polling = s.status === "queued" || s.status === "processing";
     if (polling) {
       setTimeout(load, POLL_MS);
@@ -147,6 +150,7 @@ async function load() {
     } else {
       await markPlotsDrawn(0);
     }
+    if (notes) await notes;
   } catch (e) {
     if (e.status === 404) {
       document.getElementById("session-title").textContent = "Session not found";
