@@ -6,8 +6,8 @@ sessions stored exactly as a worker stores a run (``bench/dashboard_speed.py``'s
 a synthetic 16 s report each, POFF, Kinect and accelerometer). Debian's Chromium
 (``/usr/bin/chromium``, headless, driven by Playwright, 1366x768) signs in as the
 clinician and opens the patient page (four trend plots, frequency and amplitude of
-each forearm, over ``--sessions`` sessions, and the table of sessions) and the latest session's report (PSD, displacement and
-alignment plots), ``--repeat`` + 1 times each.
+each forearm, over ``--sessions`` sessions, and the table of sessions) and the latest
+session's report (PSD, displacement and alignment plots), ``--repeat`` + 1 times each.
 
 The figure is the page's own User Timing mark ``plots-drawn`` (``frontend/js/plots.js``:
 set in the animation frame after the last ``Plotly.react`` of the page resolved), in ms
