@@ -1,5 +1,5 @@
-import { api, el, fmt, fmtDate, requireLogin, showError, statusBadge } from "./api.js";
-import { drawFigure } from "./plots.js";
+import { api, apiPoll, el, fmt, fmtDate, requireLogin, showError, statusBadge } from "./api.js";
+import { drawFigure, markPlotsDrawn } from "./plots.js";
 
 const patientId = location.pathname.split("/").filter(Boolean)[1];
 const title = document.getElementById("patient-title");
@@ -55,11 +55,30 @@ function medicationResponse(rows) {
     { "data-task": r.task, "data-limb": r.limb }, el("span", { class: "limb" }, `${r.limb_label}, ${r.task}: `), r.words)));
 }
 
-async function loadTrends() {
+function trendsUrl() {
   const query = taskFilter.value ? `?task=${encodeURIComponent(taskFilter.value)}` : "";
-  const body = await api(`/api/v1/figures/patients/${patientId}/trends${query}`);
+  return `/api/v1/figures/patients/${patientId}/trends${query}`;
+}
+
+// The first trends request goes out with the page's first data request (not after it):
+// the plots wait for it, not for the sessions table.
+let early = null;
+
+function requestTrends() {
+  const url = trendsUrl();
+  if (early && early.url === url) {
+    const { request } = early;
+    early = null;
+    return request;
+  }
+  return api(url);
+}
+
+async function loadTrends() {
+  const body = await requestTrends();
   if (!body.limbs.length) {
     trends.replaceChildren(el("p", { class: "muted" }, "No analysed session yet: the trends appear after the first analysis."));
+    await markPlotsDrawn(0);
     return;
   }
   trends.replaceChildren();
@@ -83,6 +102,7 @@ async function loadTrends() {
       });
     }
   }
+  await markPlotsDrawn(2 * body.limbs.length);
 }
 
 // The page follows new sessions by itself: every REFRESH_MS while one is waiting or
@@ -101,8 +121,13 @@ async function load() {
     refresh = setTimeout(load, IDLE_REFRESH_MS);
     return;
   }
+  if (analysed < 0 && !early) {
+    const request = api(trendsUrl());
+    request.catch(() => {});  // its failure is reported where it is awaited (or moot: 404)
+    early = { url: trendsUrl(), request };
+  }
   try {
-    const patient = await api(`/api/v1/dashboard/patients/${patientId}`);
+    const { body: patient } = await apiPoll(`/api/v1/dashboard/patients/${patientId}`);
     title.textContent = `Patient ${patient.external_id}`;
     document.title = `${patient.external_id} · Tremor clinic`;
     const snapshot = JSON.stringify([patient.sessions, taskFilter.value, medicationFilter.value]);
