@@ -596,6 +596,59 @@ def analyze_accelerometer(acc: AccelRecording, params: AnalysisParameters | None
     return _accel_method(windows, spans, None, params)
 
 
+# --------------------------------------------------------------------------- fusion
+def _fusion(rec: SessionRecording, limb: LimbAtFrames, facts: list[_SpanFacts], fs_hz: float,
+            params: AnalysisParameters, alignment: Alignment, poff_signal, warnings: list[str],
+            progress: Progress) -> MethodResult | None:
+    """The camera + IMU Kalman fusion (:mod:`~app.analysis.fusion`) on POFF's windows.
+
+    Each window is fused on its own: POFF's displacement (its noise from the window's
+    own noise floor) corrects the IMU along ``alignment.axis_sensor`` on the aligned
+    clock; the smoothed displacement at the frame times then goes through the same
+    windows, spectra and quality as POFF. Research only: never the clinical summary.
+    """
+    from app.analysis.fusion import FusionNoise, camera_sigma_m, fuse_axis
+    from app.analysis.imu_track import imu_axis_track
+
+    acc = rec.accelerometer
+    if acc is None or alignment.axis_sensor is None:
+        return None
+    progress("fusion", 0.0)
+    try:
+        imu = imu_axis_track(acc, alignment.axis_sensor, alignment.offset_s,
+                             alignment.drift_ppm, params.band_hz)
+    except (ValueError, AnalysisError) as exc:
+        warnings.append(f"the camera and the IMU could not be fused ({exc}): fusion omitted")
+        return None
+    n_done, n_todo = 0, max(1, sum(f.stationary for f in facts))
+
+    def fusion_signal(span: WindowSpan):
+        nonlocal n_done
+        x_mm, t_s, _, _ = poff_signal(span)
+        try:
+            detection = _metrics(x_mm, t_s, fs_hz, params)[0].detection
+        except NoTremorPeak as exc:
+            detection = exc.detection
+        if detection is None:
+            raise ValueError("POFF's noise floor is unknown in this window")
+        floor = detection.floor_mm2_per_hz
+        sl = imu.between(float(t_s[0]), float(t_s[-1]), 1.0 / imu.rate_hz)
+        forearm_m = float(np.nanmedian(np.linalg.norm(
+            limb.wrist_m[span.i0:span.i1] - limb.elbow_m[span.i0:span.i1], axis=1)))
+        noise = FusionNoise(accel_sigma_ms2=imu.accel_sigma_ms2,
+                            camera_sigma_m=camera_sigma_m(floor, fs_hz),
+                            gyro_sigma_rad_s=imu.gyro_sigma_rad_s)
+        track = fuse_axis(imu.time_s[sl], imu.accel_ms2[sl], t_s, x_mm * 1e-3, noise, forearm_m,
+                          None if imu.gyro_rad_s is None else imu.gyro_rad_s[sl])
+        n_done += 1
+        progress("fusion", n_done / n_todo)
+        return track.displacement_m * 1e3, t_s, None, None
+
+    result = _analyse_method(facts, limb, fs_hz, params, fusion_signal)
+    progress("fusion", 1.0)
+    return result
+
+
 # --------------------------------------------------------------------------- flow choice
 def _wrist_mm(limb: LimbAtFrames, span: WindowSpan, fit: RigidFit, fx: float) -> np.ndarray:
     """The rigid fit's wrist displacement in mm: pixels scaled by the window's median
@@ -756,6 +809,13 @@ def analyze_session(rec: SessionRecording, params: AnalysisParameters | None = N
                                       progress)
     timings["accelerometer"] = time.perf_counter() - t0
 
+    fusion = None
+    if accel is not None and alignment is not None:  # an IMU whose clock is locked
+        t0 = time.perf_counter()
+        fusion = _fusion(rec, limb, facts, fs_hz, params, alignment, poff_signal, warnings,
+                         progress)
+        timings["fusion"] = time.perf_counter() - t0
+
     warning = compression_warning(rec.video)
     if warning:
         warnings.append(warning)
@@ -765,7 +825,8 @@ def analyze_session(rec: SessionRecording, params: AnalysisParameters | None = N
     if wrist_tracked < 0.5:
         warnings.append(f"the wrist is tracked in only {100 * wrist_tracked:.0f} % of frames")
     return Report(algorithm_version=ALGORITHM_VERSION, session=_session_facts(rec, limb),
-                  parameters=params, methods=Methods(poff=poff, kinect=kinect, accelerometer=accel),
+                  parameters=params, methods=Methods(poff=poff, kinect=kinect, accelerometer=accel,
+                                  fusion=fusion),
                   alignment=alignment, warnings=warnings, flow_used=flow_used,
                   timings_s={k: round(v, 3) for k, v in timings.items()})
 

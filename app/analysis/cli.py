@@ -73,6 +73,7 @@ def _run_analyze(args: argparse.Namespace) -> int:
         lines += _summary_lines("POFF", report.methods.poff)
         lines += _summary_lines("Kinect", report.methods.kinect)
         lines += _summary_lines("accelerometer", report.methods.accelerometer)
+        lines += _summary_lines("fusion", report.methods.fusion)
         lines.append(LEGEND)
         lines += [f"warning: {w}" for w in report.warnings]
         print("\n".join(lines))

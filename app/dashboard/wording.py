@@ -26,6 +26,7 @@ STAGE_WORDS: dict[str, str] = {
     "spectra": "computing the spectra",
     "accelerometer": "processing the accelerometer",
     "alignment": "aligning the clocks",
+    "fusion": "fusing the camera and the IMU",
     "store": "storing the results",
 }
 

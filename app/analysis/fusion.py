@@ -1,0 +1,344 @@
+"""Camera + IMU fusion: an extended Kalman filter and Rauch-Tung-Striebel smoother.
+
+Thesis §3.4.3 and chapter 7: the wearable's acceleration carries the fast motion, the
+camera's displacement pins down what double integration cannot (initial velocity,
+bias, slow drift). One axis is fused: the forearm normal of
+:mod:`app.analysis.geometry`, measured by POFF in the image and by the accelerometer
+along the same direction rotated into its frame (``Alignment.axis_sensor``).
+
+State (SI units)::
+
+    s = [p_m, v_m_s, bias_ms2, leak_ms2_per_rad]            (accelerometer only)
+    s = [p_m, v_m_s, bias_ms2, leak_ms2_per_rad, tilt_rad, gyro_bias_rad_s]
+
+Prediction at the IMU's rate, its acceleration held between samples::
+
+    a_meas = p'' + bias + leak * tilt + white noise
+    tilt   = p / forearm_length_m               (no gyroscope: the rigid forearm turns
+                                                 about the elbow, as POFF's fit assumes)
+    tilt'  = gyro_rate_rad_s - gyro_bias        (gyroscope: the orientation propagated)
+
+``leak`` is the gravity leakage: the sensor is rigid with the forearm, so when the
+forearm turns by ``tilt`` its axis turns with it and reads ``-g·u · tilt`` more of
+gravity (``u`` the forearm's direction); it is estimated, not assumed (it is zero only
+for a horizontal forearm). ``bias`` holds the sensor's bias and the static part of
+gravity along the axis; both walk slowly. Correction: each POFF sample ``z = p + e``,
+``e`` white with ``camera_sigma_m``.
+
+:func:`kalman_rts` is the generic filter and smoother (any ``predict`` callable,
+linear measurements); :func:`fuse_axis` builds the model above on it. Noise figures:
+:class:`FusionNoise` (each field says how it is chosen).
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "BIAS_WALK_MS2_PER_RTS",
+    "GYRO_BIAS_WALK_RAD_S_PER_RTS",
+    "LEAK_WALK_MS2_PER_RAD_RTS",
+    "FusedTrack",
+    "FusionNoise",
+    "Measurement",
+    "camera_sigma_m",
+    "fuse_axis",
+    "kalman_rts",
+    "white_sigma",
+]
+
+STANDARD_GRAVITY_MS2 = 9.80665
+#: Accelerometer bias random walk, m/s² per √s: MEMS datasheets give bias drifts of about
+#: 0.1 mg/°C; a wrist-worn sensor warming by a few °C per minute wanders by ~1 mg per
+#: minute, 1.3e-3 m/s²/√s as a random walk; twice that, so a real drift is followed.
+BIAS_WALK_MS2_PER_RTS = 2.5e-3
+#: Gravity-leakage walk, (m/s²/rad) per √s: the forearm's elevation drifts by a few
+#: degrees per second at most while it is held (the windows' stationarity limit), which
+#: changes ``g sin(elevation)`` by about 0.5 m/s²/rad.
+LEAK_WALK_MS2_PER_RAD_RTS = 0.5
+#: Gyroscope bias random walk, rad/s per √s (MEMS datasheets: bias instability of a few
+#: °/h, rate random walk ~0.01 °/s/√s; 1e-4 rad/s/√s covers both).
+GYRO_BIAS_WALK_RAD_S_PER_RTS = 1e-4
+#: Prior standard deviations at a window's first camera sample: velocity (a 15 mm
+#: peak-to-peak tremor at 10 Hz moves at 0.47 m/s), bias (around the window's mean
+#: acceleration), leakage (at most all of gravity), gyroscope bias (around its mean).
+PRIOR_VELOCITY_M_S = 0.5
+PRIOR_BIAS_MS2 = 0.5
+PRIOR_LEAK_MS2_PER_RAD = STANDARD_GRAVITY_MS2
+PRIOR_GYRO_BIAS_RAD_S = 0.05
+
+P, V, BIAS, LEAK, TILT, GYRO_BIAS = range(6)
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """A linear observation ``z = H s + e``, ``e ~ N(0, R)``."""
+
+    h: np.ndarray
+    z: np.ndarray
+    r: np.ndarray
+
+
+#: ``predict(s) -> (s_next, F, Q)``: the mean propagated, the Jacobian of the propagation
+#: at ``s`` and the process noise of the step.
+Predict = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+def kalman_rts(x0: np.ndarray, p0: np.ndarray, predicts: Sequence[Predict],
+               measurements: Sequence[Measurement | None]) -> tuple[np.ndarray, np.ndarray]:
+    """Forward (extended) Kalman filter, then the Rauch-Tung-Striebel smoother.
+
+    States ``0..N``: ``x0, p0`` is the prior of state 0; ``predicts[k]`` takes state
+    ``k`` to ``k + 1`` (``N`` of them); ``measurements[k]`` observes state ``k``
+    (``N + 1`` of them, ``None`` where nothing is observed). The update is in Joseph
+    form. With linear ``predicts`` the result is the exact posterior mean and
+    covariance of every state given all measurements (the batch least-squares
+    solution); with nonlinear ones it is the extended smoother linearised at the
+    filtered means.
+
+    Returns the smoothed means ``(N + 1, n)`` and covariances ``(N + 1, n, n)``.
+    """
+    n_states = len(measurements)
+    if len(predicts) != n_states - 1:
+        raise ValueError(f"{n_states} measurement slots need {n_states - 1} predictions, "
+                         f"got {len(predicts)}")
+    n = int(np.asarray(x0).size)
+    xf = np.empty((n_states, n))
+    pf = np.empty((n_states, n, n))
+    xp = np.empty((n_states, n))
+    pp = np.empty((n_states, n, n))
+    jac = np.empty((n_states, n, n))
+    x, cov = np.asarray(x0, dtype=float).reshape(n), np.asarray(p0, dtype=float).reshape(n, n)
+    eye = np.eye(n)
+    for k in range(n_states):
+        if k > 0:
+            x, f, q = predicts[k - 1](xf[k - 1])
+            cov = f @ pf[k - 1] @ f.T + q
+            jac[k] = f
+        xp[k], pp[k] = x, cov
+        m = measurements[k]
+        if m is not None:
+            h = np.atleast_2d(m.h)
+            s = h @ cov @ h.T + np.atleast_2d(m.r)
+            gain = np.linalg.solve(s, h @ cov).T
+            x = x + gain @ (np.atleast_1d(m.z) - h @ x)
+            a = eye - gain @ h
+            cov = a @ cov @ a.T + gain @ np.atleast_2d(m.r) @ gain.T
+        xf[k], pf[k] = x, 0.5 * (cov + cov.T)
+    xs, ps = xf.copy(), pf.copy()
+    for k in range(n_states - 2, -1, -1):
+        c = np.linalg.solve(pp[k + 1], jac[k + 1] @ pf[k]).T
+        xs[k] = xf[k] + c @ (xs[k + 1] - xp[k + 1])
+        ps[k] = pf[k] + c @ (ps[k + 1] - pp[k + 1]) @ c.T
+    return xs, ps
+
+
+@dataclass(frozen=True)
+class FusionNoise:
+    """The filter's noise figures.
+
+    ``accel_sigma_ms2``: the accelerometer's white noise, rms per sample at the rate it
+    is given (:func:`white_sigma` on the record's spectrum above the tremor band, where
+    the wrist has no power); ``camera_sigma_m``: POFF's white noise per frame
+    (:func:`camera_sigma_m` from the window's noise floor); ``gyro_sigma_rad_s``: the
+    gyroscope's, like the accelerometer's; the walks: module constants.
+    """
+
+    accel_sigma_ms2: float
+    camera_sigma_m: float
+    gyro_sigma_rad_s: float | None = None
+    bias_walk_ms2_per_rts: float = BIAS_WALK_MS2_PER_RTS
+    leak_walk_ms2_per_rad_rts: float = LEAK_WALK_MS2_PER_RAD_RTS
+    gyro_bias_walk_rad_s_per_rts: float = GYRO_BIAS_WALK_RAD_S_PER_RTS
+
+    def __post_init__(self) -> None:
+        for name in ("accel_sigma_ms2", "camera_sigma_m"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+
+
+def white_sigma(x: np.ndarray, fs_hz: float, band_hz: tuple[float, float]) -> float:
+    """Per-sample rms of the white part of ``x``: the median Welch density (one-sided)
+    over ``band_hz`` times ``fs_hz / 2``. ``nan`` when the band holds fewer than 4 bins.
+    """
+    from scipy.signal import welch
+
+    x = np.asarray(x, dtype=float)
+    nper = int(min(x.size, max(64, round(fs_hz))))  # ~1 Hz bins
+    freq, psd = welch(x, fs=fs_hz, nperseg=nper, average="median")
+    sel = (freq >= band_hz[0]) & (freq <= band_hz[1])
+    if sel.sum() < 4:
+        return float("nan")
+    return float(np.sqrt(np.median(psd[sel]) * fs_hz / 2.0))
+
+
+def camera_sigma_m(floor_mm2_per_hz: float, fs_hz: float) -> float:
+    """POFF's per-frame white noise, m, from a window's noise floor (mm²/Hz one-sided,
+    :class:`~app.analysis.detection.Detection`): variance = floor x fs / 2."""
+    return float(np.sqrt(floor_mm2_per_hz * fs_hz / 2.0)) * 1e-3
+
+
+@dataclass(frozen=True)
+class FusedTrack:
+    """The smoothed state at the camera's sample times (Kinect clock)."""
+
+    time_s: np.ndarray
+    displacement_m: np.ndarray
+    displacement_std_m: np.ndarray
+    bias_ms2: np.ndarray
+    leak_ms2_per_rad: np.ndarray
+
+
+def _step(dt: float, a_ms2: float, rate_rad_s: float | None, length_m: float,
+          q_accel: float, noise: FusionNoise, q_gyro: float) -> Predict:
+    """One zero-order-hold prediction step of the fusion model over ``dt``."""
+    gyro = rate_rad_s is not None
+
+    def predict(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = s.size
+        tilt = s[TILT] if gyro else s[P] / length_m
+        u = a_ms2 - s[BIAS] - s[LEAK] * tilt
+        du = np.zeros(n)
+        du[BIAS] = -1.0
+        du[LEAK] = -tilt
+        if gyro:
+            du[TILT] = -s[LEAK]
+        else:
+            du[P] = -s[LEAK] / length_m
+        out = s.copy()
+        out[P] = s[P] + s[V] * dt + 0.5 * u * dt * dt
+        out[V] = s[V] + u * dt
+        f = np.eye(n)
+        f[P, V] += dt
+        f[P] += 0.5 * dt * dt * du
+        f[V] += dt * du
+        q = np.zeros((n, n))
+        q[P, P], q[P, V], q[V, P], q[V, V] = (q_accel * dt ** 3 / 3, q_accel * dt ** 2 / 2,
+                                              q_accel * dt ** 2 / 2, q_accel * dt)
+        q[BIAS, BIAS] = noise.bias_walk_ms2_per_rts ** 2 * dt
+        q[LEAK, LEAK] = noise.leak_walk_ms2_per_rad_rts ** 2 * dt
+        if gyro:
+            assert rate_rad_s is not None
+            out[TILT] = s[TILT] + (rate_rad_s - s[GYRO_BIAS]) * dt
+            f[TILT, GYRO_BIAS] = -dt
+            q[TILT, TILT] = q_gyro * dt
+            q[GYRO_BIAS, GYRO_BIAS] = noise.gyro_bias_walk_rad_s_per_rts ** 2 * dt
+        return out, f, q
+
+    return predict
+
+
+def _checked(imu_time_s, accel_ms2, camera_time_s, camera_m, noise: FusionNoise,
+             forearm_length_m: float, gyro_rad_s):
+    """:func:`fuse_axis`'s inputs as float arrays, or ``ValueError`` saying what is wrong."""
+    ti = np.asarray(imu_time_s, dtype=float)
+    a = np.asarray(accel_ms2, dtype=float)
+    tc = np.asarray(camera_time_s, dtype=float)
+    zc = np.asarray(camera_m, dtype=float)
+    if ti.ndim != 1 or a.shape != ti.shape or tc.ndim != 1 or zc.shape != tc.shape:
+        raise ValueError("IMU and camera samples need matching 1-D times and values")
+    if tc.size < 2 or ti.size < 2:
+        raise ValueError("too few samples to fuse")
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(zc))):
+        raise ValueError("non-finite samples")
+    if np.any(np.diff(tc) <= 0) or np.any(np.diff(ti) <= 0):
+        raise ValueError("sample times must increase")
+    if ti[0] > tc[0] + 1e-9 or ti[-1] < tc[-1] - 1e-9:
+        raise ValueError("the IMU record does not cover this window")
+    if not forearm_length_m > 0:
+        raise ValueError(f"forearm length must be positive, got {forearm_length_m!r}")
+    g = None
+    if gyro_rad_s is not None:
+        g = np.asarray(gyro_rad_s, dtype=float)
+        if g.shape != ti.shape or not np.all(np.isfinite(g)):
+            raise ValueError("the gyroscope needs one finite rate per IMU sample")
+        if noise.gyro_sigma_rad_s is None or not noise.gyro_sigma_rad_s > 0:
+            raise ValueError("a gyroscope needs gyro_sigma_rad_s")
+    return ti, a, tc, zc, g
+
+
+def fuse_axis(imu_time_s: np.ndarray, accel_ms2: np.ndarray, camera_time_s: np.ndarray,
+              camera_m: np.ndarray, noise: FusionNoise, forearm_length_m: float,
+              gyro_rad_s: np.ndarray | None = None) -> FusedTrack:
+    """Fuse one window: the IMU along the axis and the camera's displacement.
+
+    Parameters
+    ----------
+    imu_time_s : (M,)
+        IMU sample times on the camera's clock (aligned), increasing, uniform.
+    accel_ms2 : (M,)
+        Specific force along the axis, m/s² (gravity included: ``bias`` takes its static
+        part, ``leak`` its change with the forearm's turn).
+    camera_time_s, camera_m : (K,)
+        The camera's displacement samples along the same axis with the same sign, m (any
+        offset).
+    noise : :class:`FusionNoise`; ``gyro_sigma_rad_s`` is needed with ``gyro_rad_s``.
+    forearm_length_m : elbow to wrist, m (turns displacement into tilt without a gyroscope).
+    gyro_rad_s : (M,), optional
+        Angular rate about the elbow's axis (the forearm's turn that moves the wrist
+        along +axis is positive), rad/s, at ``imu_time_s``.
+
+    Returns the smoothed displacement at ``camera_time_s``. Raises ``ValueError`` when
+    the IMU does not cover the camera samples or an input is malformed.
+    """
+    ti, a, tc, zc, g = _checked(imu_time_s, accel_ms2, camera_time_s, camera_m, noise,
+                                forearm_length_m, gyro_rad_s)
+    gyro = g is not None
+    fs_imu = 1.0 / float(np.median(np.diff(ti)))
+    q_accel = noise.accel_sigma_ms2 ** 2 / fs_imu  # continuous white-noise intensity
+    q_gyro = (noise.gyro_sigma_rad_s or 0.0) ** 2 / fs_imu
+
+    # Events on one time line from the first camera sample: IMU samples (new held
+    # input) and camera samples (a measurement), the last IMU sample before the first
+    # camera sample giving the first held input.
+    first = max(int(np.searchsorted(ti, tc[0], side="right")) - 1, 0)
+    keep = (ti > tc[0]) & (ti <= tc[-1])
+    times = np.concatenate([tc, ti[keep]])
+    is_cam = np.concatenate([np.ones(tc.size, bool), np.zeros(int(keep.sum()), bool)])
+    imu_index = np.concatenate([np.full(tc.size, -1), np.flatnonzero(keep)])
+    order = np.argsort(times, kind="stable")
+    times, is_cam, imu_index = times[order], is_cam[order], imu_index[order]
+    cam_value = np.full(times.size, np.nan)
+    cam_value[is_cam] = zc  # tc is sorted, so the camera events keep their order
+
+    window = slice(first, int(np.searchsorted(ti, tc[-1], side="right")))
+    n = 6 if gyro else 4
+    x0 = np.zeros(n)
+    x0[P] = zc[0]
+    x0[BIAS] = float(np.mean(a[window]))
+    p0 = np.zeros((n, n))
+    p0[P, P] = noise.camera_sigma_m ** 2
+    p0[V, V] = PRIOR_VELOCITY_M_S ** 2
+    p0[BIAS, BIAS] = PRIOR_BIAS_MS2 ** 2
+    p0[LEAK, LEAK] = PRIOR_LEAK_MS2_PER_RAD ** 2
+    if gyro:
+        assert g is not None
+        x0[GYRO_BIAS] = float(np.mean(g[window]))
+        p0[TILT, TILT] = 1e-6  # the window's reference orientation, (1 mrad)²
+        p0[GYRO_BIAS, GYRO_BIAS] = PRIOR_GYRO_BIAS_RAD_S ** 2
+
+    # The first event is the first camera sample (state 0, the prior's time).
+    assert is_cam[0]
+    h = np.zeros((1, n))
+    h[0, P] = 1.0
+    r = np.array([[noise.camera_sigma_m ** 2]])
+    predicts: list[Predict] = []
+    measurements: list[Measurement | None] = []
+    held = first
+    for k in range(times.size):
+        if k > 0:
+            predicts.append(_step(float(times[k] - times[k - 1]), float(a[held]),
+                                  None if g is None else float(g[held]), forearm_length_m,
+                                  q_accel, noise, q_gyro))
+        if is_cam[k]:
+            measurements.append(Measurement(h, np.array([cam_value[k]]), r))
+        else:
+            held = int(imu_index[k])
+            measurements.append(None)
+    xs, ps = kalman_rts(x0, p0, predicts, measurements)
+    return FusedTrack(time_s=tc, displacement_m=xs[is_cam, P],
+                      displacement_std_m=np.sqrt(ps[is_cam, P, P]),
+                      bias_ms2=xs[is_cam, BIAS], leak_ms2_per_rad=xs[is_cam, LEAK])
