@@ -266,7 +266,7 @@ def test_every_method_serves_displacement_psds_integrating_to_its_rms_squared(ro
 
     report, _ = roi_report
     band = report.parameters.band_hz
-    for name in ("poff", "kinect", "accelerometer"):
+    for name in ("poff", "kinect", "accelerometer", "fusion"):
         method = getattr(report.methods, name)
         analysed = [w for w in method.windows if w.psd is not None]  # usable or not
         assert analysed, name
@@ -304,8 +304,15 @@ def test_report_has_the_baseline_the_accelerometer_and_the_alignment(phantom, ro
     assert report.alignment.offset_s == pytest.approx(truth["accelerometer"]["offset_s"],
                                                       abs=0.005)
     assert report.alignment.skeleton_lag_s == pytest.approx(truth["skeleton"]["lag_s"], abs=0.005)
+    fusion = report.methods.fusion
+    assert fusion is not None
+    assert [w.start_s for w in fusion.windows] == [w.start_s for w in report.methods.poff.windows]
+    assert fusion.summary.verdict == "tremor"
+    assert fusion.summary.dominant_frequency_hz == pytest.approx(truth["frequency_hz"], abs=0.1)
+    assert fusion.summary.peak_to_peak_mm == pytest.approx(truth["peak_to_peak_mm"], rel=0.1)
+    assert fusion.trace is not None and "fusion" in report.timings_s
     seen = {s for s, _ in stages}
-    assert {"decode", "flow", "spectra", "accelerometer", "alignment"} <= seen
+    assert {"decode", "flow", "spectra", "accelerometer", "alignment", "fusion"} <= seen
     assert all(0.0 <= f <= 1.0 for _, f in stages)
     again = Report.model_validate_json(report.model_dump_json())
     assert again.methods.poff.summary == report.methods.poff.summary
@@ -318,7 +325,7 @@ def test_a_phantom_without_tremor_is_never_a_tremor(tmp_path):
     simulate_bundle(tmp_path, SimulationParams(seconds=14.0, width=640, height=360,
                                                distance_m=3.0, peak_to_peak_mm=0.0, seed=21))
     report = analyze_bundle(tmp_path / "bundle")
-    for name in ("poff", "kinect", "accelerometer"):
+    for name in ("poff", "kinect", "accelerometer", "fusion"):
         summary = getattr(report.methods, name).summary
         assert summary.verdict in ("no_tremor", "not_measurable"), (name, summary.verdict_reasons)
         assert summary.dominant_frequency_hz is None and summary.peak_to_peak_mm is None

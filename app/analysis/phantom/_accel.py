@@ -2,7 +2,8 @@
 
 Measures specific force (true acceleration minus gravity) in its own frame, which is
 rigid with the forearm at a random fixed orientation; adds a constant per-axis bias
-and white noise; samples at ``accel_rate_hz`` on its own clock::
+and white noise, and optionally a bias drifting linearly in time (``bias_drift_g_per_min``
+in a random direction); samples at ``accel_rate_hz`` on its own clock::
 
     t_acc = accel_offset_s + t_kinect * (1 + accel_drift_ppm * 1e-6)
 
@@ -41,7 +42,8 @@ class SimulatedAccel:
 
 def simulate_accel(motion: WristMotion, arm: ArmGeometry, *, duration_s: float, rate_hz: float,
                    offset_s: float, drift_ppm: float, bias_g: float, noise_g: float,
-                   rng: np.random.Generator) -> SimulatedAccel:
+                   rng: np.random.Generator, bias_drift_g_per_min: float = 0.0
+                   ) -> SimulatedAccel:
     """Accelerometer samples covering the whole video and 1 s more on each side (when
     the offset allows: the file's own clock starts at 0)."""
     k = 1.0 + drift_ppm * 1e-6
@@ -70,6 +72,10 @@ def simulate_accel(motion: WristMotion, arm: ArmGeometry, *, duration_s: float, 
     f_sensor = f_arm @ orient                     # = orient.T @ f_arm per row
     bias = rng.normal(0.0, bias_g, 3)
     accel_g = f_sensor / G_MS2 + bias + rng.normal(0.0, noise_g, f_sensor.shape)
+    if bias_drift_g_per_min > 0:  # drawn after the noise: the other draws stay as they were
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        accel_g += (bias_drift_g_per_min / 60.0) * (t_acc - t_acc[0])[:, None] * direction
     return SimulatedAccel(times_s=t_acc, accel_g=accel_g, kinect_times_s=t_k,
                           orientation=orient, bias_g=bias)
 

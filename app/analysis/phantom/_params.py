@@ -101,6 +101,10 @@ class SimulationParams(BaseModel):
     accel_bias_g: float = Field(0.02, ge=0.0, le=0.5,
                                 description="std of the per-axis constant bias")
     accel_noise_g: float = Field(0.005, ge=0.0, le=0.5, description="white noise rms per axis")
+    accel_bias_drift_g_per_min: float = Field(
+        0.0, ge=0.0, le=0.5,
+        description="rate of a linear bias drift (a sensor warming up), g per minute, in a "
+                    "random direction")
     shake_s: float = Field(3.0, ge=0.0, le=10.0,
                            description="voluntary shake duration at the start")
     shake_start_s: float = Field(0.5, ge=0.0, le=30.0)

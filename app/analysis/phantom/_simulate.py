@@ -254,7 +254,8 @@ def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
         acc = simulate_accel(motion, arm, duration_s=params.seconds, rate_hz=params.accel_rate_hz,
                              offset_s=params.accel_offset_s, drift_ppm=params.accel_drift_ppm,
                              bias_g=params.accel_bias_g, noise_g=params.accel_noise_g,
-                             rng=rng["accel"])
+                             rng=rng["accel"],
+                             bias_drift_g_per_min=params.accel_bias_drift_g_per_min)
         write_accel_csv(bundle / ACCEL_PATH, acc)
         accel_truth = {
             "offset_s": params.accel_offset_s, "drift_ppm": params.accel_drift_ppm,
@@ -262,6 +263,7 @@ def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
             "first_sample_s": float(acc.times_s[0]),
             "clock": "t_acc = offset_s + t_kinect * (1 + drift_ppm * 1e-6)",
             "bias_g": _round_list(acc.bias_g, 6), "noise_g": params.accel_noise_g,
+            "bias_drift_g_per_min": params.accel_bias_drift_g_per_min,
             "orientation_in_forearm_frame": [_round_list(row, 9) for row in acc.orientation],
             "position_along_forearm_m": SENSOR_ALONG_M, "position_off_axis_m": SENSOR_OFF_M,
             "perpendicular_amplitude_ratio": SENSOR_ALONG_M / FOREARM_LENGTH_M,
