@@ -1,4 +1,5 @@
-"""One session in, one report out: POFF, the Kinect baseline and the accelerometer.
+"""One session in, one report out: POFF, the Kinect baseline, the accelerometer and the
+camera + IMU fusion.
 
 Steps (thesis chapter 3; see each module):
 
@@ -19,7 +20,11 @@ Steps (thesis chapter 3; see each module):
    track and refined on POFF's displacement (no skeleton latency), its displacement
    measured along the forearm normal rotated into the sensor frame, then windowed on
    the same starts as POFF;
-6. quality and summaries (:mod:`~app.analysis.quality`).
+6. the camera + IMU fusion, when the accelerometer's clock locked: per window an
+   extended Kalman filter and smoother (:mod:`~app.analysis.fusion`) predicted with the
+   IMU along the same axis and corrected with POFF's displacement, then the same
+   spectral chain as POFF (research only: the clinical summary is POFF's);
+7. quality and summaries (:mod:`~app.analysis.quality`).
 """
 from __future__ import annotations
 
@@ -597,6 +602,11 @@ def analyze_accelerometer(acc: AccelRecording, params: AnalysisParameters | None
 
 
 # --------------------------------------------------------------------------- fusion
+#: The vertical in camera space (y up) and how far off it may be: a station's Kinect
+#: stands level on its mount to within a few degrees; 10° leaves room.
+CAMERA_UP, CAMERA_UP_ERROR_DEG = np.array([0.0, 1.0, 0.0]), 10.0
+
+
 def _fusion(rec: SessionRecording, limb: LimbAtFrames, facts: list[_SpanFacts], fs_hz: float,
             params: AnalysisParameters, alignment: Alignment, poff_signal, warnings: list[str],
             progress: Progress) -> MethodResult | None:
@@ -607,7 +617,7 @@ def _fusion(rec: SessionRecording, limb: LimbAtFrames, facts: list[_SpanFacts], 
     clock; the smoothed displacement at the frame times then goes through the same
     windows, spectra and quality as POFF. Research only: never the clinical summary.
     """
-    from app.analysis.fusion import FusionNoise, camera_sigma_m, fuse_axis
+    from app.analysis.fusion import FusionNoise, camera_sigma_m, fuse_axis, leak_prior
     from app.analysis.imu_track import imu_axis_track
 
     acc = rec.accelerometer
@@ -633,13 +643,15 @@ def _fusion(rec: SessionRecording, limb: LimbAtFrames, facts: list[_SpanFacts], 
             raise ValueError("POFF's noise floor is unknown in this window")
         floor = detection.floor_mm2_per_hz
         sl = imu.between(float(t_s[0]), float(t_s[-1]), 1.0 / imu.rate_hz)
-        forearm_m = float(np.nanmedian(np.linalg.norm(
-            limb.wrist_m[span.i0:span.i1] - limb.elbow_m[span.i0:span.i1], axis=1)))
+        forearm = np.nanmedian(limb.wrist_m[span.i0:span.i1] - limb.elbow_m[span.i0:span.i1],
+                               axis=0)
+        forearm_m = float(np.linalg.norm(forearm))
         noise = FusionNoise(accel_sigma_ms2=imu.accel_sigma_ms2,
                             camera_sigma_m=camera_sigma_m(floor, fs_hz),
                             gyro_sigma_rad_s=imu.gyro_sigma_rad_s)
         track = fuse_axis(imu.time_s[sl], imu.accel_ms2[sl], t_s, x_mm * 1e-3, noise, forearm_m,
-                          None if imu.gyro_rad_s is None else imu.gyro_rad_s[sl])
+                          None if imu.gyro_rad_s is None else imu.gyro_rad_s[sl],
+                          leak_prior(forearm, CAMERA_UP, CAMERA_UP_ERROR_DEG))
         n_done += 1
         progress("fusion", n_done / n_todo)
         return track.displacement_m * 1e3, t_s, None, None

@@ -8,8 +8,8 @@ along the same direction rotated into its frame (``Alignment.axis_sensor``).
 
 State (SI units)::
 
-    s = [p_m, v_m_s, bias_ms2, leak_ms2_per_rad]            (accelerometer only)
-    s = [p_m, v_m_s, bias_ms2, leak_ms2_per_rad, tilt_rad, gyro_bias_rad_s]
+    s = [p_m, v_m_s, bias_ms2, leak_ms2_per_rad, camera_gain]          (accelerometer only)
+    s = [p_m, v_m_s, bias_ms2, leak_ms2_per_rad, camera_gain, tilt_rad, gyro_bias_rad_s]
 
 Prediction at the IMU's rate, its acceleration held between samples::
 
@@ -22,11 +22,14 @@ Prediction at the IMU's rate, its acceleration held between samples::
 forearm turns by ``tilt`` its axis turns with it and reads ``-g·u · tilt`` more of
 gravity (``u`` the forearm's direction); it is estimated, not assumed (it is zero only
 for a horizontal forearm). ``bias`` holds the sensor's bias and the static part of
-gravity along the axis; both walk slowly. Correction: each POFF sample ``z = p + e``,
-``e`` white with ``camera_sigma_m``.
+gravity along the axis; both walk slowly. Correction: each POFF sample
+``z = camera_gain * p + e``, ``e`` white with ``camera_sigma_m``. The gain is POFF's
+scale error (pixels to mm by a wrist depth known to a few per cent, a flow that
+under-reads large or blurred motion); the accelerometer is scale-true, so the filter
+can tell it where the IMU's signal stands above its noise.
 
 :func:`kalman_rts` is the generic filter and smoother (any ``predict`` callable,
-linear measurements); :func:`fuse_axis` builds the model above on it. Noise figures:
+linear or linearised measurements); :func:`fuse_axis` builds the model above on it. Noise figures:
 :class:`FusionNoise` (each field says how it is chosen).
 """
 from __future__ import annotations
@@ -46,6 +49,7 @@ __all__ = [
     "camera_sigma_m",
     "fuse_axis",
     "kalman_rts",
+    "leak_prior",
     "white_sigma",
 ]
 
@@ -63,13 +67,19 @@ LEAK_WALK_MS2_PER_RAD_RTS = 0.5
 GYRO_BIAS_WALK_RAD_S_PER_RTS = 1e-4
 #: Prior standard deviations at a window's first camera sample: velocity (a 15 mm
 #: peak-to-peak tremor at 10 Hz moves at 0.47 m/s), bias (around the window's mean
-#: acceleration), leakage (at most all of gravity), gyroscope bias (around its mean).
+#: acceleration), leakage (at most all of gravity, when nothing better is known: see
+#: :func:`leak_prior`), gyroscope bias (around its mean).
 PRIOR_VELOCITY_M_S = 0.5
 PRIOR_BIAS_MS2 = 0.5
 PRIOR_LEAK_MS2_PER_RAD = STANDARD_GRAVITY_MS2
 PRIOR_GYRO_BIAS_RAD_S = 0.05
+#: POFF's gain: 1 ± 0.25 covers the wrist depth's error (a few cm at 2-4 m, 1-2 %) and
+#: the flow's under-read of large or blurred motion (up to ~10 %) with room; it is
+#: constant within a window (a tiny walk keeps the smoother's covariances invertible).
+PRIOR_CAMERA_GAIN = 0.25
+CAMERA_GAIN_WALK_PER_RTS = 1e-3
 
-P, V, BIAS, LEAK, TILT, GYRO_BIAS = range(6)
+P, V, BIAS, LEAK, GAIN, TILT, GYRO_BIAS = range(7)
 
 
 @dataclass(frozen=True)
@@ -81,18 +91,25 @@ class Measurement:
     r: np.ndarray
 
 
+#: ``observe(s_predicted) -> Measurement``: a nonlinear observation linearised at the
+#: predicted state (``z`` shifted so that ``z - H s`` is the innovation there).
+Observe = Callable[[np.ndarray], Measurement]
+
+
 #: ``predict(s) -> (s_next, F, Q)``: the mean propagated, the Jacobian of the propagation
 #: at ``s`` and the process noise of the step.
 Predict = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 
 def kalman_rts(x0: np.ndarray, p0: np.ndarray, predicts: Sequence[Predict],
-               measurements: Sequence[Measurement | None]) -> tuple[np.ndarray, np.ndarray]:
+               measurements: Sequence[Measurement | Observe | None]
+               ) -> tuple[np.ndarray, np.ndarray]:
     """Forward (extended) Kalman filter, then the Rauch-Tung-Striebel smoother.
 
     States ``0..N``: ``x0, p0`` is the prior of state 0; ``predicts[k]`` takes state
     ``k`` to ``k + 1`` (``N`` of them); ``measurements[k]`` observes state ``k``
-    (``N + 1`` of them, ``None`` where nothing is observed). The update is in Joseph
+    (``N + 1`` of them, ``None`` where nothing is observed; an :data:`Observe` is
+    linearised at the predicted state). The update is in Joseph
     form. With linear ``predicts`` the result is the exact posterior mean and
     covariance of every state given all measurements (the batch least-squares
     solution); with nonlinear ones it is the extended smoother linearised at the
@@ -119,6 +136,8 @@ def kalman_rts(x0: np.ndarray, p0: np.ndarray, predicts: Sequence[Predict],
             jac[k] = f
         xp[k], pp[k] = x, cov
         m = measurements[k]
+        if callable(m):
+            m = m(x)
         if m is not None:
             h = np.atleast_2d(m.h)
             s = h @ cov @ h.T + np.atleast_2d(m.r)
@@ -190,6 +209,7 @@ class FusedTrack:
     displacement_std_m: np.ndarray
     bias_ms2: np.ndarray
     leak_ms2_per_rad: np.ndarray
+    camera_gain: np.ndarray
 
 
 def _step(dt: float, a_ms2: float, rate_rad_s: float | None, length_m: float,
@@ -220,6 +240,7 @@ def _step(dt: float, a_ms2: float, rate_rad_s: float | None, length_m: float,
                                               q_accel * dt ** 2 / 2, q_accel * dt)
         q[BIAS, BIAS] = noise.bias_walk_ms2_per_rts ** 2 * dt
         q[LEAK, LEAK] = noise.leak_walk_ms2_per_rad_rts ** 2 * dt
+        q[GAIN, GAIN] = CAMERA_GAIN_WALK_PER_RTS ** 2 * dt
         if gyro:
             assert rate_rad_s is not None
             out[TILT] = s[TILT] + (rate_rad_s - s[GYRO_BIAS]) * dt
@@ -260,9 +281,25 @@ def _checked(imu_time_s, accel_ms2, camera_time_s, camera_m, noise: FusionNoise,
     return ti, a, tc, zc, g
 
 
+def leak_prior(forearm_direction: np.ndarray, up: np.ndarray, up_error_deg: float
+               ) -> tuple[float, float]:
+    """The gravity leakage's prior ``(mean, sd)`` in m/s²/rad from the forearm's direction
+    (elbow to wrist) and the vertical, both in one frame, the vertical known to within
+    ``up_error_deg``: turning by ``θ`` towards the normal ``n`` moves the sensor's axis by
+    ``-θ u``, so it reads ``-g (u · up) θ`` more of gravity's reaction."""
+    u = np.asarray(forearm_direction, dtype=float)
+    u = u / np.linalg.norm(u)
+    v = np.asarray(up, dtype=float)
+    v = v / np.linalg.norm(v)
+    return (-STANDARD_GRAVITY_MS2 * float(u @ v),
+            STANDARD_GRAVITY_MS2 * float(np.sin(np.radians(up_error_deg))))
+
+
 def fuse_axis(imu_time_s: np.ndarray, accel_ms2: np.ndarray, camera_time_s: np.ndarray,
               camera_m: np.ndarray, noise: FusionNoise, forearm_length_m: float,
-              gyro_rad_s: np.ndarray | None = None) -> FusedTrack:
+              gyro_rad_s: np.ndarray | None = None,
+              leak_prior_ms2_per_rad: tuple[float, float] = (0.0, PRIOR_LEAK_MS2_PER_RAD)
+              ) -> FusedTrack:
     """Fuse one window: the IMU along the axis and the camera's displacement.
 
     Parameters
@@ -280,6 +317,10 @@ def fuse_axis(imu_time_s: np.ndarray, accel_ms2: np.ndarray, camera_time_s: np.n
     gyro_rad_s : (M,), optional
         Angular rate about the elbow's axis (the forearm's turn that moves the wrist
         along +axis is positive), rad/s, at ``imu_time_s``.
+    leak_prior_ms2_per_rad : ``(mean, sd)`` of the gravity leakage (:func:`leak_prior`).
+        Without a gyroscope the leakage and the camera's gain are told apart only by
+        motion at more than one frequency (a pure tone cannot separate them), so a
+        prior from the forearm's pose matters there.
 
     Returns the smoothed displacement at ``camera_time_s``. Raises ``ValueError`` when
     the IMU does not cover the camera samples or an input is malformed.
@@ -305,15 +346,18 @@ def fuse_axis(imu_time_s: np.ndarray, accel_ms2: np.ndarray, camera_time_s: np.n
     cam_value[is_cam] = zc  # tc is sorted, so the camera events keep their order
 
     window = slice(first, int(np.searchsorted(ti, tc[-1], side="right")))
-    n = 6 if gyro else 4
+    n = 7 if gyro else 5
     x0 = np.zeros(n)
     x0[P] = zc[0]
+    x0[GAIN] = 1.0
+    x0[LEAK] = leak_prior_ms2_per_rad[0]
     x0[BIAS] = float(np.mean(a[window]))
     p0 = np.zeros((n, n))
     p0[P, P] = noise.camera_sigma_m ** 2
     p0[V, V] = PRIOR_VELOCITY_M_S ** 2
     p0[BIAS, BIAS] = PRIOR_BIAS_MS2 ** 2
-    p0[LEAK, LEAK] = PRIOR_LEAK_MS2_PER_RAD ** 2
+    p0[LEAK, LEAK] = leak_prior_ms2_per_rad[1] ** 2
+    p0[GAIN, GAIN] = PRIOR_CAMERA_GAIN ** 2
     if gyro:
         assert g is not None
         x0[GYRO_BIAS] = float(np.mean(g[window]))
@@ -322,11 +366,17 @@ def fuse_axis(imu_time_s: np.ndarray, accel_ms2: np.ndarray, camera_time_s: np.n
 
     # The first event is the first camera sample (state 0, the prior's time).
     assert is_cam[0]
-    h = np.zeros((1, n))
-    h[0, P] = 1.0
     r = np.array([[noise.camera_sigma_m ** 2]])
+
+    def camera(z_m: float) -> Observe:
+        def observe(s: np.ndarray) -> Measurement:  # z = gain * p, linearised at s
+            h = np.zeros((1, n))
+            h[0, P], h[0, GAIN] = s[GAIN], s[P]
+            return Measurement(h, np.array([z_m - s[GAIN] * s[P] + float(h[0] @ s)]), r)
+        return observe
+
     predicts: list[Predict] = []
-    measurements: list[Measurement | None] = []
+    measurements: list[Measurement | Observe | None] = []
     held = first
     for k in range(times.size):
         if k > 0:
@@ -334,11 +384,12 @@ def fuse_axis(imu_time_s: np.ndarray, accel_ms2: np.ndarray, camera_time_s: np.n
                                   None if g is None else float(g[held]), forearm_length_m,
                                   q_accel, noise, q_gyro))
         if is_cam[k]:
-            measurements.append(Measurement(h, np.array([cam_value[k]]), r))
+            measurements.append(camera(float(cam_value[k])))
         else:
             held = int(imu_index[k])
             measurements.append(None)
     xs, ps = kalman_rts(x0, p0, predicts, measurements)
     return FusedTrack(time_s=tc, displacement_m=xs[is_cam, P],
                       displacement_std_m=np.sqrt(ps[is_cam, P, P]),
-                      bias_ms2=xs[is_cam, BIAS], leak_ms2_per_rad=xs[is_cam, LEAK])
+                      bias_ms2=xs[is_cam, BIAS], leak_ms2_per_rad=xs[is_cam, LEAK],
+                      camera_gain=xs[is_cam, GAIN])

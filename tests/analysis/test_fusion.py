@@ -14,6 +14,7 @@ from app.analysis.fusion import (
     camera_sigma_m,
     fuse_axis,
     kalman_rts,
+    leak_prior,
     white_sigma,
 )
 from app.analysis.imu_track import imu_axis_track, turning_axis
@@ -123,21 +124,28 @@ def _band_rms_error_mm(t: np.ndarray, x_m: np.ndarray, truth_m: np.ndarray, fs: 
 
 def _window(seed: int, *, tremor_m: float, f_hz: float = 4.0, accel_sigma: float = 0.3,
             camera_sigma_m_: float = 0.5e-3, leak: float = 5.0, length_m: float = 0.3,
-            camera_drift_m_s: float = 0.002):
+            camera_drift_m_s: float = 0.002, sway_m: float = 0.0, camera_gain: float = 1.0):
     """4 s of a rigid forearm turning about the elbow: the accelerometer reads the wrist's
     acceleration, a bias drifting linearly and gravity leaking in with the turn (``leak`` m/s²/rad),
-    plus white noise; the camera reads the displacement plus white noise and a slow drift."""
+    plus white noise; the camera reads the displacement (times ``camera_gain``) plus white
+    noise and a slow drift. ``sway_m``: a slow postural sway at 0.4 Hz on top."""
     rng = np.random.default_rng(seed)
     ti = np.arange(0.0, 4.0, 1 / 200.0)
     tc = np.arange(0.0, 3.99, 1 / 30.0) + 0.004
     w = 2 * np.pi * f_hz
 
-    def x(t: np.ndarray) -> np.ndarray:
-        return tremor_m * np.sin(w * t + 0.3)
+    ws = 2 * np.pi * 0.4
 
-    accel = (-w * w * x(ti) + 0.2 + BIAS_RAMP_MS2_PER_S * ti + leak * x(ti) / length_m
+    def x(t: np.ndarray) -> np.ndarray:
+        return tremor_m * np.sin(w * t + 0.3) + sway_m * np.sin(ws * t)
+
+    def xdd(t: np.ndarray) -> np.ndarray:
+        return -w * w * tremor_m * np.sin(w * t + 0.3) - ws * ws * sway_m * np.sin(ws * t)
+
+    accel = (xdd(ti) + 0.2 + BIAS_RAMP_MS2_PER_S * ti + leak * x(ti) / length_m
              + rng.normal(0.0, accel_sigma, ti.size))
-    camera = x(tc) + rng.normal(0.0, camera_sigma_m_, tc.size) + camera_drift_m_s * tc
+    camera = (camera_gain * x(tc) + rng.normal(0.0, camera_sigma_m_, tc.size)
+              + camera_drift_m_s * tc)
     gyro = w * tremor_m / length_m * np.cos(w * ti + 0.3)
     return ti, accel, tc, camera, x, gyro
 
@@ -158,16 +166,45 @@ def test_fusion_beats_both_inputs_where_each_is_weak_in_its_own_band():
     assert np.mean(fused_err) < 0.75 * np.mean(imu_err)
 
 
-def test_gravity_leakage_is_estimated_not_assumed():
-    """A forearm 30° above the horizontal leaks g sin 30° per radian of turn; the
-    estimate settles near it by the end of the window."""
+def test_gravity_leakage_and_the_camera_gain_are_estimated_not_assumed():
+    """A forearm 30° above the horizontal leaks g sin 30° per radian of turn, the camera
+    reads 8 % short; with the tremor and a slow sway (two frequencies, which tell the
+    leakage from the gain) both estimates settle near the truth, from a prior that
+    knows neither."""
     leak = G * np.sin(np.radians(30.0))
     ti, accel, tc, camera, _, _ = _window(7, tremor_m=4e-3, f_hz=2.0, accel_sigma=0.02,
                                           camera_sigma_m_=0.2e-3, leak=leak,
-                                          camera_drift_m_s=0.0)
+                                          camera_drift_m_s=0.0, sway_m=3e-3, camera_gain=0.92)
     track = fuse_axis(ti, accel, tc, camera, FusionNoise(0.02, 0.2e-3), 0.3)
     assert track.leak_ms2_per_rad[-1] == pytest.approx(leak, abs=1.5)
+    assert track.camera_gain[-1] == pytest.approx(0.92, abs=0.03)
     assert track.bias_ms2[-1] == pytest.approx(0.2 + BIAS_RAMP_MS2_PER_S * tc[-1], abs=0.05)
+
+
+def test_leak_prior_follows_the_forearm_elevation():
+    up = np.array([0.0, 1.0, 0.0])
+    assert leak_prior(np.array([1.0, 0.0, 0.0]), up, 10.0) == pytest.approx(
+        (0.0, G * np.sin(np.radians(10.0))))
+    mean, _ = leak_prior(np.array([np.cos(0.5), np.sin(0.5), 0.0]), up, 10.0)
+    assert mean == pytest.approx(-G * np.sin(0.5))
+
+
+def test_a_scale_true_imu_corrects_the_camera_gain():
+    """The camera reads 10 % short (a wrong depth, a flow under-reading) with little
+    noise; a quiet accelerometer is scale-true: the fused tremor's amplitude is the
+    truth's, not the camera's."""
+    ratios = []
+    for seed in range(3):
+        ti, accel, tc, camera, x, _ = _window(20 + seed, tremor_m=3e-3, f_hz=5.0,
+                                              accel_sigma=0.05, camera_sigma_m_=0.1e-3,
+                                              leak=0.0, camera_gain=0.9)
+        track = fuse_axis(ti, accel, tc, camera, FusionNoise(0.05, 0.1e-3), 0.3,
+                          leak_prior_ms2_per_rad=(0.0, 1.7))
+        keep = (tc > 1.0) & (tc < 3.0)
+        fused = bandpass(track.displacement_m, 30.0, BAND)[keep]
+        truth = bandpass(x(tc), 30.0, BAND)[keep]
+        ratios.append(float(np.std(fused) / np.std(truth)))
+    assert np.mean(ratios) == pytest.approx(1.0, abs=0.03)
 
 
 def test_the_gyroscope_path_propagates_the_tilt_and_fuses_as_well():

@@ -65,3 +65,4 @@ def test_a_worker_stores_the_fusion_of_a_phantom_session_with_an_imu(
         assert n_windows == len(fusion.windows)
         rows = list(cohort_rows(db, b"k" * 32, CohortFilters(method="fusion")))
     assert len(rows) == 1 and rows[0].method == "fusion" and rows[0].verdict == "tremor"
+    assert rows[0].reference_frequency_hz is not None  # the accelerometer's, same run
