@@ -150,8 +150,15 @@ def context_of(s: RecordingSession) -> SessionContext:
                            s.acquired_at)
 
 
+#: Methods shown on a session's report but kept out of the clinicians' trends: the
+#: camera + IMU fusion is a research method (docs/benchmarks.md: it does not beat POFF
+#: and the accelerometer on the phantom), the trends are POFF's with their references.
+RESEARCH_ONLY_METHODS = ("fusion",)
+
+
 def trend_points(db: Session, patient: Patient, task: str | None = None) -> list[TrendPoint]:
-    """Every method's session summaries of ``patient`` (the pipeline's history rows),
+    """Every method's session summaries of ``patient`` (the pipeline's history rows; not
+    the research-only methods),
     POFF with the quartiles of its usable windows, each with its session's context;
     only sessions of ``task`` when given."""
     history = pipeline.history_rows(db, patient.id)
@@ -161,7 +168,7 @@ def trend_points(db: Session, patient: Patient, task: str | None = None) -> list
     points = []
     for limb, methods in history.items():
         for method, rows in methods.items():
-            if method not in METHODS:
+            if method not in METHODS or method in RESEARCH_ONLY_METHODS:
                 continue
             for r in rows:
                 session_task, medication, stimulation = contexts.get(

@@ -67,6 +67,8 @@ def test_patient_page_has_both_trend_plots_with_points(page, live_server):
         assert len(poff["x"]) == 3 and all(v is not None for v in poff["y"])
         accel = [t for t in traces if t["meta"].get("method") == "accelerometer"]
         assert accel and len(accel[0]["x"]) == 2  # the two sessions with an accelerometer
+        # the camera + IMU fusion is a research method: on the session report, not here
+        assert not [t for t in traces if t["meta"].get("method") == "fusion"]
     # the points are drawn, not only present in the data
     assert page.locator("#trend-frequency-right_forearm .scatterlayer .point").count() >= 3
     assert page.locator("#trend-amplitude-right_forearm .scatterlayer .point").count() >= 3
@@ -79,7 +81,7 @@ def test_patient_page_has_both_trend_plots_with_points(page, live_server):
     screenshot(page, "patient")
 
 
-def test_session_report_psd_overlay_three_traces_and_marked_peaks(page, live_server):
+def test_session_report_psd_overlay_four_traces_and_marked_peaks(page, live_server):
     latest = live_server.sessions["latest"]
     login(page, live_server.base_url, next_path=f"/patients/{live_server.patient_id}")
     page.click(f"#sessions tr[data-session='{latest.id}'] a")
@@ -87,27 +89,30 @@ def test_session_report_psd_overlay_three_traces_and_marked_peaks(page, live_ser
     psd = _plot_data(page, "#psd")
     lines = [t for t in psd if t["meta"].get("role") == "psd"]
     peaks = [t for t in psd if t["meta"].get("role") == "peak"]
-    assert [t["meta"]["method"] for t in lines] == ["poff", "kinect", "accelerometer"]
-    assert [t["meta"]["method"] for t in peaks] == ["poff", "kinect", "accelerometer"]
+    shown = ["poff", "kinect", "accelerometer", "fusion"]
+    assert [t["meta"]["method"] for t in lines] == shown
+    assert [t["meta"]["method"] for t in peaks] == shown
     assert all(3.0 < p["x"][0] < 8.0 and "Hz" in p["text"][0] for p in peaks)
-    # drawn: three lines and the peak markers with their labels
-    assert page.locator("#psd .scatterlayer .trace .js-line").count() == 3
-    assert page.locator("#psd .scatterlayer .point").count() == 3
+    # drawn: four lines and the peak markers with their labels
+    assert page.locator("#psd .scatterlayer .trace .js-line").count() == 4
+    assert page.locator("#psd .scatterlayer .point").count() == 4
     labels = page.locator("#psd .annotation-text").all_text_contents()
-    assert [label.split()[0] for label in labels] == ["POFF", "Kinect", "Accelerometer"]
+    assert [label.split()[0] for label in labels] == ["POFF", "Kinect", "Accelerometer",
+                                                       "Fusion"]
     assert all(" Hz" in label for label in labels)
     colours = page.evaluate("document.querySelector('#psd').data"
                             ".filter(t => (t.meta||{}).role === 'psd')"
                             ".map(t => t.line.color)")
-    assert colours == [METHOD_COLOURS[m] for m in ("poff", "kinect", "accelerometer")]
+    assert colours == [METHOD_COLOURS[m] for m in shown]
     displacement = _plot_data(page, "#displacement")
-    assert {t["meta"]["method"] for t in displacement} == {"poff", "kinect", "accelerometer"}
+    assert {t["meta"]["method"] for t in displacement} == set(shown)
     alignment = _plot_data(page, "#alignment")
     assert any(t["meta"].get("role") == "offset" for t in alignment)
     note = page.locator("#alignment .annotation-text").first.text_content()
     assert "offset" in note and "NCC peak" in note and "clock drift" in note
     # summary, quality in words and the per-window table
-    assert page.locator("#summary tbody tr").count() == 3
+    assert page.locator("#summary tbody tr").count() == 4
+    assert "research" in page.locator("#summary tbody tr[data-method='fusion']").inner_text()
     assert page.locator("#quality li").count() >= 1
     assert page.locator("#windows tbody tr").count() >= 1
     page.click("#window-method button[data-method='kinect']")
@@ -206,7 +211,7 @@ def _cli_summary(live_server, session_id, tmp_path) -> dict[str, dict[str, str]]
     assert done.returncode == 0, done.stderr
     out = {}
     for label, method in (("POFF", "poff"), ("Kinect", "kinect"),
-                          ("accelerometer", "accelerometer")):
+                          ("accelerometer", "accelerometer"), ("fusion", "fusion")):
         line = next(x for x in done.stdout.splitlines() if x.startswith(label + " "))
         out[method] = dict(re.findall(r"(\w+_(?:hz|mm|s)) (\S+)", line))
         out[method]["verdict"] = line.split()[1]
@@ -237,7 +242,7 @@ def test_one_session_shows_the_same_numbers_under_the_same_names_everywhere(
 
     login(page, base, next_path=f"/sessions/{latest.id}")
     page.wait_for_selector("#summary tbody tr")
-    for method in ("poff", "kinect", "accelerometer"):
+    for method in ("poff", "kinect", "accelerometer", "fusion"):
         summary = report["methods"][method]["summary"]
         (point,) = [p for p in history["limbs"][latest.limb][method]
                     if p["session_id"] == str(latest.id)]

@@ -65,8 +65,8 @@ def real_report(tmp_path_factory: pytest.TempPathFactory) -> Report:
 def test_psd_figure_of_a_real_analysis_marks_each_methods_peak(real_report: Report):
     fig = figures.psd_figure(real_report)
     peaks = {t.meta["method"]: t.x[0] for t in fig.data if t.meta["role"] == "peak"}
-    assert set(peaks) == {"poff", "kinect", "accelerometer"}
-    for method in ("poff", "accelerometer"):
+    assert set(peaks) == {"poff", "kinect", "accelerometer", "fusion"}
+    for method in ("poff", "accelerometer", "fusion"):
         assert abs(peaks[method] - TRUTH_FREQ_HZ) < 0.15, (method, peaks[method])
     lines = [t for t in fig.data if t.meta["role"] == "psd"]
     assert all(len(t.x) == len(t.y) > 50 for t in lines)
@@ -76,7 +76,7 @@ def test_psd_figure_of_a_real_analysis_marks_each_methods_peak(real_report: Repo
 def test_displacement_and_alignment_of_a_real_analysis(real_report: Report):
     fig = figures.displacement_figure(real_report)
     traces = {t.meta["method"]: t for t in fig.data}
-    assert set(traces) == {"poff", "kinect", "accelerometer"}
+    assert set(traces) == {"poff", "kinect", "accelerometer", "fusion"}
     # one time base: every trace lies within the recording
     for t in traces.values():
         assert min(t.x) >= 0.0 and max(t.x) <= real_report.session.duration_s + 0.1
@@ -202,7 +202,8 @@ def test_session_page_reports_words_and_windows(world: World, real_report: Repor
                             headers=world.headers_a).json()
     assert body["status"] == "done" and body["status_words"] == "Analysed"
     report = body["report"]
-    assert [m["method"] for m in report["summary"]] == ["poff", "kinect", "accelerometer"]
+    assert [m["method"] for m in report["summary"]] == ["poff", "kinect", "accelerometer",
+                                                        "fusion"]
     assert len(report["windows"]["poff"]) == len(real_report.methods.poff.windows)
     unusable = [w for w in report["windows"]["poff"] if not w["usable"]]
     assert all(w["flags"] for w in unusable)  # every unusable window says why
@@ -227,6 +228,10 @@ def test_trend_figures_draw_every_analysed_session_with_window_quartiles(world: 
     assert poff["error_y"]["arrayminus"][0] == pytest.approx(max(0.0, median - q1))
     amp = next(t for t in limb["amplitude"]["data"] if t["meta"]["method"] == "poff")
     assert amp["y"][0] == pytest.approx(real_report.methods.poff.summary.peak_to_peak_mm)
+    # the camera + IMU fusion is in the report, not in the clinicians' trends
+    assert real_report.methods.fusion is not None
+    assert not [t for q in ("frequency", "amplitude") for t in limb[q]["data"]
+                if t["meta"].get("method") == "fusion"]
 
 
 def test_session_figures_and_their_audit(world: World):
@@ -234,7 +239,7 @@ def test_session_figures_and_their_audit(world: World):
     body = world.client.get(f"/api/v1/figures/sessions/{world.sessions[1]}",
                             headers=world.headers_a).json()
     assert set(body) == {"psd", "displacement", "alignment"}
-    assert sum(1 for t in body["psd"]["data"] if t["meta"]["role"] == "psd") == 3
+    assert sum(1 for t in body["psd"]["data"] if t["meta"]["role"] == "psd") == 4
     events = _events(world, "figure.session")
     assert len(events) == before + 1
     assert events[-1].outcome is Outcome.allowed and events[-1].session_id == world.sessions[1]
