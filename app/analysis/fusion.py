@@ -77,6 +77,13 @@ PRIOR_GYRO_BIAS_RAD_S = 0.05
 #: the flow's under-read of large or blurred motion (up to ~10 %) with room; it is
 #: constant within a window (a tiny walk keeps the smoother's covariances invertible).
 PRIOR_CAMERA_GAIN = 0.25
+#: The gain is kept only where the window pins it down to this posterior sd; elsewhere
+#: POFF is taken as scale-true (gain fixed at 1). Where the IMU's tremor barely stands
+#: above its noise the extended filter's gain is biased low (its linearisation of
+#: ``gain * p``; on synthetic windows a 0.5 mm tremor with a 0.03 g IMU reads 0.8 at a
+#: posterior sd of 0.04) and would inflate the fused amplitude; 0.02 keeps the gain
+#: where that bias stays within about 2 % (synthetic windows, tests/analysis/test_fusion.py).
+MAX_CAMERA_GAIN_SD = 0.02
 CAMERA_GAIN_WALK_PER_RTS = 1e-3
 
 P, V, BIAS, LEAK, GAIN, TILT, GYRO_BIAS = range(7)
@@ -210,6 +217,7 @@ class FusedTrack:
     bias_ms2: np.ndarray
     leak_ms2_per_rad: np.ndarray
     camera_gain: np.ndarray
+    camera_gain_std: np.ndarray
 
 
 def _step(dt: float, a_ms2: float, rate_rad_s: float | None, length_m: float,
@@ -389,7 +397,11 @@ def fuse_axis(imu_time_s: np.ndarray, accel_ms2: np.ndarray, camera_time_s: np.n
             held = int(imu_index[k])
             measurements.append(None)
     xs, ps = kalman_rts(x0, p0, predicts, measurements)
+    if float(np.median(np.sqrt(ps[is_cam, GAIN, GAIN]))) > MAX_CAMERA_GAIN_SD:
+        p0[GAIN, GAIN] = 0.0  # the window cannot tell POFF's gain: taken as 1
+        xs, ps = kalman_rts(x0, p0, predicts, measurements)
     return FusedTrack(time_s=tc, displacement_m=xs[is_cam, P],
                       displacement_std_m=np.sqrt(ps[is_cam, P, P]),
                       bias_ms2=xs[is_cam, BIAS], leak_ms2_per_rad=xs[is_cam, LEAK],
-                      camera_gain=xs[is_cam, GAIN])
+                      camera_gain=xs[is_cam, GAIN],
+                      camera_gain_std=np.sqrt(ps[is_cam, GAIN, GAIN]))

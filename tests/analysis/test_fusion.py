@@ -222,6 +222,24 @@ def test_the_gyroscope_path_propagates_the_tilt_and_fuses_as_well():
         fuse_axis(ti, accel, tc, camera, FusionNoise(0.3, 0.5e-3), 0.3, gyro_rad_s=gyro)
 
 
+def test_a_noisy_imu_does_not_inflate_a_small_tremor():
+    """A 0.5 mm peak-to-peak tremor, a 0.03 g IMU and a scale-true camera: the IMU cannot
+    tell the camera's gain here, so it is not estimated (a biased gain would read the
+    tremor larger), and the fused amplitude stays the truth's."""
+    ratios = []
+    for seed in range(6):
+        ti, accel, tc, camera, x, _ = _window(seed, tremor_m=0.25e-3, f_hz=5.0, accel_sigma=0.3,
+                                              camera_sigma_m_=0.1e-3, leak=0.0,
+                                              camera_drift_m_s=0.0)
+        track = fuse_axis(ti, accel, tc, camera, FusionNoise(0.3, 0.1e-3), 0.3,
+                          leak_prior_ms2_per_rad=(0.0, 1.7))
+        assert track.camera_gain[-1] == pytest.approx(1.0, abs=0.01)
+        keep = (tc > 1.0) & (tc < 3.0)
+        fused = bandpass(track.displacement_m, 30.0, BAND)[keep]
+        ratios.append(float(np.std(fused) / np.std(bandpass(x(tc), 30.0, BAND)[keep])))
+    assert np.mean(ratios) == pytest.approx(1.0, abs=0.06)
+
+
 def test_a_still_camera_and_a_noisy_imu_invent_no_tremor():
     """No motion: the camera reads its noise, the IMU its noise and a drifting bias.
     The fused windows show no peak above their noise floor."""
