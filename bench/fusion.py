@@ -2,8 +2,8 @@
 phantom: frequency error and peak-to-peak relative error against the phantom's truth.
 
 Each condition is one phantom session (``tremor simulate``'s
-:func:`~app.analysis.phantom.simulate_bundle`, 20 s, H.264, the default shake at the
-start for the clock alignment) analysed by :func:`app.analysis.analyze.analyze_bundle`
+:func:`~app.analysis.phantom.simulate_bundle` with its defaults: 1920x1080 MJPEG, 20 s,
+the 3 s shake at the start for the clock alignment) analysed by :func:`app.analysis.analyze.analyze_bundle`
 with default parameters; every method's summary (the median over its usable windows)
 is compared with the truth (``frequency_hz``, ``peak_to_peak_mm``).
 

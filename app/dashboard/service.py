@@ -151,8 +151,9 @@ def context_of(s: RecordingSession) -> SessionContext:
 
 
 #: Methods shown on a session's report but kept out of the clinicians' trends: the
-#: camera + IMU fusion is a research method (docs/benchmarks.md: it does not beat POFF
-#: and the accelerometer on the phantom), the trends are POFF's with their references.
+#: camera + IMU fusion is a research method (it needs an IMU, which clinic sessions do
+#: not have, and on the phantom it does not beat the accelerometer: docs/benchmarks.md);
+#: the trends are POFF's with their references.
 RESEARCH_ONLY_METHODS = ("fusion",)
 
 

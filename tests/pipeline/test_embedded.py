@@ -121,7 +121,7 @@ def test_embedded_executor_analyses_through_the_hand_off(
                                  .where(SessionSummary.run_id == run.id)))
         alignment = db.get(AnalysisAlignment, run.id)
     assert run.algorithm_version == ALGORITHM_VERSION == report.algorithm_version
-    assert methods == {"poff", "kinect", "accelerometer"}
+    assert methods == {"poff", "kinect", "accelerometer", "fusion"}
     assert alignment is not None and alignment.offset_s == report.alignment.offset_s
     assert {"materialise_s", "analysis_s"} <= set(run.timings_s)
     served = client.get(f"/api/v1/sessions/{good}/report", headers=headers)
