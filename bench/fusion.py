@@ -4,8 +4,9 @@ phantom: frequency error and peak-to-peak relative error against the phantom's t
 Each condition is one phantom session (``tremor simulate``'s
 :func:`~app.analysis.phantom.simulate_bundle` with its defaults: 1920x1080 MJPEG, 20 s,
 the 3 s shake at the start for the clock alignment) analysed by
-:func:`app.analysis.analyze.analyze_bundle` with default parameters; every method's summary (the median over its usable windows)
-is compared with the truth (``frequency_hz``, ``peak_to_peak_mm``).
+:func:`app.analysis.analyze.analyze_bundle` with default parameters; every method's
+summary (the median over its usable windows) is compared with the truth
+(``frequency_hz``, ``peak_to_peak_mm``).
 
 The phantom's IMU differs from the filter's model where the phantom allows it: a
 per-axis constant bias (0.02 g rms) plus a linear bias drift (``--bias-drift-g-per-min``,
