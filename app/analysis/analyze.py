@@ -1,4 +1,5 @@
-"""One session in, one report out: POFF, the Kinect baseline and the accelerometer.
+"""One session in, one report out: POFF, the Kinect baseline, the accelerometer and the
+camera + IMU fusion.
 
 Steps (thesis chapter 3; see each module):
 
@@ -20,7 +21,11 @@ Steps (thesis chapter 3; see each module):
    measured along the forearm normal rotated into the sensor frame (gravity removed
    along the sensor's orientation when it has a gyroscope:
    ``session.accelerometer_gyroscope``), then windowed on the same starts as POFF;
-6. quality and summaries (:mod:`~app.analysis.quality`).
+6. the camera + IMU fusion, when the accelerometer's clock locked: per window an
+   extended Kalman filter and smoother (:mod:`~app.analysis.fusion`) predicted with the
+   IMU along the same axis and corrected with POFF's displacement, then the same
+   spectral chain as POFF (research only: the clinical summary is POFF's);
+7. quality and summaries (:mod:`~app.analysis.quality`).
 """
 from __future__ import annotations
 
@@ -606,6 +611,66 @@ def analyze_accelerometer(acc: AccelRecording, params: AnalysisParameters | None
     return _accel_method(windows, spans, None, params)
 
 
+# --------------------------------------------------------------------------- fusion
+#: The vertical in camera space (y up) and how far off it may be: a station's Kinect
+#: stands level on its mount to within a few degrees; 10° leaves room.
+CAMERA_UP, CAMERA_UP_ERROR_DEG = np.array([0.0, 1.0, 0.0]), 10.0
+
+
+def _fusion(rec: SessionRecording, limb: LimbAtFrames, facts: list[_SpanFacts], fs_hz: float,
+            params: AnalysisParameters, alignment: Alignment, poff_signal, warnings: list[str],
+            progress: Progress) -> MethodResult | None:
+    """The camera + IMU Kalman fusion (:mod:`~app.analysis.fusion`) on POFF's windows.
+
+    Each window is fused on its own: POFF's displacement (its noise from the window's
+    own noise floor) corrects the IMU along ``alignment.axis_sensor`` on the aligned
+    clock; the smoothed displacement at the frame times then goes through the same
+    windows, spectra and quality as POFF. Research only: never the clinical summary.
+    """
+    from app.analysis.fusion import FusionNoise, camera_sigma_m, fuse_axis, leak_prior
+    from app.analysis.imu_track import imu_axis_track
+
+    acc = rec.accelerometer
+    if acc is None or alignment.axis_sensor is None:
+        return None
+    progress("fusion", 0.0)
+    try:
+        imu = imu_axis_track(acc, alignment.axis_sensor, alignment.offset_s,
+                             alignment.drift_ppm, params.band_hz)
+    except (ValueError, AnalysisError) as exc:
+        warnings.append(f"the camera and the IMU could not be fused ({exc}): fusion omitted")
+        return None
+    n_done, n_todo = 0, max(1, sum(f.stationary for f in facts))
+
+    def fusion_signal(span: WindowSpan):
+        nonlocal n_done
+        x_mm, t_s, _, _ = poff_signal(span)
+        try:
+            detection = _metrics(x_mm, t_s, fs_hz, params)[0].detection
+        except NoTremorPeak as exc:
+            detection = exc.detection
+        if detection is None:
+            raise ValueError("POFF's noise floor is unknown in this window")
+        floor = detection.floor_mm2_per_hz
+        sl = imu.between(float(t_s[0]), float(t_s[-1]), 1.0 / imu.rate_hz)
+        forearm = np.nanmedian(limb.wrist_m[span.i0:span.i1] - limb.elbow_m[span.i0:span.i1],
+                               axis=0)
+        forearm_m = float(np.linalg.norm(forearm))
+        noise = FusionNoise(accel_sigma_ms2=imu.accel_sigma_ms2,
+                            camera_sigma_m=camera_sigma_m(floor, fs_hz),
+                            gyro_sigma_rad_s=imu.gyro_sigma_rad_s)
+        track = fuse_axis(imu.time_s[sl], imu.accel_ms2[sl], t_s, x_mm * 1e-3, noise, forearm_m,
+                          None if imu.gyro_rad_s is None else imu.gyro_rad_s[sl],
+                          leak_prior(forearm, CAMERA_UP, CAMERA_UP_ERROR_DEG))
+        n_done += 1
+        progress("fusion", n_done / n_todo)
+        return track.displacement_m * 1e3, t_s, None, None
+
+    result = _analyse_method(facts, limb, fs_hz, params, fusion_signal)
+    progress("fusion", 1.0)
+    return result
+
+
 # --------------------------------------------------------------------------- flow choice
 def _wrist_mm(limb: LimbAtFrames, span: WindowSpan, fit: RigidFit, fx: float) -> np.ndarray:
     """The rigid fit's wrist displacement in mm: pixels scaled by the window's median
@@ -768,6 +833,13 @@ def analyze_session(rec: SessionRecording, params: AnalysisParameters | None = N
                                                  warnings, progress)
     timings["accelerometer"] = time.perf_counter() - t0
 
+    fusion = None
+    if accel is not None and alignment is not None:  # an IMU whose clock is locked
+        t0 = time.perf_counter()
+        fusion = _fusion(rec, limb, facts, fs_hz, params, alignment, poff_signal, warnings,
+                         progress)
+        timings["fusion"] = time.perf_counter() - t0
+
     warning = compression_warning(rec.video)
     if warning:
         warnings.append(warning)
@@ -778,7 +850,8 @@ def analyze_session(rec: SessionRecording, params: AnalysisParameters | None = N
         warnings.append(f"the wrist is tracked in only {100 * wrist_tracked:.0f} % of frames")
     session = _session_facts(rec, limb).model_copy(update={"accelerometer_gyroscope": gyroscope})
     return Report(algorithm_version=ALGORITHM_VERSION, session=session,
-                  parameters=params, methods=Methods(poff=poff, kinect=kinect, accelerometer=accel),
+                  parameters=params, methods=Methods(poff=poff, kinect=kinect, accelerometer=accel,
+                                  fusion=fusion),
                   alignment=alignment, warnings=warnings, flow_used=flow_used,
                   timings_s={k: round(v, 3) for k, v in timings.items()})
 

@@ -149,16 +149,23 @@ def context_of(s: RecordingSession) -> SessionContext:
                            s.acquired_at)
 
 
+#: Methods shown on a session's report but kept out of the clinicians' trends: the
+#: camera + IMU fusion is a research method (it needs an IMU, which clinic sessions do
+#: not have, and on the phantom it does not beat the accelerometer: docs/benchmarks.md);
+#: the trends are POFF's with their references.
+RESEARCH_ONLY_METHODS = ("fusion",)
 #: One trend point as read (:data:`repository.TREND_COLUMNS`, then the POFF quartiles of
 #: frequency and peak to peak): plain values, hashable, the key of the figures' cache.
 TrendRow = tuple
 
 
 def trend_rows(db: Session, patient: Patient, task: str | None = None) -> tuple[TrendRow, ...]:
-    """Every method's current session summary of ``patient`` with its session's context,
-    POFF with the quartiles of its usable windows; only sessions of ``task`` when given.
-    Two indexed queries at most (the quartiles of runs already seen are kept)."""
-    rows = [r for r in repository.trend_rows(db, patient.id, task) if r[4] in METHODS]
+    """Every method's current session summary of ``patient`` (not the research-only
+    methods) with its session's context, POFF with the quartiles of its usable windows;
+    only sessions of ``task`` when given. Two indexed queries at most (the quartiles of
+    runs already seen are kept)."""
+    rows = [r for r in repository.trend_rows(db, patient.id, task)
+            if r[4] in METHODS and r[4] not in RESEARCH_ONLY_METHODS]
     quartiles = repository.run_window_quartiles(db, {r[1] for r in rows if r[4] == "poff"})
     out = []
     for r in rows:

@@ -3,7 +3,9 @@ Stick-like) and, optionally, a gyroscope.
 
 The accelerometer measures specific force (true acceleration minus gravity) in its own
 frame, which is rigid with the forearm at a random fixed orientation; adds a constant
-per-axis bias and white noise; samples at ``accel_rate_hz`` on its own clock::
+per-axis bias and white noise, and optionally a bias drifting linearly in time
+(``bias_drift_g_per_min`` in a random direction); samples at ``accel_rate_hz`` on its
+own clock::
 
     t_acc = accel_offset_s + t_kinect * (1 + accel_drift_ppm * 1e-6)
 
@@ -76,7 +78,8 @@ def _roll(t_k: np.ndarray, gyro: SimulatedGyro | None) -> tuple[np.ndarray, np.n
 def simulate_accel(motion: WristMotion, arm: ArmGeometry, *, duration_s: float, rate_hz: float,
                    offset_s: float, drift_ppm: float, bias_g: float, noise_g: float,
                    rng: np.random.Generator, gyro: SimulatedGyro | None = None,
-                   gyro_rng: np.random.Generator | None = None) -> SimulatedAccel:
+                   gyro_rng: np.random.Generator | None = None,
+                   bias_drift_g_per_min: float = 0.0) -> SimulatedAccel:
     """Accelerometer (and, with ``gyro``, gyroscope) samples covering the whole video and
     1 s more on each side (when the offset allows: the file's own clock starts at 0).
     The gyroscope's bias and noise are drawn from ``gyro_rng``, so the accelerometer's
@@ -122,6 +125,10 @@ def simulate_accel(motion: WristMotion, arm: ArmGeometry, *, duration_s: float, 
         gyro_bias = g_rng.normal(0.0, gyro.bias_rad_s, 3)
         gyro_rad_s = (np.einsum("ni,nij->nj", w_arm, mount) + gyro_bias
                       + g_rng.normal(0.0, gyro.noise_rad_s, w_arm.shape))
+    if bias_drift_g_per_min > 0:  # drawn after the noise: the other draws stay as they were
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        accel_g += (bias_drift_g_per_min / 60.0) * (t_acc - t_acc[0])[:, None] * direction
     return SimulatedAccel(times_s=t_acc, accel_g=accel_g, kinect_times_s=t_k,
                           orientation=orient, bias_g=bias, gyro_rad_s=gyro_rad_s,
                           gyro_bias_rad_s=gyro_bias)

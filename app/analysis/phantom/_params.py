@@ -110,6 +110,10 @@ class SimulationParams(BaseModel):
         0.0, ge=0.0, le=60.0,
         description="peak of a slow (0.1 Hz) roll of the forearm about its long axis, which "
                     "turns the IMU (and gravity in its frame) without moving the wrist")
+    accel_bias_drift_g_per_min: float = Field(
+        0.0, ge=0.0, le=0.5,
+        description="rate of a linear bias drift (a sensor warming up), g per minute, in a "
+                    "random direction")
     shake_s: float = Field(3.0, ge=0.0, le=10.0,
                            description="voluntary shake duration at the start")
     shake_start_s: float = Field(0.5, ge=0.0, le=30.0)
