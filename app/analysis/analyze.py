@@ -19,7 +19,11 @@ Steps (thesis chapter 3; see each module):
    track and refined on POFF's displacement (no skeleton latency), its displacement
    measured along the forearm normal rotated into the sensor frame, then windowed on
    the same starts as POFF;
-6. quality and summaries (:mod:`~app.analysis.quality`).
+6. the green-marker baseline, when the manifest declares a marker
+   (:mod:`~app.analysis.marker`): the marker segmented by LDA in the color frames of the
+   stationary windows, its centroid along the same forearm normal, on the color frames'
+   times;
+7. quality and summaries (:mod:`~app.analysis.quality`).
 """
 from __future__ import annotations
 
@@ -407,6 +411,59 @@ def _segments(spans: list[WindowSpan], signal_of) -> list[tuple[np.ndarray, np.n
     return pieces
 
 
+# --------------------------------------------------------------------------- marker
+def _marker(rec: SessionRecording, limb: LimbAtFrames, facts: list[_SpanFacts],
+            still: list[WindowSpan], params: AnalysisParameters, warnings: list[str],
+            progress: Progress) -> MethodResult | None:
+    """The green-marker baseline (:mod:`~app.analysis.marker`) on the stationary windows'
+    frames, when the manifest declares a marker; ``None`` otherwise. A frame where the
+    marker is not found makes its window not usable, with the reason."""
+    if rec.manifest.marker is None:
+        return None
+    from app.analysis.io.video import iter_color_frames
+    from app.analysis.marker import MarkerNotFound, marker_displacement_mm, track_marker
+
+    video = rec.video
+    lo, hi = min(s.i0 for s in still), max(s.i1 for s in still)
+    z_m = limb.wrist_m[:, 2].astype(np.float64)
+    z_m = np.where(np.isfinite(z_m) & (z_m > 0), z_m, np.nanmedian(z_m))
+    px_per_mm = rec.calibration.color.fx / (z_m * 1000.0)
+    n = max(hi - lo, 1)
+    progress("marker", 0.0)
+    try:
+        track = track_marker(iter_color_frames(video.path, lo, hi, name=rec.manifest.video_file),
+                             lo, limb.wrist_px, px_per_mm, limb.times_s, video.width,
+                             video.height, progress=lambda k: progress("marker", k / n))
+        lost_reason = None
+    except MarkerNotFound as exc:
+        track, lost_reason = None, f"no {rec.manifest.marker.color} marker: {exc}"
+        warnings.append(f"the manifest declares a {rec.manifest.marker.color} marker but the "
+                        f"first tracked frame shows none ({exc}): no marker results")
+    progress("marker", 1.0)
+    if track is not None and not track.found.all():
+        n_lost = int((~track.found).sum())
+        warnings.append(f"the marker was not found in {n_lost} of {track.found.size} tracked "
+                        "frames: windows holding them are not usable for the marker")
+
+    def marker_signal(span: WindowSpan):
+        if track is None:
+            raise ValueError(lost_reason)
+        sl = slice(span.i0, span.i1)
+        centroid, found = track.at(span.i0, span.i1)
+        if not found.all():
+            first = float(limb.times_s[span.i0 + int(np.argmin(found))])
+            raise ValueError(f"the marker was not found in {int((~found).sum())} of "
+                             f"{found.size} frames (first at {first:.2f} s)")
+        depth_m = float(np.nanmedian(limb.wrist_m[sl, 2]))
+        x_mm = marker_displacement_mm(centroid, depth_m, rec.calibration.color,
+                                      limb.elbow_m[sl], limb.wrist_m[sl], limb.elbow_px[sl],
+                                      limb.wrist_px[sl], limb.side,
+                                      rec.calibration.depth_to_color)
+        return x_mm, limb.times_s[sl], None, None
+
+    return _analyse_method(facts, limb, float(video.fps), params, marker_signal)
+
+
 # --------------------------------------------------------------------------- accelerometer
 @dataclass(frozen=True)
 class _AccelWindow:
@@ -752,6 +809,11 @@ def analyze_session(rec: SessionRecording, params: AnalysisParameters | None = N
     poff_segments = _segments(still, poff_signal)
 
     t0 = time.perf_counter()
+    marker = _marker(rec, limb, facts, still, params, warnings, progress)
+    if marker is not None:
+        timings["marker"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
     accel, alignment = _accelerometer(rec, limb, facts, poff_segments, params, warnings,
                                       progress)
     timings["accelerometer"] = time.perf_counter() - t0
@@ -765,7 +827,8 @@ def analyze_session(rec: SessionRecording, params: AnalysisParameters | None = N
     if wrist_tracked < 0.5:
         warnings.append(f"the wrist is tracked in only {100 * wrist_tracked:.0f} % of frames")
     return Report(algorithm_version=ALGORITHM_VERSION, session=_session_facts(rec, limb),
-                  parameters=params, methods=Methods(poff=poff, kinect=kinect, accelerometer=accel),
+                  parameters=params, methods=Methods(poff=poff, kinect=kinect, accelerometer=accel,
+                                  marker=marker),
                   alignment=alignment, warnings=warnings, flow_used=flow_used,
                   timings_s={k: round(v, 3) for k, v in timings.items()})
 

@@ -115,6 +115,17 @@ class AccelerometerPart(_Strict):
     # ``X (g)``); the reader reports a unit named nowhere, or named twice differently.
 
 
+#: Marker colours the marker baseline can segment (``app.analysis.marker``).
+MarkerColor = Literal["green"]
+
+
+class MarkerPart(_Strict):
+    """A coloured marker taped on the dorsal forearm near the wrist (this service's
+    extension of the bundle format; ``app.analysis.marker`` tracks it)."""
+
+    color: MarkerColor = Field(description="the marker's colour (only green is segmented)")
+
+
 class Manifest(_Strict):
     """``manifest.json`` of a session bundle."""
 
@@ -137,6 +148,8 @@ class Manifest(_Strict):
     kinect: KinectPart | None = None
     azure_kinect: AzureKinectPart | None = None
     accelerometer: AccelerometerPart | None = None
+    #: A marker on the wrist that the color video shows (``None``: no marker).
+    marker: MarkerPart | None = None
     files: dict[str, str] = Field(max_length=MAX_MANIFEST_FILES)
 
     @model_validator(mode="after")

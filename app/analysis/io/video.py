@@ -36,15 +36,18 @@ import numpy as np
 from app.analysis.errors import InvalidRecording, Problem
 from app.analysis.io.jpeg_band import (
     decode_jpeg_gray_band,
+    jpeg_restart_band,
     jpeg_sequential_sof_offset,
     simplejpeg_module,
 )
 
 __all__ = [
     "MJPEG_FOURCCS",
+    "ColorFrame",
     "VideoProbe",
     "container_of",
     "count_frames",
+    "iter_color_frames",
     "iter_gray_frames",
     "iter_gray_roi_frames",
     "probe_video",
@@ -311,6 +314,85 @@ def iter_gray_roi_frames(path: Path | str, roi_px: tuple[int, int, int, int], st
             except ValueError as exc:
                 raise InvalidRecording(Problem(name, f"frame {index}: {exc}")) from exc
             yield gray[:, x0:x1]
+            index += 1
+    finally:
+        cap.release()
+
+
+class ColorFrame:
+    """One color frame whose BGR rows are decoded on demand, band by band.
+
+    From an MJPEG packet (``packet``) with restart markers only the MCU rows of the band
+    asked for are entropy-decoded (:func:`~app.analysis.io.jpeg_band.jpeg_restart_band`,
+    simplejpeg); any other packet, or a band that cannot be cut, is decoded whole once
+    (``cv2.imdecode``). A frame from another codec is given decoded (``image``).
+    """
+
+    def __init__(self, *, packet: np.ndarray | None = None, image: np.ndarray | None = None,
+                 name: str = "video", index: int = 0):
+        if (packet is None) == (image is None):
+            raise ValueError("give exactly one of packet and image")
+        self._packet, self._image, self._name, self.index = packet, image, name, index
+
+    def _whole(self) -> np.ndarray:
+        if self._image is None:
+            assert self._packet is not None
+            image = cv2.imdecode(self._packet.reshape(-1), cv2.IMREAD_COLOR)
+            if image is None:
+                raise InvalidRecording(Problem(self._name,
+                                               f"frame {self.index}: not a decodable JPEG"))
+            self._image = image
+        return self._image
+
+    def rows(self, y0_px: int, y1_px: int) -> np.ndarray:
+        """BGR uint8 rows ``[y0_px, y1_px)``, shape ``(y1 - y0, W, 3)``."""
+        if not 0 <= y0_px < y1_px:
+            raise ValueError(f"need 0 <= y0_px < y1_px, got {y0_px}, {y1_px}")
+        if self._image is None and self._packet is not None:
+            sj = simplejpeg_module()
+            try:
+                band = None if sj is None else jpeg_restart_band(self._packet, y0_px, y1_px)
+            except ValueError:
+                band = None
+            if band is not None:
+                data, offset, exact = band
+                try:
+                    bgr = sj.decode_jpeg(data, colorspace="BGR", strict=exact)
+                except ValueError:
+                    bgr = None
+                if bgr is not None and bgr.shape[0] >= offset + y1_px - y0_px:
+                    return bgr[offset:offset + y1_px - y0_px]
+        return self._whole()[y0_px:y1_px]
+
+
+def iter_color_frames(path: Path | str, start: int = 0, stop: int | None = None, *,
+                      name: str | None = None) -> Iterator[ColorFrame]:
+    """Yield frames ``start .. stop-1`` as :class:`ColorFrame` (decoded on demand).
+
+    MJPEG video with simplejpeg (:func:`roi_fast_path`) is read packet by packet,
+    undecoded; other codecs are decoded by FFmpeg to BGR. Raises
+    :class:`InvalidRecording` if the video ends before ``stop``.
+    """
+    if start < 0 or (stop is not None and stop < start):
+        raise ValueError(f"need 0 <= start <= stop, got start={start}, stop={stop}")
+    path = Path(path)
+    name = name or path.name
+    packets = roi_fast_path(path)
+    cap = _open(path, name)
+    try:
+        if packets:
+            cap.set(cv2.CAP_PROP_FORMAT, -1)
+        _skip_frames(cap, start, name)
+        index = start
+        while stop is None or index < stop:
+            ok, data = cap.read()
+            if not ok or data is None:
+                if stop is not None:
+                    raise InvalidRecording(Problem(name, f"video ends at frame {index}, before "
+                                                         f"the requested stop frame {stop}"))
+                return
+            yield (ColorFrame(packet=data, name=name, index=index) if packets
+                   else ColorFrame(image=data, name=name, index=index))
             index += 1
     finally:
         cap.release()

@@ -94,6 +94,10 @@ class SimulationParams(BaseModel):
     shot_noise_gain: float = Field(0.02, ge=0.0, le=1.0,
                                    description="shot noise variance per DN of signal")
     accelerometer: bool = True
+    marker: bool = Field(False, description="a green marker taped on the dorsal forearm near "
+                                            "the wrist (manifest 'marker')")
+    marker_size_mm: float = Field(35.0, ge=20.0, le=50.0,
+                                  description="side of the marker's (rounded) square")
     accel_rate_hz: float = Field(200.0, ge=50.0, le=5000.0)
     accel_offset_s: float = Field(2.37, ge=0.0, le=60.0,
                                   description="accelerometer-clock time of the first color frame")

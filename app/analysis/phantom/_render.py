@@ -26,6 +26,13 @@ import numpy as np
 
 from app.analysis.io.calibration import camera_to_color_px
 from app.analysis.phantom._geometry import HAND_TIP_M, ArmGeometry, body_joints_m
+from app.analysis.phantom._marker import (
+    MARKER_PROXIMAL_M,
+    MarkerPlacement,
+    paint_marker,
+    place_marker,
+    thumb_occluder,
+)
 from app.analysis.phantom._params import FOREARM_LENGTH_M, SimulationParams
 from app.analysis.recording import CameraIntrinsics
 
@@ -153,14 +160,28 @@ def arm_texture(clothing: str, palette: Palette, rng: np.random.Generator
         end_m = FOREARM_LENGTH_M + (JACKET_CUFF_M if clothing == "jacket" else -0.01)
         colour = np.where(np.less(S, end_m)[..., None], cloth, skin)
 
-    # Cylinder shading, lit from above (+r is up on the arm).
-    hw = _half_width_m(np.clip(S, 0.0, HAND_TIP_M), clothing)
-    q = np.clip(R / hw, -1.0, 1.0)
-    shade = 0.62 + 0.38 * np.sqrt(np.clip(1.0 - q * q, 0.0, 1.0)) + 0.08 * q
+    shade = cylinder_shade(S, R, clothing)
     colour = np.clip(colour * shade[..., None], 0, 255)
     alpha = mask.astype(np.float32)
     tex = np.concatenate([colour * alpha[..., None], alpha[..., None]], axis=2).astype(np.float32)
     return tex, float(_S_MIN_M), float(-r_max)
+
+
+def cylinder_shade(S: np.ndarray, R: np.ndarray, clothing: str) -> np.ndarray:
+    """Cylinder shading of the forearm and hand, lit from above (+r is up on the arm)."""
+    hw = _half_width_m(np.clip(S, 0.0, HAND_TIP_M), clothing)
+    q = np.clip(R / hw, -1.0, 1.0)
+    return 0.62 + 0.38 * np.sqrt(np.clip(1.0 - q * q, 0.0, 1.0)) + 0.08 * q
+
+
+def texture_grid(clothing: str) -> tuple[np.ndarray, np.ndarray]:
+    """The texture's ``(S, R)`` coordinates (m), as :func:`arm_texture` lays them."""
+    ns = int(round((_S_MAX_M - _S_MIN_M) / TEXEL_M)) + 1
+    r_max = _r_max_m(clothing)
+    nr = int(round(2 * r_max / TEXEL_M)) + 1
+    s = _S_MIN_M + TEXEL_M * np.arange(ns, dtype=np.float32)
+    r = -r_max + TEXEL_M * np.arange(nr, dtype=np.float32)
+    return np.meshgrid(s, r)
 
 
 def _folds(S: np.ndarray, R: np.ndarray, rng: np.random.Generator, n: int,
@@ -276,20 +297,70 @@ class ArmRenderer:
     """Render frames for given forearm angles (radians, 0 = rest)."""
 
     def __init__(self, params: SimulationParams, intr: CameraIntrinsics, arm: ArmGeometry,
-                 rng: np.random.Generator):
+                 rng: np.random.Generator, marker_rng: np.random.Generator | None = None):
         self.params, self.intr, self.arm = params, intr, arm
         self.ss = int(params.supersample)
         tex_rng, bg_rng, self._noise_rng, pal_rng = (np.random.default_rng(s)
                                                      for s in rng.integers(0, 2**63, 4))
         self.palette = Palette.random(pal_rng)
         self.background = background(params, intr, arm, self.palette, bg_rng)
-        self._build_sprite(arm_texture(params.clothing, self.palette, tex_rng))
+        texture = arm_texture(params.clothing, self.palette, tex_rng)
+        self.marker: MarkerPlacement | None = None
+        if params.marker:
+            texture = self._with_marker(texture, marker_rng or np.random.default_rng(0))
+        self._build_sprite(texture)
         self._bank = self._noise_bank()
         self._last_bank = -1
         self.e_px = camera_to_color_px(arm.elbow_m[None, :], intr)[0]
         self._A = arm.plane_to_image(intr)
         self._Ainv = np.linalg.inv(self._A)
         self.margin_px = int(np.ceil(24 * intr.width / 1920.0)) + 8
+        self._occluder = self._thumb() if (self.marker is not None
+                                           and params.pose == "limb_touching") else None
+
+    def _with_marker(self, texture: tuple[np.ndarray, float, float], rng: np.random.Generator
+                     ) -> tuple[np.ndarray, float, float]:
+        tex, s0, r0 = texture
+        S, R = texture_grid(self.params.clothing)
+        hw = float(_half_width_m(np.array([FOREARM_LENGTH_M - MARKER_PROXIMAL_M]),
+                                 self.params.clothing)[0])
+        self.marker = place_marker(self.params.marker_size_mm, hw, rng)
+        paint_marker(tex, s0, r0, TEXEL_M, self.marker,
+                     cylinder_shade(S, R, self.params.clothing), rng)
+        return tex, s0, r0
+
+    def marker_centre_px(self, theta_rad: np.ndarray | float = 0.0) -> np.ndarray:
+        """Image position of the marker's centre at forearm angles ``theta``: (N, 2), or
+        (2,) for a single angle."""
+        if self.marker is None:
+            raise ValueError("this phantom has no marker")
+        th = np.asarray(theta_rad, dtype=np.float64)
+        p = self.arm.point_m(np.atleast_1d(th), self.marker.along_m, self.marker.off_m)
+        px = camera_to_color_px(p, self.intr)
+        return px[0] if th.ndim == 0 else px
+
+    def _thumb(self) -> tuple[tuple[int, int, int, int], np.ndarray] | None:
+        assert self.marker is not None
+        return thumb_occluder(self.marker_centre_px(), self._A @ self.arm.perpendicular[:2],
+                              self._A @ self.arm.direction[:2], self.marker.size_m,
+                              self.palette.skin_bgr, self.intr.width, self.intr.height)
+
+    def _occlude(self, img: np.ndarray, origin: tuple[int, int]) -> None:
+        """Composite the static occluder (if any) over ``img``, whose pixel (0, 0) is the
+        image's ``origin`` (x, y)."""
+        if self._occluder is None:
+            return
+        (x0, y0, x1, y1), bgra = self._occluder
+        ox, oy = origin
+        h, w = img.shape[:2]
+        ax0, ay0 = max(x0, ox), max(y0, oy)
+        ax1, ay1 = min(x1, ox + w), min(y1, oy + h)
+        if ax1 <= ax0 or ay1 <= ay0:
+            return
+        patch = bgra[ay0 - y0:ay1 - y0, ax0 - x0:ax1 - x0]
+        sub = img[ay0 - oy:ay1 - oy, ax0 - ox:ax1 - ox]
+        sub *= 1.0 - patch[..., 3:4]
+        sub += patch[..., :3]
 
     # sprite at rest pose, in image-aligned coordinates
     def _build_sprite(self, texture: tuple[np.ndarray, float, float]) -> None:
@@ -390,6 +461,7 @@ class ArmRenderer:
             sub = region[y0 - fy0:y1 - fy0, x0 - fx0:x1 - fx0]
             sub *= (1.0 - alpha)
             sub += arm[..., :3]
+        self._occlude(region, (fx0, fy0))
         out[fy0:fy1, fx0:fx1] = self._noisy(region, rng)
         return out
 
@@ -402,4 +474,5 @@ class ArmRenderer:
             arm = self.render_arm(thetas_rad, box)
             alpha = np.clip(arm[..., 3:4], 0.0, 1.0)
             img[y0:y1, x0:x1] = img[y0:y1, x0:x1] * (1.0 - alpha) + arm[..., :3]
+        self._occlude(img, (0, 0))
         return img

@@ -77,7 +77,7 @@ class SimulationResult:
 def _streams(seed: int) -> dict[str, np.random.Generator]:
     """Independent random streams per component (adding one never shifts the others)."""
     names = ("geometry", "motion", "frames", "render", "noise", "skeleton", "accel", "passer_by",
-             "jitter")
+             "jitter", "marker")
     seqs = np.random.SeedSequence(seed).spawn(len(names))
     return {n: np.random.default_rng(s) for n, s in zip(names, seqs, strict=True)}
 
@@ -111,7 +111,7 @@ def build_scene(params: SimulationParams) -> Scene:
     intr = scaled_intrinsics(params.width, params.height)
     arm = make_arm(params, rng["geometry"])
     motion = build_motion(params, rng["motion"])
-    renderer = ArmRenderer(params, intr, arm, rng["render"])
+    renderer = ArmRenderer(params, intr, arm, rng["render"], rng["marker"])
     return Scene(rng=rng, intr=intr, arm=arm, motion=motion, renderer=renderer)
 
 
@@ -158,7 +158,22 @@ def _manifest(params: SimulationParams, video_rel: str) -> dict:
         m["accelerometer"] = {"file": ACCEL_PATH, "format": "csv", "channel": None, "units": "g",
                               "time_unit": "s", "device": "phantom (simulated Slam Stick X)",
                               "placement": "dorsal forearm near wrist"}
+    if params.marker:
+        m["marker"] = {"color": "green"}
     return m
+
+
+def _marker_truth(renderer: ArmRenderer, motion: WristMotion, t_s: np.ndarray) -> dict | None:
+    """The marker's placement on the forearm and its centre's image track."""
+    mk = renderer.marker
+    if mk is None:
+        return None
+    centre_px = renderer.marker_centre_px(motion.angle_rad(t_s)[0])
+    return {"color": "green", "size_mm": mk.size_m * 1e3, "along_m": mk.along_m,
+            "off_axis_m": mk.off_m, "angle_deg": float(np.rad2deg(mk.angle_rad)),
+            "along_fraction": mk.along_m / FOREARM_LENGTH_M,
+            "thumb_occluder": renderer.params.pose == "limb_touching",
+            "centre_px": [_round_list(p, 4) for p in centre_px]}
 
 
 def _round_list(a: np.ndarray, digits: int) -> list:
@@ -317,6 +332,7 @@ def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
                     "elbow_px": _round_list(camera_to_color_px(arm.elbow_m[None], intr)[0], 4)},
         "shake": shake,
         "accelerometer": accel_truth,
+        "marker": _marker_truth(renderer, motion, t_s),
         "skeleton": {"body_id": str(sk.body_id), "noise_mm": params.joint_noise_mm,
                      "noise_model": params.skeleton_noise,
                      "wrist_jitter_mm": (float(1e3 * np.median(jitter_std_m(

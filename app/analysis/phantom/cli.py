@@ -57,6 +57,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--body-format", choices=["long", "labanotation_wide"], default=d.body_format)
     p.add_argument("--no-accelerometer", action="store_true",
                    help="a routine (contactless) session")
+    p.add_argument("--marker", action="store_true",
+                   help="a green marker taped on the dorsal forearm near the wrist")
     p.add_argument("--archive", choices=["zip", "tar", "tar.gz"], default=None,
                    help="also pack the bundle as OUT/bundle.<fmt>")
     p.set_defaults(func=_run)
@@ -71,7 +73,8 @@ def _run(args: argparse.Namespace) -> int:
                                   seed=args.seed,
                                   width=args.width, height=args.height,
                                   body_format=args.body_format, shake_s=args.shake_s,
-                                  accelerometer=not args.no_accelerometer)
+                                  accelerometer=not args.no_accelerometer,
+                                  marker=args.marker)
     except ValidationError as exc:
         for err in exc.errors():
             loc = ".".join(str(x) for x in err["loc"]) or "parameters"

@@ -1,0 +1,337 @@
+"""The green-marker baseline (thesis §3.4.1): a marker on the wrist tracked in color.
+
+Steps
+-----
+1. **Seed labels** (:func:`seed_labels`), on the first frame of the tracked range
+   (the first stationary window's first frame: the limb is still there, unlike
+   during the voluntary shake): the neighbourhood of the skeleton's projected wrist
+   of radius :data:`SEARCH_RADIUS_MM` (the marker sits within a few cm of the wrist
+   joint; the skeleton's joint noise is a few mm, its latency a few mm more). Each
+   pixel's excess green ``g = G - max(R, B)`` is computed; the seed is the connected
+   region of ``g >= (g_max + g_median) / 2`` holding the greenest pixel, so the marker
+   is told from a green sleeve or jacket by being markedly greener than the
+   neighbourhood's typical pixel (halfway between the two: no tuned constant). The
+   greenest pixel must reach :data:`MIN_EXCESS_GREEN_DN`, and the region
+   :data:`MIN_MARKER_PX` pixels, or there is no marker. Negative labels: the
+   rest of the neighbourhood, outside a 2-pixel ring around the seed (its blurred,
+   chroma-subsampled edge belongs to neither class).
+2. **Linear Discriminant Analysis** (:func:`train_classifier`, scikit-learn) on four
+   features per pixel (:func:`pixel_features`): hue (as its circular distance from the
+   seed's median hue, degrees, so that a linear boundary can enclose the marker's hue
+   from both sides), saturation, value, and the radial distance from the approximate
+   centre (the previous centroid), in marker radii.
+3. **Tracking** (:func:`track_marker`): frame by frame, only a region of interest around
+   the previous centroid is decoded and classified; its size is the marker's radius
+   plus the farthest the wrist moves in one frame interval at
+   :data:`MAX_SPEED_MM_S`. The marker is the largest connected region of marker
+   pixels; it is *found* when its area lies between :data:`MIN_AREA_FRACTION` and
+   :data:`MAX_AREA_FRACTION` of the trained area (an occluded marker's centroid is
+   biased by the hidden part; a larger region has merged with something else). Its
+   centroid is the mean of its pixel coordinates. After a lost frame the search goes
+   back to the skeleton's wrist plus the marker's trained offset from it. A lost frame
+   is NaN, never interpolated.
+4. **Displacement** (:func:`marker_displacement_mm`): the centroid's ray scaled by the
+   depth (the window's median skeleton wrist depth: the bundle's depth frames are not
+   registered to the color image here), in camera space, along the forearm normal of
+   :mod:`app.analysis.geometry` (rotated into the color camera's frame), divided by the
+   marker's fraction of the elbow-wrist distance: the forearm turns about the elbow,
+   so a point a few cm proximal of the wrist moves that much less than the wrist that
+   every method reports.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
+
+from app.analysis.geometry import forearm_normal_m
+from app.analysis.recording import CameraIntrinsics, Extrinsics
+
+__all__ = ["MarkerModel", "MarkerNotFound", "MarkerTrack", "marker_displacement_mm",
+           "pixel_features", "seed_labels", "track_marker", "train_classifier"]
+
+#: Neighbourhood of the projected wrist searched for the marker, mm at the wrist's depth.
+SEARCH_RADIUS_MM = 80.0
+#: The greenest pixel of a marker exceeds max(R, B) by at least this much (8-bit DN):
+#: a saturated green under the clinic's light is 80-120 DN above its red and blue.
+MIN_EXCESS_GREEN_DN = 30.0
+#: Fewest pixels of a marker in the training frame (a 30 mm marker at 4.5 m is ~45 px).
+MIN_MARKER_PX = 12
+#: Pixels within this many pixels of the seed are neither marker nor background labels.
+EDGE_RING_PX = 2
+#: Fastest wrist motion followed between two frames, mm/s (a 20 mm peak-to-peak tremor
+#: at 12 Hz peaks at pi x 12 x 20 = 754 mm/s).
+MAX_SPEED_MM_S = 750.0
+#: The marker region's area against the trained area for a frame to count as found.
+MIN_AREA_FRACTION, MAX_AREA_FRACTION = 1.0 / 3.0, 2.5
+
+
+class MarkerNotFound(ValueError):
+    """No marker of the declared colour where it should be (the message says where)."""
+
+
+@dataclass(frozen=True)
+class MarkerModel:
+    """The trained classifier and what the training frame showed."""
+
+    lda: LinearDiscriminantAnalysis
+    hue_deg: float
+    area_px: float
+    radius_px: float
+    offset_px: np.ndarray
+    n_marker_px: int
+    n_background_px: int
+
+    def classify(self, features: np.ndarray) -> np.ndarray:
+        """Boolean marker mask of ``(..., 4)`` features."""
+        flat = features.reshape(-1, features.shape[-1])
+        return (self.lda.decision_function(flat) > 0).reshape(features.shape[:-1])
+
+
+@dataclass(frozen=True)
+class MarkerTrack:
+    """The marker's centroid per frame (``frame_index`` of the video), NaN where lost."""
+
+    frame_index: np.ndarray
+    centroid_px: np.ndarray
+    area_px: np.ndarray
+    found: np.ndarray
+    model: MarkerModel
+
+    def at(self, i0: int, i1: int) -> tuple[np.ndarray, np.ndarray]:
+        """Centroids and found flags of frames ``[i0, i1)`` (NaN / False outside the
+        tracked range)."""
+        idx = np.arange(i0, i1)
+        pos = idx - int(self.frame_index[0])
+        inside = (pos >= 0) & (pos < self.frame_index.size)
+        c = np.full((idx.size, 2), np.nan)
+        f = np.zeros(idx.size, bool)
+        c[inside] = self.centroid_px[pos[inside]]
+        f[inside] = self.found[pos[inside]]
+        return c, f
+
+
+# --------------------------------------------------------------------------- features
+def hsv_of(bgr: np.ndarray) -> np.ndarray:
+    """Hue (degrees 0-360), saturation and value (0-1) of uint8 BGR pixels, (..., 3)."""
+    hsv = cv2.cvtColor(np.ascontiguousarray(bgr, dtype=np.float32) * (1.0 / 255.0),
+                       cv2.COLOR_BGR2HSV)
+    return hsv
+
+
+def excess_green_dn(bgr: np.ndarray) -> np.ndarray:
+    """``G - max(R, B)`` of BGR pixels, 8-bit DN (float32)."""
+    b = bgr.astype(np.float32)
+    return b[..., 1] - np.maximum(b[..., 0], b[..., 2])
+
+
+def pixel_features(hsv: np.ndarray, hue_ref_deg: float, origin_px: tuple[float, float],
+                   centre_px: np.ndarray, radius_px: float) -> np.ndarray:
+    """The four LDA features of an HSV patch whose pixel (0, 0) is image pixel
+    ``origin_px``: hue distance from ``hue_ref_deg`` (degrees, 0-180), saturation, value,
+    and distance from ``centre_px`` in units of ``radius_px``. Returns ``(H, W, 4)``."""
+    h, w = hsv.shape[:2]
+    dh = np.abs(hsv[..., 0] - hue_ref_deg)
+    dh = np.minimum(dh, 360.0 - dh)
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    rad = np.hypot(xs + (origin_px[0] - centre_px[0]), ys + (origin_px[1] - centre_px[1]))
+    return np.stack([dh, hsv[..., 1], hsv[..., 2], rad / radius_px], axis=-1)
+
+
+def seed_labels(bgr: np.ndarray, centre_px: np.ndarray, radius_px: float,
+                origin_px: tuple[int, int] = (0, 0)) -> tuple[np.ndarray, np.ndarray]:
+    """Seed marker and background masks in a patch around the projected wrist (step 1).
+
+    ``bgr`` is the patch (uint8), its pixel (0, 0) the image's ``origin_px``;
+    ``centre_px`` the projected wrist and ``radius_px`` the search radius. Raises
+    :class:`MarkerNotFound` without a marker there.
+    """
+    h, w = bgr.shape[:2]
+    ys, xs = np.mgrid[0:h, 0:w]
+    near = np.hypot(xs + origin_px[0] - centre_px[0], ys + origin_px[1] - centre_px[1]) <= radius_px
+    if near.sum() < 4 * MIN_MARKER_PX:
+        raise MarkerNotFound("the wrist's neighbourhood lies outside the image")
+    g = excess_green_dn(bgr)
+    g_near = g[near]
+    peak = float(g_near.max())
+    if peak < MIN_EXCESS_GREEN_DN:
+        raise MarkerNotFound(f"no green within {SEARCH_RADIUS_MM:g} mm of the wrist (greenest "
+                             f"pixel {peak:.0f} DN above red and blue, a marker reaches "
+                             f"{MIN_EXCESS_GREEN_DN:g})")
+    threshold = 0.5 * (peak + float(np.median(g_near)))
+    mask = ((g >= threshold) & near).astype(np.uint8)
+    _, labels = cv2.connectedComponents(mask, connectivity=8)
+    gi = np.where(near, g, -np.inf)
+    iy, ix = np.unravel_index(int(np.argmax(gi)), gi.shape)
+    seed = labels == labels[iy, ix]
+    if seed.sum() < MIN_MARKER_PX:
+        raise MarkerNotFound(f"the green near the wrist covers {int(seed.sum())} pixels, "
+                             f"fewer than a marker's {MIN_MARKER_PX}")
+    ring = cv2.dilate(seed.astype(np.uint8), np.ones((2 * EDGE_RING_PX + 1,) * 2, np.uint8)) > 0
+    background = near & ~ring
+    return seed, background
+
+
+def train_classifier(bgr: np.ndarray, wrist_px: np.ndarray, radius_px: float,
+                     origin_px: tuple[int, int] = (0, 0)) -> tuple[MarkerModel, np.ndarray]:
+    """Seed labels and LDA on the training patch (steps 1-2).
+
+    Returns the model and the seed's centroid (image pixels)."""
+    seed, background = seed_labels(bgr, wrist_px, radius_px, origin_px)
+    ys, xs = np.nonzero(seed)
+    centroid = np.array([xs.mean() + origin_px[0], ys.mean() + origin_px[1]])
+    area = float(seed.sum())
+    marker_radius = float(np.sqrt(area / np.pi))
+    hsv = hsv_of(bgr)
+    hue = float(np.degrees(np.angle(np.mean(np.exp(1j * np.radians(hsv[..., 0][seed]))))) % 360)
+    feats = pixel_features(hsv, hue, origin_px, centroid, marker_radius)
+    x = np.concatenate([feats[seed], feats[background]])
+    y = np.concatenate([np.ones(int(seed.sum()), int), np.zeros(int(background.sum()), int)])
+    lda = LinearDiscriminantAnalysis()
+    lda.fit(x, y)
+    model = MarkerModel(lda=lda, hue_deg=hue, area_px=area, radius_px=marker_radius,
+                        offset_px=centroid - np.asarray(wrist_px, float),
+                        n_marker_px=int(seed.sum()), n_background_px=int(background.sum()))
+    return model, centroid
+
+
+# --------------------------------------------------------------------------- tracking
+def _box(centre_px: np.ndarray, half_px: float, width: int, height: int
+         ) -> tuple[int, int, int, int] | None:
+    x0 = max(0, int(np.floor(centre_px[0] - half_px)))
+    y0 = max(0, int(np.floor(centre_px[1] - half_px)))
+    x1 = min(width, int(np.ceil(centre_px[0] + half_px)) + 1)
+    y1 = min(height, int(np.ceil(centre_px[1] + half_px)) + 1)
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return None
+    return x0, y0, x1, y1
+
+
+def locate(model: MarkerModel, bgr: np.ndarray, origin_px: tuple[int, int],
+           centre_px: np.ndarray) -> tuple[np.ndarray, float]:
+    """The marker's centroid (image pixels) and area in one ROI patch, classified with
+    ``model`` around the approximate ``centre_px``; NaN centroid and the largest area
+    seen when the marker is not found there."""
+    feats = pixel_features(hsv_of(bgr), model.hue_deg, origin_px, centre_px, model.radius_px)
+    mask = model.classify(feats).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n < 2:
+        return np.full(2, np.nan), 0.0
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    area = float(stats[k, cv2.CC_STAT_AREA])
+    if not MIN_AREA_FRACTION * model.area_px <= area <= MAX_AREA_FRACTION * model.area_px:
+        return np.full(2, np.nan), area
+    ys, xs = np.nonzero(labels == k)
+    return np.array([xs.mean() + origin_px[0], ys.mean() + origin_px[1]]), area
+
+
+def track_marker(frames: Iterable, first_index: int, wrist_px: np.ndarray,
+                 px_per_mm: np.ndarray, frame_times_s: np.ndarray, width: int, height: int,
+                 progress: Callable[[float], None] | None = None) -> MarkerTrack:
+    """Train on the first frame and follow the marker over every frame (step 3).
+
+    Parameters
+    ----------
+    frames : :class:`~app.analysis.io.video.ColorFrame` objects (``rows(y0, y1)``),
+        frames ``first_index, first_index + 1, ...`` of the video.
+    wrist_px, px_per_mm, frame_times_s : the skeleton's projected wrist (N, 2), the image
+        scale at the wrist's depth (N,) and the frame times (N,), indexed by the video's
+        frame index.
+
+    Raises :class:`MarkerNotFound` when the training frame shows no marker.
+    """
+    idx, cents, areas = [], [], []
+    model: MarkerModel | None = None
+    prev = np.full(2, np.nan)
+    for k, frame in enumerate(frames):
+        i = first_index + k
+        if model is None:
+            radius = SEARCH_RADIUS_MM * float(px_per_mm[i])
+            box = _box(wrist_px[i], radius, width, height)
+            if box is None:
+                raise MarkerNotFound("the wrist is outside the image in the first frame")
+            x0, y0, x1, y1 = box
+            patch = frame.rows(y0, y1)[:, x0:x1]
+            model, prev = train_classifier(patch, wrist_px[i], radius, (x0, y0))
+            c, a = prev, model.area_px
+        else:
+            dt = float(frame_times_s[i] - frame_times_s[i - 1]) if i > 0 else 0.0
+            step = MAX_SPEED_MM_S * max(dt, 0.0) * float(px_per_mm[i])
+            if np.isfinite(prev).all():
+                centre, half = prev, model.radius_px + step + 2.0
+            else:  # lost: back to the skeleton's wrist plus the trained offset
+                centre = wrist_px[i] + model.offset_px
+                half = model.radius_px + SEARCH_RADIUS_MM * 0.5 * float(px_per_mm[i])
+            box = _box(centre, half, width, height) if np.isfinite(centre).all() else None
+            if box is None:
+                c, a = np.full(2, np.nan), 0.0
+            else:
+                x0, y0, x1, y1 = box
+                c, a = locate(model, frame.rows(y0, y1)[:, x0:x1], (x0, y0), centre)
+        idx.append(i)
+        cents.append(c)
+        areas.append(a)
+        prev = c
+        if progress is not None and k % 30 == 0:
+            progress(float(k))
+    if model is None:
+        raise MarkerNotFound("no frame to track the marker in")
+    centroid = np.array(cents, float).reshape(-1, 2)
+    return MarkerTrack(frame_index=np.array(idx), centroid_px=centroid,
+                       area_px=np.array(areas, float),
+                       found=np.isfinite(centroid).all(axis=1), model=model)
+
+
+# --------------------------------------------------------------------------- displacement
+def _rays(centroid_px: np.ndarray, intr: CameraIntrinsics) -> np.ndarray:
+    """Camera-axes ``(x/z, y/z)`` of color pixels (undistorted), (N, 2)."""
+    pts = np.asarray(centroid_px, np.float64).reshape(-1, 1, 2)
+    if any(intr.distortion):
+        k = np.array([[intr.fx, 0, intr.cx], [0, intr.fy, intr.cy], [0, 0, 1]])
+        norm = cv2.undistortPoints(pts, k, np.asarray(intr.distortion, np.float64)).reshape(-1, 2)
+    else:
+        norm = np.column_stack([(pts[:, 0, 0] - intr.cx) / intr.fx,
+                                (pts[:, 0, 1] - intr.cy) / intr.fy])
+    return norm * np.array([1.0, -1.0])  # v grows with -y
+
+
+def along_fraction(centroid_px: np.ndarray, elbow_px: np.ndarray, wrist_px: np.ndarray
+                   ) -> float:
+    """Where the marker sits between elbow (0) and wrist (1): the median projection of
+    its centroid on the elbow-wrist segment, in pixels."""
+    d = np.asarray(wrist_px, float) - np.asarray(elbow_px, float)
+    rel = np.asarray(centroid_px, float) - np.asarray(elbow_px, float)
+    frac = np.sum(rel * d, axis=1) / np.sum(d * d, axis=1)
+    return float(np.nanmedian(frac))
+
+
+#: The marker's along-forearm fraction accepted: it is taped near the wrist.
+MIN_ALONG_FRACTION, MAX_ALONG_FRACTION = 0.5, 1.2
+
+
+def marker_displacement_mm(centroid_px: np.ndarray, depth_m: float, intr: CameraIntrinsics,
+                           elbow_m: np.ndarray, wrist_m: np.ndarray, elbow_px: np.ndarray,
+                           wrist_px: np.ndarray, side: str,
+                           depth_to_color: Extrinsics | None = None) -> np.ndarray:
+    """The wrist's displacement along the forearm normal, mm, from the marker's centroids
+    of one window (step 4). Raises ``ValueError`` for a lost frame, an unknown depth or
+    a marker that does not sit near the wrist."""
+    c = np.asarray(centroid_px, np.float64)
+    lost = ~np.isfinite(c).all(axis=1)
+    if lost.any():
+        raise ValueError(f"the marker was not found in {int(lost.sum())} of {lost.size} frames")
+    if not (np.isfinite(depth_m) and depth_m > 0):
+        raise ValueError("the wrist's depth is unknown")
+    frac = along_fraction(c, elbow_px, wrist_px)
+    if not MIN_ALONG_FRACTION <= frac <= MAX_ALONG_FRACTION:
+        raise ValueError(f"the marker sits at {frac:.2f} of the elbow-wrist distance, not near "
+                         f"the wrist ({MIN_ALONG_FRACTION:g}-{MAX_ALONG_FRACTION:g})")
+    xy_m = _rays(c, intr) * depth_m
+    normal = forearm_normal_m(elbow_m, wrist_m, side)
+    if depth_to_color is not None:
+        normal = np.asarray(depth_to_color.rotation, np.float64) @ normal
+    xy = xy_m - np.median(xy_m, axis=0)
+    return (xy @ normal[:2]) * 1000.0 / frac
