@@ -1,5 +1,6 @@
-"""Accuracy of POFF and the Kinect baseline on the phantom grid, condition by condition
-beside the thesis's Table 6.1, and POFF's amplitude through each station codec.
+"""Accuracy of POFF, the Kinect baseline and the green marker on the phantom grid,
+condition by condition beside the thesis's Table 6.1, and POFF's amplitude through each
+station codec.
 
     nice -n 10 .venv/bin/python bench/accuracy.py             # default grid (small)
     nice -n 10 .venv/bin/python bench/accuracy.py --full      # every cell (hours)
@@ -7,8 +8,8 @@ beside the thesis's Table 6.1, and POFF's amplitude through each station codec.
 
 A cell is one phantom (``app.analysis.phantom``, 1080p, ``--seconds`` long, a voluntary
 shake at 0.5-3.5 s, then the tremor at a frequency drawn in 3.5-7.5 Hz from the cell's
-seed) analysed with the default parameters (4 s windows, 2 s hop, ``roi``) and each
-requested flow. Dimensions:
+seed, a 35 mm green marker taped near the wrist, ``--marker``) analysed with the default
+parameters (4 s windows, 2 s hop, ``roi``) and each requested flow. Dimensions:
 
 * condition: Table 6.1's rows: stretched arm (t-shirt), vertical arm, limb touching the
   body (both in a t-shirt), sleeve and jacket (both stretched);
@@ -24,9 +25,10 @@ conditions x distances x amplitudes x codecs.
 
 Figures per method: the frequency MAE (Hz) over *every* stationary window after the shake
 (flags ignored, as Table 6.1 reports estimates) and over the *usable* ones (with counts),
-and POFF's summary amplitude against the truth (mean absolute relative error; cells within
-the goal ``10 % + 0.1 mm``). The codec table gives POFF's summary amplitude over the truth:
-median and range over the cells. Phantoms are cached under ``--cache`` and reused.
+and POFF's and the marker's summary amplitude against the truth (mean absolute relative
+error; cells within the goal ``10 % + 0.1 mm``). The codec table gives POFF's summary
+amplitude over the truth: median and range over the cells. Phantoms are cached under
+``--cache`` and reused.
 """
 from __future__ import annotations
 
@@ -55,7 +57,7 @@ CODECS = {"MJPEG q95": {"codec": "mjpg"},
           "MPEG-4 (OpenCV default)": {"codec": "mp4v"},
           "H.264 CRF 18": {"codec": "h264", "h264_crf": 18},
           "H.264 CRF 12": {"codec": "h264", "h264_crf": 12}}
-METHODS = ("poff", "kinect")
+METHODS = ("poff", "kinect", "marker")
 
 #: Table 6.1 of the thesis (/work/shared/seeds/000_b5c877c9dfdeae3f.txt): mean absolute
 #: frequency error (Hz) of the Kinect, POFF and the marker, the accelerometer as truth.
@@ -111,12 +113,12 @@ def _phantom(cache: Path, cell: dict, seconds: float) -> tuple[Path, dict]:
     freq_hz = round(float(np.random.default_rng(seed).uniform(3.5, 7.5)), 3)
     pose, clothing = CONDITIONS[cond]
     slug = "".join(ch if ch.isalnum() else "-" for ch in f"{cond}_{codec}")
-    tag = f"{slug}_{amp:g}mm_{dist:g}m_{seconds:g}s"
+    tag = f"{slug}_{amp:g}mm_{dist:g}m_{seconds:g}s_marker"
     out = cache / f"grid_{tag}"
     if not (out / "truth.json").is_file():
         simulate_bundle(out, _params(amp, distance_m=dist, pose=pose, clothing=clothing,
                                      seconds=seconds, freq_hz=freq_hz, seed=seed,
-                                     **CODECS[codec]))
+                                     marker=True, **CODECS[codec]))
     return out / "bundle", json.loads((out / "truth.json").read_text())
 
 
@@ -154,7 +156,12 @@ def run_cell(args: tuple) -> list[dict]:
                              error=f"{type(exc).__name__}: {exc}") for name in METHODS)
             continue
         for name in METHODS:
-            row = _method_row(cell, flow, name, getattr(report.methods, name), truth)
+            method = getattr(report.methods, name)
+            if method is None:
+                rows.append(dict(cell, flow=flow, method=name, missing=True,
+                                 error=f"no {name} result"))
+                continue
+            row = _method_row(cell, flow, name, method, truth)
             row.update(seconds=time.perf_counter() - t0, flow_used=report.flow_used,
                        warnings=list(report.warnings))
             rows.append(row)
@@ -215,15 +222,19 @@ def table_6_1(rows: list[dict], flow: str) -> list[str]:
     rows = [r for r in rows if r["flow"] == flow]
     lines = ["| Table 6.1 row | thesis Kinect Hz | thesis POFF Hz | thesis marker Hz | "
              "phantom Kinect Hz all | Kinect Hz usable (n) | phantom POFF Hz all | "
-             "POFF Hz usable (n) | POFF amplitude error (ok) | cells |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "POFF Hz usable (n) | phantom marker Hz all | marker Hz usable (n) | "
+             "POFF amplitude error (ok) | marker amplitude error (ok) | cells |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for key, sel in _table_6_1_rows(rows).items():
         k_all, k_use = _freq_cells(sel, "kinect")
         p_all, p_use = _freq_cells(sel, "poff")
+        m_all, m_use = _freq_cells(sel, "marker")
         thesis = " | ".join(f"{v:g}" for v in TABLE_6_1[key])
         poff = [r for r in sel if r["method"] == "poff" and not r["missing"]]
+        marker = [r for r in sel if r["method"] == "marker" and not r["missing"]]
         lines.append(f"| {key[0]}: {key[1]} | {thesis} | {k_all} | {k_use} | {p_all} | {p_use} "
-                     f"| {_amp_err(poff)} | {len(poff)} |")
+                     f"| {m_all} | {m_use} | {_amp_err(poff)} | {_amp_err(marker)} "
+                     f"| {len(poff)} |")
     return lines
 
 
@@ -250,20 +261,27 @@ def table_codecs(rows: list[dict], flow: str) -> list[str]:
 
 def table_cells(rows: list[dict], flow: str) -> list[str]:
     """Markdown: one line per POFF cell (amplitude read, flow used, frequency error)."""
-    lines = ["| condition | codec | distance m | amplitude mm | read mm | flow used | "
-             "POFF MAE Hz all | Kinect MAE Hz all |", "|---|---|---:|---:|---:|---|---:|---:|"]
+    lines = ["| condition | codec | distance m | amplitude mm | read mm | marker read mm | "
+             "flow used | POFF MAE Hz all | Kinect MAE Hz all | marker MAE Hz all |",
+             "|---|---|---:|---:|---:|---:|---|---:|---:|---:|"]
     sel = sorted((r for r in rows if r["flow"] == flow and r["method"] == "poff"),
                  key=lambda r: (r["condition"], r["codec"], r["distance_m"], r["amplitude_mm"]))
     for r in sel:
-        k = next((q for q in rows if q["flow"] == flow and q["method"] == "kinect"
-                  and all(q[f] == r[f] for f in ("condition", "codec", "distance_m",
-                                                 "amplitude_mm"))), None)
-        read = "failed" if r["missing"] or r["amplitude_est_mm"] is None \
-            else f"{r['amplitude_est_mm']:.3f}"
+        def twin(method: str, r=r) -> dict | None:
+            return next((q for q in rows if q["flow"] == flow and q["method"] == method
+                         and all(q[f] == r[f] for f in ("condition", "codec", "distance_m",
+                                                        "amplitude_mm"))), None)
+
+        def read(q: dict | None) -> str:
+            return ("failed" if q is None or q["missing"] or q["amplitude_est_mm"] is None
+                    else f"{q['amplitude_est_mm']:.3f}")
+
+        k, m = twin("kinect"), twin("marker")
         lines.append(f"| {r['condition']} | {r['codec']} | {r['distance_m']:g} | "
-                     f"{r['amplitude_mm']:g} | {read} | {r.get('flow_used', '-')} | "
-                     f"{_mae(r.get('err_all_hz', []))} | "
-                     f"{_mae(k.get('err_all_hz', [])) if k else '-'} |")
+                     f"{r['amplitude_mm']:g} | {read(r)} | {read(m)} | "
+                     f"{r.get('flow_used', '-')} | {_mae(r.get('err_all_hz', []))} | "
+                     f"{_mae(k.get('err_all_hz', [])) if k else '-'} | "
+                     f"{_mae(m.get('err_all_hz', [])) if m else '-'} |")
     return lines
 
 

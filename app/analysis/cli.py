@@ -73,6 +73,8 @@ def _run_analyze(args: argparse.Namespace) -> int:
         lines += _summary_lines("POFF", report.methods.poff)
         lines += _summary_lines("Kinect", report.methods.kinect)
         lines += _summary_lines("accelerometer", report.methods.accelerometer)
+        if report.methods.marker is not None:
+            lines += _summary_lines("marker", report.methods.marker)
         lines.append(LEGEND)
         lines += [f"warning: {w}" for w in report.warnings]
         print("\n".join(lines))
@@ -105,7 +107,7 @@ def _window_options(p: argparse.ArgumentParser) -> None:
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``analyze`` and ``analyze-accel`` to the ``tremor`` command tree."""
     p = subparsers.add_parser(
-        "analyze", help="analyse a session bundle (POFF, Kinect, accelerometer)",
+        "analyze", help="analyse a session bundle (POFF, Kinect, accelerometer, marker)",
         description=(
             "Analyse a session bundle (directory, .zip, .tar, .tar.gz) and print its report."
         ))

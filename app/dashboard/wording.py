@@ -24,6 +24,7 @@ STAGE_WORDS: dict[str, str] = {
     "decode": "decoding the video",
     "flow": "computing the optical flow",
     "spectra": "computing the spectra",
+    "marker": "tracking the marker",
     "accelerometer": "processing the accelerometer",
     "alignment": "aligning the clocks",
     "store": "storing the results",

@@ -28,7 +28,7 @@ METHODS = {
     "poff": ("POFF (Pose and Optical Flow Fusion)", "Kinect v2 color and body stream"),
     "kinect": ("Kinect skeleton", "Kinect v2 body stream"),
     "accelerometer": ("Wrist accelerometer", "wrist accelerometer"),
-    "marker": ("Green wrist marker", "Kinect v2 color and depth stream"),
+    "marker": ("Green wrist marker", "Kinect v2 color stream"),
     "fusion": ("Camera and IMU Kalman fusion", "Kinect v2 color stream and wrist IMU"),
 }
 _ABSENT = {"no_tremor": ("not-applicable", "Not Applicable")}

@@ -14,8 +14,8 @@ from typing import Any
 
 from app.research.statistics import agreement
 
-METHODS = ("kinect", "poff")
-METHOD_LABELS = {"kinect": "Kinect", "poff": "POFF"}
+METHODS = ("kinect", "poff", "marker")
+METHOD_LABELS = {"kinect": "Kinect", "poff": "POFF", "marker": "Marker"}
 QUANTITIES = (("peak_to_peak", "Peak to peak (mm)"), ("frequency", "Frequency (Hz)"))
 
 #: Amplitude classes of Table 6.1, on the reference's peak-to-peak amplitude (mm).
