@@ -319,6 +319,10 @@ def iter_gray_roi_frames(path: Path | str, roi_px: tuple[int, int, int, int], st
         cap.release()
 
 
+#: Rows decoded beyond a color band on each side (chroma upsampling context).
+CHROMA_CONTEXT_PX = 16
+
+
 class ColorFrame:
     """One color frame whose BGR rows are decoded on demand, band by band.
 
@@ -349,20 +353,38 @@ class ColorFrame:
         if not 0 <= y0_px < y1_px:
             raise ValueError(f"need 0 <= y0_px < y1_px, got {y0_px}, {y1_px}")
         if self._image is None and self._packet is not None:
-            sj = simplejpeg_module()
-            try:
-                band = None if sj is None else jpeg_restart_band(self._packet, y0_px, y1_px)
-            except ValueError:
-                band = None
+            band = self._band(y0_px, y1_px)
             if band is not None:
-                data, offset, exact = band
-                try:
-                    bgr = sj.decode_jpeg(data, colorspace="BGR", strict=exact)
-                except ValueError:
-                    bgr = None
-                if bgr is not None and bgr.shape[0] >= offset + y1_px - y0_px:
-                    return bgr[offset:offset + y1_px - y0_px]
+                return band
         return self._whole()[y0_px:y1_px]
+
+    def _band(self, y0_px: int, y1_px: int) -> np.ndarray | None:
+        """The rows from a cut JPEG, or None where the packet does not allow it. The cut
+        reaches :data:`CHROMA_CONTEXT_PX` rows past the band on both sides: 4:2:0 chroma
+        is upsampled from its neighbouring rows, which a cut at the band's edge lacks."""
+        sj = simplejpeg_module()
+        if sj is None:
+            return None
+        assert self._packet is not None
+        lo = max(0, y0_px - CHROMA_CONTEXT_PX)
+        band = None
+        for hi in (y1_px + CHROMA_CONTEXT_PX, y1_px):  # the second at the image's bottom
+            try:
+                band = jpeg_restart_band(self._packet, lo, hi)
+                break
+            except ValueError:
+                continue
+        if band is None:
+            return None
+        data, offset, exact = band
+        try:
+            bgr = sj.decode_jpeg(data, colorspace="BGR", strict=exact)
+        except ValueError:
+            return None
+        first = offset + (y0_px - lo)
+        if bgr.shape[0] < first + y1_px - y0_px:
+            return None
+        return bgr[first:first + y1_px - y0_px]
 
 
 def iter_color_frames(path: Path | str, start: int = 0, stop: int | None = None, *,
