@@ -7,14 +7,14 @@ Steps
    during the voluntary shake): the neighbourhood of the skeleton's projected wrist
    of radius :data:`SEARCH_RADIUS_MM` (the marker sits within a few cm of the wrist
    joint; the skeleton's joint noise is a few mm, its latency a few mm more). Each
-   pixel's excess green ``g = G - max(R, B)`` is computed; the seed is the connected
-   region of ``g >= (g_max + g_median) / 2`` holding the greenest pixel, so the marker
-   is told from a green sleeve or jacket by being markedly greener than the
-   neighbourhood's typical pixel (halfway between the two: no tuned constant). The
-   greenest pixel must reach :data:`MIN_EXCESS_GREEN_DN`, and the region
-   :data:`MIN_MARKER_PX` pixels, or there is no marker. Negative labels: the
-   rest of the neighbourhood, outside a 2-pixel ring around the seed (its blurred,
-   chroma-subsampled edge belongs to neither class).
+   pixel's excess green ``g = G - max(R, B)`` is thresholded at levels from
+   :data:`MIN_EXCESS_GREEN_DN` to the greenest pixel; the seed is the region, over all
+   levels, that lies wholly inside the neighbourhood (a green poster or door frame
+   behind the arm reaches past it), has a marker's area, and stands out most from the
+   ring around it (so a green sleeve or jacket under the marker is told from it by
+   contrast, not by a tuned colour). Negative labels: the rest of the neighbourhood,
+   outside a 2-pixel ring around the seed (its blurred, chroma-subsampled edge belongs
+   to neither class).
 2. **Linear Discriminant Analysis** (:func:`train_classifier`, scikit-learn) on four
    features per pixel (:func:`pixel_features`): hue (as its circular distance from the
    seed's median hue, degrees, so that a linear boundary can enclose the marker's hue
@@ -27,7 +27,12 @@ Steps
    pixels; it is *found* when its area lies between :data:`MIN_AREA_FRACTION` and
    :data:`MAX_AREA_FRACTION` of the trained area (an occluded marker's centroid is
    biased by the hidden part; a larger region has merged with something else). Its
-   centroid is the mean of its pixel coordinates. After a lost frame the search goes
+   centroid is the mean of the coordinates of the pixels within 2 pixels of that region
+   that the colour alone calls marker (the discriminant with the radial feature at 0):
+   the radial feature picks the marker out of other green things, but left to decide
+   the marker's edge pixels it favours those near the previous centroid and pulls the
+   centroid back towards it (on the phantom, a 2 mm peak-to-peak tremor at 3 m read
+   9 % small). After a lost frame the search goes
    back to the skeleton's wrist plus the marker's trained offset from it. A lost frame
    is NaN, never interpolated.
 4. **Displacement** (:func:`marker_displacement_mm`): the centroid's ray scaled by the
@@ -60,6 +65,8 @@ SEARCH_RADIUS_MM = 80.0
 MIN_EXCESS_GREEN_DN = 30.0
 #: Fewest pixels of a marker in the training frame (a 30 mm marker at 4.5 m is ~45 px).
 MIN_MARKER_PX = 12
+#: Thresholds tried on the excess green when seeding (between the minimum and the peak).
+SEED_LEVELS = 16
 #: Pixels within this many pixels of the seed are neither marker nor background labels.
 EDGE_RING_PX = 2
 #: Fastest wrist motion followed between two frames, mm/s (a 20 mm peak-to-peak tremor
@@ -132,7 +139,8 @@ def pixel_features(hsv: np.ndarray, hue_ref_deg: float, origin_px: tuple[float, 
                    centre_px: np.ndarray, radius_px: float) -> np.ndarray:
     """The four LDA features of an HSV patch whose pixel (0, 0) is image pixel
     ``origin_px``: hue distance from ``hue_ref_deg`` (degrees, 0-180), saturation, value,
-    and distance from ``centre_px`` in units of ``radius_px``. Returns ``(H, W, 4)``."""
+    and the distance from ``centre_px`` in units of ``radius_px``. Returns
+    ``(H, W, 4)``."""
     h, w = hsv.shape[:2]
     dh = np.abs(hsv[..., 0] - hue_ref_deg)
     dh = np.minimum(dh, 360.0 - dh)
@@ -141,38 +149,61 @@ def pixel_features(hsv: np.ndarray, hue_ref_deg: float, origin_px: tuple[float, 
     return np.stack([dh, hsv[..., 1], hsv[..., 2], rad / radius_px], axis=-1)
 
 
+def _ring_mean(g: np.ndarray, region: np.ndarray, near: np.ndarray) -> float:
+    """Mean of ``g`` over the 2-pixel ring just outside ``region`` (within ``near``)."""
+    k = np.ones((2 * EDGE_RING_PX + 1,) * 2, np.uint8)
+    ring = (cv2.dilate(region.astype(np.uint8), k) > 0) & ~region & near
+    return float(g[ring].mean()) if ring.any() else float("nan")
+
+
 def seed_labels(bgr: np.ndarray, centre_px: np.ndarray, radius_px: float,
-                origin_px: tuple[int, int] = (0, 0)) -> tuple[np.ndarray, np.ndarray]:
+                origin_px: tuple[int, int] = (0, 0), max_side_px: float | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
     """Seed marker and background masks in a patch around the projected wrist (step 1).
 
     ``bgr`` is the patch (uint8), its pixel (0, 0) the image's ``origin_px``;
-    ``centre_px`` the projected wrist and ``radius_px`` the search radius. Raises
-    :class:`MarkerNotFound` without a marker there.
+    ``centre_px`` the projected wrist, ``radius_px`` the search radius and
+    ``max_side_px`` the largest marker side accepted (default: half the radius).
+    Candidates are the connected regions of ``g >= t`` (excess green) for thresholds
+    ``t`` in :data:`SEED_LEVELS` steps from :data:`MIN_EXCESS_GREEN_DN` to the
+    neighbourhood's greenest pixel, that lie wholly inside the neighbourhood (a green
+    object behind the arm reaches past it) and whose area suits a marker; the seed is
+    the one that stands out most from its surroundings (mean ``g`` inside minus in the
+    2-pixel ring around it). Raises :class:`MarkerNotFound` without a marker there.
     """
     h, w = bgr.shape[:2]
     ys, xs = np.mgrid[0:h, 0:w]
-    near = np.hypot(xs + origin_px[0] - centre_px[0], ys + origin_px[1] - centre_px[1]) <= radius_px
+    dist = np.hypot(xs + origin_px[0] - centre_px[0], ys + origin_px[1] - centre_px[1])
+    near = dist <= radius_px
+    inner = dist <= radius_px - 1.5
     if near.sum() < 4 * MIN_MARKER_PX:
         raise MarkerNotFound("the wrist's neighbourhood lies outside the image")
     g = excess_green_dn(bgr)
-    g_near = g[near]
-    peak = float(g_near.max())
+    peak = float(g[near].max())
     if peak < MIN_EXCESS_GREEN_DN:
         raise MarkerNotFound(f"no green within {SEARCH_RADIUS_MM:g} mm of the wrist (greenest "
                              f"pixel {peak:.0f} DN above red and blue, a marker reaches "
                              f"{MIN_EXCESS_GREEN_DN:g})")
-    threshold = 0.5 * (peak + float(np.median(g_near)))
-    mask = ((g >= threshold) & near).astype(np.uint8)
-    _, labels = cv2.connectedComponents(mask, connectivity=8)
-    gi = np.where(near, g, -np.inf)
-    iy, ix = np.unravel_index(int(np.argmax(gi)), gi.shape)
-    seed = labels == labels[iy, ix]
-    if seed.sum() < MIN_MARKER_PX:
-        raise MarkerNotFound(f"the green near the wrist covers {int(seed.sum())} pixels, "
-                             f"fewer than a marker's {MIN_MARKER_PX}")
-    ring = cv2.dilate(seed.astype(np.uint8), np.ones((2 * EDGE_RING_PX + 1,) * 2, np.uint8)) > 0
-    background = near & ~ring
-    return seed, background
+    max_area = (0.5 * radius_px if max_side_px is None else max_side_px) ** 2 * 1.5
+    best, best_contrast = None, -np.inf
+    for t in np.linspace(MIN_EXCESS_GREEN_DN, peak, SEED_LEVELS, endpoint=False):
+        mask = ((g >= t) & near).astype(np.uint8)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        for k in range(1, n):
+            area = stats[k, cv2.CC_STAT_AREA]
+            if not MIN_MARKER_PX <= area <= max_area:
+                continue
+            region = labels == k
+            if not inner[region].all():
+                continue
+            contrast = float(g[region].mean()) - _ring_mean(g, region, near)
+            if contrast > best_contrast:
+                best, best_contrast = region, contrast
+    if best is None:
+        raise MarkerNotFound(f"no green region of a marker's size stands out within "
+                             f"{SEARCH_RADIUS_MM:g} mm of the wrist")
+    ring = cv2.dilate(best.astype(np.uint8), np.ones((2 * EDGE_RING_PX + 1,) * 2, np.uint8)) > 0
+    return best, near & ~ring
 
 
 def train_classifier(bgr: np.ndarray, wrist_px: np.ndarray, radius_px: float,
@@ -213,8 +244,8 @@ def _box(centre_px: np.ndarray, half_px: float, width: int, height: int
 def locate(model: MarkerModel, bgr: np.ndarray, origin_px: tuple[int, int],
            centre_px: np.ndarray) -> tuple[np.ndarray, float]:
     """The marker's centroid (image pixels) and area in one ROI patch, classified with
-    ``model`` around the approximate ``centre_px``; NaN centroid and the largest area
-    seen when the marker is not found there."""
+    ``model`` around the approximate ``centre_px`` (step 3); NaN centroid and the largest
+    area seen when the marker is not found there."""
     feats = pixel_features(hsv_of(bgr), model.hue_deg, origin_px, centre_px, model.radius_px)
     mask = model.classify(feats).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
@@ -224,7 +255,11 @@ def locate(model: MarkerModel, bgr: np.ndarray, origin_px: tuple[int, int],
     area = float(stats[k, cv2.CC_STAT_AREA])
     if not MIN_AREA_FRACTION * model.area_px <= area <= MAX_AREA_FRACTION * model.area_px:
         return np.full(2, np.nan), area
-    ys, xs = np.nonzero(labels == k)
+    near = cv2.dilate((labels == k).astype(np.uint8),
+                      np.ones((2 * EDGE_RING_PX + 1,) * 2, np.uint8)) > 0
+    colour = feats.copy()
+    colour[..., 3] = 0.0  # the colour's own verdict on the region's edge (see step 3)
+    ys, xs = np.nonzero(near & model.classify(colour))
     return np.array([xs.mean() + origin_px[0], ys.mean() + origin_px[1]]), area
 
 
