@@ -50,7 +50,8 @@ log = logging.getLogger(__name__)
 
 #: Overall percent at the start and end of each stage (the analysis reports 0..1 within one).
 STAGE_PCT = {"decode": (0.0, 10.0), "flow": (10.0, 60.0), "spectra": (60.0, 75.0),
-             "marker": (75.0, 80.0), "accelerometer": (75.0, 85.0), "alignment": (85.0, 95.0), "store": (95.0, 100.0)}
+             "marker": (75.0, 80.0), "accelerometer": (75.0, 85.0), "alignment": (85.0, 95.0),
+             "store": (95.0, 100.0)}
 
 
 class LeaseLost(RuntimeError):
