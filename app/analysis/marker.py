@@ -285,21 +285,25 @@ def track_marker(frames: Iterable, first_index: int, wrist_px: np.ndarray,
         i = first_index + k
         if model is None:
             radius = SEARCH_RADIUS_MM * float(px_per_mm[i])
-            box = _box(wrist_px[i], radius, width, height)
+            known = np.isfinite(wrist_px[i]).all() and np.isfinite(radius) and radius > 0
+            box = _box(wrist_px[i], radius, width, height) if known else None
             if box is None:
-                raise MarkerNotFound("the wrist is outside the image in the first frame")
+                raise MarkerNotFound("the wrist's position or depth is unknown, or outside the "
+                                     "image, in the first frame")
             x0, y0, x1, y1 = box
             patch = frame.rows(y0, y1)[:, x0:x1]
             model, prev = train_classifier(patch, wrist_px[i], radius, (x0, y0))
+            trained_scale = float(px_per_mm[i])
             c, a = prev, model.area_px
         else:
             dt = float(frame_times_s[i] - frame_times_s[i - 1]) if i > 0 else 0.0
-            step = MAX_SPEED_MM_S * max(dt, 0.0) * float(px_per_mm[i])
+            scale = float(px_per_mm[i]) if np.isfinite(px_per_mm[i]) else trained_scale
+            step = MAX_SPEED_MM_S * max(dt, 0.0) * scale
             if np.isfinite(prev).all():
                 centre, half = prev, model.radius_px + step + 2.0
             else:  # lost: back to the skeleton's wrist plus the trained offset
                 centre = wrist_px[i] + model.offset_px
-                half = model.radius_px + SEARCH_RADIUS_MM * 0.5 * float(px_per_mm[i])
+                half = model.radius_px + SEARCH_RADIUS_MM * 0.5 * scale
             box = _box(centre, half, width, height) if np.isfinite(centre).all() else None
             if box is None:
                 c, a = np.full(2, np.nan), 0.0
