@@ -421,7 +421,12 @@ def _marker(rec: SessionRecording, limb: LimbAtFrames, facts: list[_SpanFacts],
     if rec.manifest.marker is None:
         return None
     from app.analysis.io.video import iter_color_frames
-    from app.analysis.marker import MarkerNotFound, marker_displacement_mm, track_marker
+    from app.analysis.marker import (
+        MarkerNotFound,
+        marker_displacement_mm,
+        track_marker,
+        train_on_frame,
+    )
 
     video = rec.video
     lo, hi = min(s.i0 for s in still), max(s.i1 for s in still)
@@ -430,15 +435,21 @@ def _marker(rec: SessionRecording, limb: LimbAtFrames, facts: list[_SpanFacts],
     px_per_mm = rec.calibration.color.fx / (z_m * 1000.0)
     n = max(hi - lo, 1)
     progress("marker", 0.0)
+    # trained where the wrist is stillest (see app.analysis.marker, step 1)
+    train_at = min((f for f in facts if f.stationary), key=lambda f: f.travel_mm).span.i0
+    name = rec.manifest.video_file
     try:
-        track = track_marker(iter_color_frames(video.path, lo, hi, name=rec.manifest.video_file),
-                             lo, limb.wrist_px, px_per_mm, limb.times_s, video.width,
-                             video.height, progress=lambda k: progress("marker", k / n))
+        frame = next(iter(iter_color_frames(video.path, train_at, train_at + 1, name=name)))
+        model, _ = train_on_frame(frame, train_at, limb.wrist_px, px_per_mm, video.width,
+                                  video.height)
+        track = track_marker(iter_color_frames(video.path, lo, hi, name=name), lo,
+                             limb.wrist_px, px_per_mm, limb.times_s, video.width, video.height,
+                             progress=lambda k: progress("marker", k / n), model=model)
         lost_reason = None
     except MarkerNotFound as exc:
         track, lost_reason = None, f"no {rec.manifest.marker.color} marker: {exc}"
         warnings.append(f"the manifest declares a {rec.manifest.marker.color} marker but the "
-                        f"first tracked frame shows none ({exc}): no marker results")
+                        f"training frame shows none ({exc}): no marker results")
     progress("marker", 1.0)
     if track is not None and not track.found.all():
         n_lost = int((~track.found).sum())

@@ -2,10 +2,12 @@
 
 Steps
 -----
-1. **Seed labels** (:func:`seed_labels`), on the first frame of the tracked range
-   (the first stationary window's first frame: the limb is still there, unlike
-   during the voluntary shake): the neighbourhood of the skeleton's projected wrist
-   of radius :data:`SEARCH_RADIUS_MM` (the marker sits within a few cm of the wrist
+1. **Seed labels** (:func:`seed_labels`), on one frame: the first frame of the
+   stationary window in which the wrist travels least (a window counts as stationary
+   by the skeleton's wrist travel, so the first one may still hold the end of the
+   voluntary shake, whose blurred, fast marker would be a poor sample). The
+   neighbourhood of the skeleton's projected wrist of radius :data:`SEARCH_RADIUS_MM`
+   is searched (the marker sits within a few cm of the wrist
    joint; the skeleton's joint noise is a few mm, its latency a few mm more). Each
    pixel's excess green ``g = G - max(R, B)`` is thresholded at levels from
    :data:`MIN_EXCESS_GREEN_DN` to the greenest pixel; the seed is the region, over all
@@ -17,7 +19,7 @@ Steps
    to neither class).
 2. **Linear Discriminant Analysis** (:func:`train_classifier`, scikit-learn) on four
    features per pixel (:func:`pixel_features`): hue (as its circular distance from the
-   seed's median hue, degrees, so that a linear boundary can enclose the marker's hue
+   seed's mean hue, degrees, so that a linear boundary can enclose the marker's hue
    from both sides), saturation, value, and the radial distance from the approximate
    centre (the previous centroid), in marker radii.
 3. **Tracking** (:func:`track_marker`): frame by frame, only a region of interest around
@@ -56,7 +58,8 @@ from app.analysis.geometry import forearm_normal_m
 from app.analysis.recording import CameraIntrinsics, Extrinsics
 
 __all__ = ["MarkerModel", "MarkerNotFound", "MarkerTrack", "marker_displacement_mm",
-           "pixel_features", "seed_labels", "track_marker", "train_classifier"]
+           "pixel_features", "seed_labels", "track_marker", "train_classifier",
+           "train_on_frame"]
 
 #: Neighbourhood of the projected wrist searched for the marker, mm at the wrist's depth.
 SEARCH_RADIUS_MM = 80.0
@@ -263,10 +266,27 @@ def locate(model: MarkerModel, bgr: np.ndarray, origin_px: tuple[int, int],
     return np.array([xs.mean() + origin_px[0], ys.mean() + origin_px[1]]), area
 
 
+def train_on_frame(frame, index: int, wrist_px: np.ndarray, px_per_mm: np.ndarray,
+                   width: int, height: int) -> tuple[MarkerModel, np.ndarray]:
+    """Steps 1-2 on one :class:`~app.analysis.io.video.ColorFrame` (video frame
+    ``index``): the model and the marker's centroid there."""
+    radius = SEARCH_RADIUS_MM * float(px_per_mm[index])
+    known = np.isfinite(wrist_px[index]).all() and np.isfinite(radius) and radius > 0
+    box = _box(wrist_px[index], radius, width, height) if known else None
+    if box is None:
+        raise MarkerNotFound("the wrist's position or depth is unknown, or outside the "
+                             "image, in the training frame")
+    x0, y0, x1, y1 = box
+    return train_classifier(frame.rows(y0, y1)[:, x0:x1], wrist_px[index], radius, (x0, y0))
+
+
 def track_marker(frames: Iterable, first_index: int, wrist_px: np.ndarray,
                  px_per_mm: np.ndarray, frame_times_s: np.ndarray, width: int, height: int,
-                 progress: Callable[[float], None] | None = None) -> MarkerTrack:
-    """Train on the first frame and follow the marker over every frame (step 3).
+                 progress: Callable[[float], None] | None = None,
+                 model: MarkerModel | None = None) -> MarkerTrack:
+    """Follow the marker over every frame (step 3), trained on the first frame unless a
+    ``model`` is given (from :func:`train_on_frame` on another frame: the search then
+    starts from the skeleton's wrist plus the trained offset).
 
     Parameters
     ----------
@@ -279,20 +299,12 @@ def track_marker(frames: Iterable, first_index: int, wrist_px: np.ndarray,
     Raises :class:`MarkerNotFound` when the training frame shows no marker.
     """
     idx, cents, areas = [], [], []
-    model: MarkerModel | None = None
     prev = np.full(2, np.nan)
+    trained_scale = float(np.nanmedian(px_per_mm))
     for k, frame in enumerate(frames):
         i = first_index + k
         if model is None:
-            radius = SEARCH_RADIUS_MM * float(px_per_mm[i])
-            known = np.isfinite(wrist_px[i]).all() and np.isfinite(radius) and radius > 0
-            box = _box(wrist_px[i], radius, width, height) if known else None
-            if box is None:
-                raise MarkerNotFound("the wrist's position or depth is unknown, or outside the "
-                                     "image, in the first frame")
-            x0, y0, x1, y1 = box
-            patch = frame.rows(y0, y1)[:, x0:x1]
-            model, prev = train_classifier(patch, wrist_px[i], radius, (x0, y0))
+            model, prev = train_on_frame(frame, i, wrist_px, px_per_mm, width, height)
             trained_scale = float(px_per_mm[i])
             c, a = prev, model.area_px
         else:
