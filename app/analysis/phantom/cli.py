@@ -61,6 +61,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="the wrist IMU records acceleration only")
     p.add_argument("--posture-roll-deg", type=float, default=d.posture_roll_deg,
                    help="peak of a slow forearm roll that turns the IMU (degrees)")
+    p.add_argument("--marker", action="store_true",
+                   help="a green marker taped on the dorsal forearm near the wrist")
     p.add_argument("--archive", choices=["zip", "tar", "tar.gz"], default=None,
                    help="also pack the bundle as OUT/bundle.<fmt>")
     p.set_defaults(func=_run)
@@ -77,7 +79,8 @@ def _run(args: argparse.Namespace) -> int:
                                   body_format=args.body_format, shake_s=args.shake_s,
                                   accelerometer=not args.no_accelerometer,
                                   gyroscope=not args.no_gyroscope,
-                                  posture_roll_deg=args.posture_roll_deg)
+                                  posture_roll_deg=args.posture_roll_deg,
+                                  marker=args.marker)
     except ValidationError as exc:
         for err in exc.errors():
             loc = ".".join(str(x) for x in err["loc"]) or "parameters"
