@@ -9,9 +9,10 @@ from datetime import UTC, datetime
 
 import pytest
 from playwright.sync_api import expect
-from sqlalchemy import select
 
-from tests.dashboard.conftest import login, screenshot
+from tests.dashboard.conftest import PASSWORD, login, screenshot
+
+CLINICIAN_M = "clinician@site-m.example"
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -21,7 +22,8 @@ def marker_session(live_server, tmp_path_factory) -> uuid.UUID:
     from app.analysis import analyze_bundle
     from app.analysis.phantom import SimulationParams, simulate_bundle
     from app.core.db import session_scope
-    from app.models import SessionStatus, Site, Station
+    from app.core.security import hash_password, hash_station_key
+    from app.models import Role, SessionStatus, Site, Station, User
     from tests.pipeline.helpers import store_report
     from tests.service.conftest import add_patient, add_session
 
@@ -30,9 +32,14 @@ def marker_session(live_server, tmp_path_factory) -> uuid.UUID:
         shake_s=2.0, seed=21, marker=True))
     report = analyze_bundle(result.bundle_dir)
     assert report.methods.marker is not None
+    # A site of its own, so the other browser tests' patient lists stay as seeded.
     with session_scope(live_server.factory) as db:
-        site = db.scalar(select(Site).where(Site.name == "Clinic A"))
-        station = db.scalar(select(Station).where(Station.site_id == site.id))
+        site = Site(name="Clinic M")
+        station = Station(name="m-1", station_id="clinic-m-station-1", site=site,
+                          key_hash=hash_station_key(f"tsk_{uuid.uuid4().hex}"), key_prefix="tsk_m")
+        db.add_all([site, station, User(email=CLINICIAN_M, password_hash=hash_password(PASSWORD),
+                                        role=Role.clinician, site=site)])
+        db.flush()
         patient = add_patient(db, site, "MRN-3003")
         sid = add_session(db, patient, station, status=SessionStatus.done,
                           acquired_at=datetime(2026, 12, 2, 9, 0, tzinfo=UTC)).id
@@ -48,12 +55,12 @@ def _figure_methods(page, selector: str) -> set[str]:
 
 
 def test_the_marker_appears_in_the_session_report(page, live_server, marker_session):
-    login(page, live_server.base_url)
+    login(page, live_server.base_url, email=CLINICIAN_M)
     page.goto(f"{live_server.base_url}/sessions/{marker_session}")
     row = page.locator("#summary tbody tr[data-method='marker']")
     expect(row).to_contain_text("Green marker (baseline)")
     expect(row).to_contain_text("tremor measured")
-    expect(page.locator("#summary tbody tr")).to_have_count(4)
+    expect(page.locator("#summary tbody tr")).to_have_count(5)
     assert "marker" in _figure_methods(page, "#psd")
     assert "marker" in _figure_methods(page, "#displacement")
     tab = page.locator("button.tab[data-method='marker']")

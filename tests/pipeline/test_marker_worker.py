@@ -65,7 +65,7 @@ def test_worker_stores_the_marker_method(pg_url, pg_factory, broker_url, queue_n
                             .where(AnalysisRun.session_id == sid)).scalar_one()
         methods = set(db.execute(select(SessionSummary.method)
                                  .where(SessionSummary.session_id == sid)).scalars())
-    assert methods == {"poff", "kinect", "accelerometer", "marker"}
+    assert methods == {"poff", "kinect", "accelerometer", "marker", "fusion"}
     marker = report["methods"]["marker"]
     summary = marker["summary"]
     assert summary["verdict"] == "tremor", summary["verdict_reasons"]
