@@ -94,7 +94,10 @@ from app.analysis.windows import Roi, WindowSpan, forearm_roi, plan_windows, wri
 #: method measures along one forearm normal with one sign (the Kinect baseline on its body
 #: frames' own timestamps, the accelerometer along the normal rotated into its frame), the
 #: clock offset is refined on POFF, joints are projected through depth-to-color extrinsics.
-ALGORITHM_VERSION = "poff-1.2.0"
+#: 1.3.0: the green-marker baseline and the camera + IMU fusion are reported where the
+#: session supports them; with a gyroscope the accelerometer's gravity follows the sensor's
+#: orientation (POFF and the Kinect baseline read as under 1.2.0).
+ALGORITHM_VERSION = "poff-1.3.0"
 
 #: Below this normalised cross-correlation peak the accelerometer clock is not trusted.
 MIN_ALIGNMENT_NCC = 0.5
