@@ -1,6 +1,6 @@
-"""Accuracy of POFF, the Kinect baseline and the green marker on the phantom grid,
-condition by condition beside the thesis's Table 6.1, and POFF's amplitude through each
-station codec.
+"""Accuracy of POFF, the Kinect baseline, the green marker and the camera + IMU fusion on
+the phantom grid, condition by condition beside the thesis's Table 6.1, and POFF's
+amplitude through each station codec.
 
     nice -n 10 .venv/bin/python bench/accuracy.py             # default grid (small)
     nice -n 10 .venv/bin/python bench/accuracy.py --full      # every cell (hours)
@@ -8,7 +8,8 @@ station codec.
 
 A cell is one phantom (``app.analysis.phantom``, 1080p, ``--seconds`` long, a voluntary
 shake at 0.5-3.5 s, then the tremor at a frequency drawn in 3.5-7.5 Hz from the cell's
-seed, a 35 mm green marker taped near the wrist, ``--marker``) analysed with the default
+seed, a 35 mm green marker taped near the wrist, ``--marker``, and the wrist IMU with its
+gyroscope, the phantom's default, which the fusion reads) analysed with the default
 parameters (4 s windows, 2 s hop, ``roi``) and each requested flow. Dimensions:
 
 * condition: Table 6.1's rows: stretched arm (t-shirt), vertical arm, limb touching the
@@ -25,10 +26,11 @@ conditions x distances x amplitudes x codecs.
 
 Figures per method: the frequency MAE (Hz) over *every* stationary window after the shake
 (flags ignored, as Table 6.1 reports estimates) and over the *usable* ones (with counts),
-and POFF's and the marker's summary amplitude against the truth (mean absolute relative
-error; cells within the goal ``10 % + 0.1 mm``). The codec table gives POFF's summary
-amplitude over the truth: median and range over the cells. Phantoms are cached under
-``--cache`` and reused.
+and POFF's, the marker's and the fusion's summary amplitude against the truth (mean
+absolute relative error; cells within the goal ``10 % + 0.1 mm``). The truth is the
+phantom's own tremor, where the thesis had the accelerometer. The codec table gives
+POFF's summary amplitude over the truth: median and range over the cells. Phantoms are
+cached under ``--cache`` and reused.
 """
 from __future__ import annotations
 
@@ -57,7 +59,7 @@ CODECS = {"MJPEG q95": {"codec": "mjpg"},
           "MPEG-4 (OpenCV default)": {"codec": "mp4v"},
           "H.264 CRF 18": {"codec": "h264", "h264_crf": 18},
           "H.264 CRF 12": {"codec": "h264", "h264_crf": 12}}
-METHODS = ("poff", "kinect", "marker")
+METHODS = ("poff", "kinect", "marker", "fusion")
 
 #: Table 6.1 of the thesis (/work/shared/seeds/000_b5c877c9dfdeae3f.txt): mean absolute
 #: frequency error (Hz) of the Kinect, POFF and the marker, the accelerometer as truth.
@@ -218,23 +220,26 @@ def _table_6_1_rows(rows: list[dict]) -> dict[tuple[str, str], list[dict]]:
 
 
 def table_6_1(rows: list[dict], flow: str) -> list[str]:
-    """Markdown: Table 6.1's values beside the phantom's, row by row."""
+    """Markdown: Table 6.1's values beside the phantom's, row by row: per method the
+    frequency MAE over every stationary window after the shake and over the usable ones,
+    then each displacement method's amplitude error against the truth."""
     rows = [r for r in rows if r["flow"] == flow]
-    lines = ["| Table 6.1 row | thesis Kinect Hz | thesis POFF Hz | thesis marker Hz | "
-             "phantom Kinect Hz all | Kinect Hz usable (n) | phantom POFF Hz all | "
-             "POFF Hz usable (n) | phantom marker Hz all | marker Hz usable (n) | "
-             "POFF amplitude error (ok) | marker amplitude error (ok) | cells |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    label = {"kinect": "Kinect", "poff": "POFF", "marker": "marker", "fusion": "fusion"}
+    shown = ("kinect", "poff", "marker", "fusion")
+    amplitude = ("poff", "marker", "fusion")
+    head = ["Table 6.1 row", "thesis Kinect Hz", "thesis POFF Hz", "thesis marker Hz"]
+    head += [f"{label[m]} Hz all | {label[m]} Hz usable (n)" for m in shown]
+    head += [f"{label[m]} amplitude error (ok)" for m in amplitude] + ["cells"]
+    n_cols = 4 + 2 * len(shown) + len(amplitude) + 1
+    lines = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (n_cols - 1)]
     for key, sel in _table_6_1_rows(rows).items():
-        k_all, k_use = _freq_cells(sel, "kinect")
-        p_all, p_use = _freq_cells(sel, "poff")
-        m_all, m_use = _freq_cells(sel, "marker")
-        thesis = " | ".join(f"{v:g}" for v in TABLE_6_1[key])
-        poff = [r for r in sel if r["method"] == "poff" and not r["missing"]]
-        marker = [r for r in sel if r["method"] == "marker" and not r["missing"]]
-        lines.append(f"| {key[0]}: {key[1]} | {thesis} | {k_all} | {k_use} | {p_all} | {p_use} "
-                     f"| {m_all} | {m_use} | {_amp_err(poff)} | {_amp_err(marker)} "
-                     f"| {len(poff)} |")
+        cells = [f"{key[0]}: {key[1]}", *(f"{v:g}" for v in TABLE_6_1[key])]
+        for m in shown:
+            cells += list(_freq_cells(sel, m))
+        for m in amplitude:
+            cells.append(_amp_err([r for r in sel if r["method"] == m and not r["missing"]]))
+        cells.append(str(sum(r["method"] == "poff" and not r["missing"] for r in sel)))
+        lines.append("| " + " | ".join(cells) + " |")
     return lines
 
 
