@@ -103,40 +103,36 @@ def _unit_problems(cells: list[str], roles: dict[str, tuple[int, str | None]],
             problems.append(f"column {cells[roles['time'][0]]!r}: time in {time_unit} is not "
                             "supported (write it in s or us)")
             time_unit = None
-    axis_units = {}
-    for axis in "xyz":
-        raw = roles[axis][1]
-        if raw is None:
-            continue
-        unit = _ACCEL_UNITS.get(raw)
-        if unit is None:
-            problems.append(f"column {cells[roles[axis][0]]!r}: unknown acceleration unit "
-                            f"{raw!r} (g, mg or m/s2)")
-        else:
-            axis_units[axis] = unit
-    if len(set(axis_units.values())) > 1:
-        problems.append("the axes are in different units: " + ", ".join(
-            f"{a} in {u}" for a, u in axis_units.items()))
-    units = next(iter(axis_units.values())) if len(set(axis_units.values())) == 1 else None
-    return time_unit, units, problems
+    units, more = _axes_unit(cells, roles, ("x", "y", "z"), _ACCEL_UNITS,
+                             "acceleration unit", "g, mg or m/s2", "the axes")
+    return time_unit, units, problems + more
 
 
 def _gyro_unit(cells: list[str], roles: dict[str, tuple[int, str | None]]
                ) -> tuple[str | None, list[str]]:
+    return _axes_unit(cells, roles, ("gx", "gy", "gz"), _GYRO_UNITS,
+                      "angular rate unit", "deg/s or rad/s", "the gyroscope axes")
+
+
+def _axes_unit(cells: list[str], roles: dict[str, tuple[int, str | None]],
+               axes: tuple[str, ...], known: dict[str, str], what: str, expected: str,
+               whose: str) -> tuple[str | None, list[str]]:
+    """The one unit the header gives ``axes`` (``None`` when none or several), with a
+    problem per unknown unit and one when the axes disagree."""
     problems: list[str] = []
     found = {}
-    for axis in ("gx", "gy", "gz"):
+    for axis in axes:
         raw = roles[axis][1]
         if raw is None:
             continue
-        unit = _GYRO_UNITS.get(raw)
+        unit = known.get(raw)
         if unit is None:
-            problems.append(f"column {cells[roles[axis][0]]!r}: unknown angular rate unit "
-                            f"{raw!r} (deg/s or rad/s)")
+            problems.append(f"column {cells[roles[axis][0]]!r}: unknown {what} {raw!r} "
+                            f"({expected})")
         else:
             found[axis] = unit
     if len(set(found.values())) > 1:
-        problems.append("the gyroscope axes are in different units: " + ", ".join(
+        problems.append(f"{whose} are in different units: " + ", ".join(
             f"{a} in {u}" for a, u in found.items()))
     return (next(iter(found.values())) if len(set(found.values())) == 1 else None), problems
 
