@@ -202,6 +202,23 @@ def _skip_frames(cap: cv2.VideoCapture, start: int, name: str) -> None:
                                                  f"requested start frame {start}"))
 
 
+def _read_from(cap: cv2.VideoCapture, start: int, stop: int | None, name: str
+               ) -> Iterator[tuple[int, np.ndarray]]:
+    """``(index, data)`` of frames ``start .. stop-1`` read from ``cap`` (to the end with
+    ``stop=None``); raises :class:`InvalidRecording` if the video ends before ``stop``."""
+    _skip_frames(cap, start, name)
+    index = start
+    while stop is None or index < stop:
+        ok, data = cap.read()
+        if not ok or data is None:
+            if stop is not None:
+                raise InvalidRecording(Problem(name, f"video ends at frame {index}, before "
+                                                     f"the requested stop frame {stop}"))
+            return
+        yield index, data
+        index += 1
+
+
 def iter_gray_frames(path: Path | str, start: int = 0, stop: int | None = None, *,
                      name: str | None = None) -> Iterator[np.ndarray]:
     """Yield frames ``start, start+1, ..., stop-1`` as uint8 grayscale (H, W) arrays.
@@ -222,17 +239,8 @@ def iter_gray_frames(path: Path | str, start: int = 0, stop: int | None = None, 
     try:
         if use_luma:
             cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
-        _skip_frames(cap, start, name)
-        index = start
-        while stop is None or index < stop:
-            ok, frame = cap.read()
-            if not ok:
-                if stop is not None:
-                    raise InvalidRecording(Problem(name, f"video ends at frame {index}, before "
-                                                         f"the requested stop frame {stop}"))
-                return
+        for _, frame in _read_from(cap, start, stop, name):
             yield frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
-            index += 1
     finally:
         cap.release()
 
@@ -300,21 +308,12 @@ def iter_gray_roi_frames(path: Path | str, roi_px: tuple[int, int, int, int], st
         if x1 > width or y1 > height:
             raise ValueError(f"roi_px={roi_px} exceeds the {width}x{height} frame")
         cap.set(cv2.CAP_PROP_FORMAT, -1)
-        _skip_frames(cap, start, name)
-        index = start
-        while stop is None or index < stop:
-            ok, packet = cap.read()
-            if not ok or packet is None:
-                if stop is not None:
-                    raise InvalidRecording(Problem(name, f"video ends at frame {index}, before "
-                                                         f"the requested stop frame {stop}"))
-                return
+        for index, packet in _read_from(cap, start, stop, name):
             try:
                 gray = decode_jpeg_gray_band(packet, y0, y1)
             except ValueError as exc:
                 raise InvalidRecording(Problem(name, f"frame {index}: {exc}")) from exc
             yield gray[:, x0:x1]
-            index += 1
     finally:
         cap.release()
 
@@ -404,17 +403,8 @@ def iter_color_frames(path: Path | str, start: int = 0, stop: int | None = None,
     try:
         if packets:
             cap.set(cv2.CAP_PROP_FORMAT, -1)
-        _skip_frames(cap, start, name)
-        index = start
-        while stop is None or index < stop:
-            ok, data = cap.read()
-            if not ok or data is None:
-                if stop is not None:
-                    raise InvalidRecording(Problem(name, f"video ends at frame {index}, before "
-                                                         f"the requested stop frame {stop}"))
-                return
+        for index, data in _read_from(cap, start, stop, name):
             yield (ColorFrame(packet=data, name=name, index=index) if packets
                    else ColorFrame(image=data, name=name, index=index))
-            index += 1
     finally:
         cap.release()
