@@ -137,6 +137,24 @@ def wait_terminal(factory: sessionmaker[Session], session_ids: list[uuid.UUID],
     return states
 
 
+def analyse_in_worker(factory: sessionmaker[Session], *, database_url: str, broker_url: str,
+                      queue: str, sender, bundle_dir: Path, tmp_path: Path,
+                      timeout_s: float) -> tuple[uuid.UUID, tuple]:
+    """Store ``bundle_dir`` as a session of a new clinic, have one real worker analyse it,
+    and return the session id and its terminal state (:func:`session_state`)."""
+    data_dir = tmp_path / "data"
+    sid = store_session(factory, data_dir, bundle_dir, make_clinic(factory))
+    worker = WorkerProcess(worker_env(database_url=database_url, broker_url=broker_url,
+                                      data_dir=data_dir, queue=queue),
+                           tmp_path / "worker.log", name="w")
+    try:
+        send(sender, queue, sid)
+        states = wait_terminal(factory, [sid], timeout_s, lambda: worker.log()[-4000:])
+    finally:
+        worker.stop()
+    return sid, states[sid]
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

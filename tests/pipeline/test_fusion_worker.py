@@ -2,8 +2,6 @@
 camera + IMU fusion, and the store and the research export have its rows."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 from sqlalchemy import select
 
@@ -15,31 +13,17 @@ from app.pipeline.repository import served_report
 from app.research.schemas import CohortFilters
 from app.research.service import cohort_rows
 from tests.pipeline.conftest import PHANTOM
-from tests.pipeline.helpers import (
-    WorkerProcess,
-    make_clinic,
-    send,
-    store_session,
-    wait_terminal,
-    worker_env,
-)
+from tests.pipeline.helpers import analyse_in_worker
 
 pytestmark = [pytest.mark.postgres, pytest.mark.redis, pytest.mark.slow]
 
 
 def test_a_worker_stores_the_fusion_of_a_phantom_session_with_an_imu(
         pg_url, pg_factory, broker_url, queue_name, sender, phantom_bundle, tmp_path):
-    data_dir = tmp_path / "data"
-    sid = store_session(pg_factory, data_dir, phantom_bundle, make_clinic(pg_factory))
-    worker = WorkerProcess(worker_env(database_url=pg_url, broker_url=broker_url,
-                                      data_dir=data_dir, queue=queue_name),
-                           Path(tmp_path / "worker.log"), name="w")
-    try:
-        send(sender, queue_name, sid)
-        states = wait_terminal(pg_factory, [sid], 240, lambda: worker.log()[-4000:])
-    finally:
-        worker.stop()
-    assert states[sid][0] is SessionStatus.done, states[sid]
+    sid, state = analyse_in_worker(pg_factory, database_url=pg_url, broker_url=broker_url,
+                                   queue=queue_name, sender=sender, bundle_dir=phantom_bundle,
+                                   tmp_path=tmp_path, timeout_s=240)
+    assert state[0] is SessionStatus.done, state
     with session_scope(pg_factory) as db:
         run = db.scalar(select(AnalysisRun).where(AnalysisRun.session_id == sid))
         assert run is not None

@@ -20,14 +20,7 @@ from sqlalchemy import select
 from app.core.db import session_scope
 from app.models import SessionStatus
 from app.models.analysis import AnalysisRun, SessionSummary
-from tests.pipeline.helpers import (
-    WorkerProcess,
-    make_clinic,
-    send,
-    store_session,
-    wait_terminal,
-    worker_env,
-)
+from tests.pipeline.helpers import analyse_in_worker
 
 pytestmark = [pytest.mark.postgres, pytest.mark.redis, pytest.mark.slow]
 
@@ -49,17 +42,10 @@ def marker_phantom(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict
 def test_worker_stores_the_marker_method(pg_url, pg_factory, broker_url, queue_name, sender,
                                          marker_phantom, tmp_path) -> None:
     bundle, truth = marker_phantom
-    data_dir = tmp_path / "data"
-    sid = store_session(pg_factory, data_dir, bundle, make_clinic(pg_factory))
-    worker = WorkerProcess(worker_env(database_url=pg_url, broker_url=broker_url,
-                                      data_dir=data_dir, queue=queue_name),
-                           tmp_path / "worker.log", name="w")
-    try:
-        send(sender, queue_name, sid)
-        states = wait_terminal(pg_factory, [sid], 300, lambda: worker.log()[-4000:])
-    finally:
-        worker.stop()
-    assert states[sid][0] is SessionStatus.done, states[sid]
+    sid, state = analyse_in_worker(pg_factory, database_url=pg_url, broker_url=broker_url,
+                                   queue=queue_name, sender=sender, bundle_dir=bundle,
+                                   tmp_path=tmp_path, timeout_s=300)
+    assert state[0] is SessionStatus.done, state
     with session_scope(pg_factory) as db:
         report = db.execute(select(AnalysisRun.report)
                             .where(AnalysisRun.session_id == sid)).scalar_one()
