@@ -93,17 +93,20 @@ export async function apiFetch(path, options = {}) {
   return response;
 }
 
+// The ApiError of a failed response, with the problem's detail when it has one.
+async function apiError(response) {
+  let detail = "";
+  try {
+    const body = await response.json();
+    detail = body.detail || body.title || "";
+  } catch (e) { /* not JSON */ }
+  return new ApiError(response.status, detail);
+}
+
 // GET (or other) a JSON resource of this origin with the bearer token.
 export async function api(path, options = {}) {
   const response = await apiFetch(path, options);
-  if (!response.ok) {
-    let detail = "";
-    try {
-      const body = await response.json();
-      detail = body.detail || body.title || "";
-    } catch (e) { /* not JSON */ }
-    throw new ApiError(response.status, detail);
-  }
+  if (!response.ok) throw await apiError(response);
   return response.json();
 }
 
@@ -117,14 +120,7 @@ export async function apiPoll(path) {
   const headers = last ? { "If-None-Match": last.etag } : {};
   const response = await apiFetch(path, { headers, cache: "no-store" });
   if (response.status === 304 && last) return { body: last.body, changed: false };
-  if (!response.ok) {
-    let detail = "";
-    try {
-      const body = await response.json();
-      detail = body.detail || body.title || "";
-    } catch (e) { /* not JSON */ }
-    throw new ApiError(response.status, detail);
-  }
+  if (!response.ok) throw await apiError(response);
   const body = await response.json();
   const etag = response.headers.get("ETag");
   if (etag) polled.set(path, { etag, body }); else polled.delete(path);
