@@ -9,7 +9,10 @@ const more = document.getElementById("more");
 const agreementForm = document.getElementById("agreement-form");
 const summary = document.getElementById("agreement-summary");
 const PAGE_ROWS = 200;
-const LABELS = { poff: "POFF", kinect: "Kinect skeleton", accelerometer: "accelerometer" };
+const LABELS = {
+  poff: "POFF", kinect: "Kinect skeleton", accelerometer: "accelerometer",
+  marker: "green marker", fusion: "camera + IMU fusion",
+};
 const UNITS = { frequency: "Hz", peak_to_peak: "mm" };
 // Okabe-Ito colours, as the clinician figures use.
 const BLUE = "#0072B2", ORANGE = "#E69F00", GREY = "#555555";

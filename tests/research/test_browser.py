@@ -15,6 +15,7 @@ import pyarrow.parquet as pq
 import pytest
 from playwright.sync_api import expect
 
+from app.analysis.method_names import METHODS, REFERENCE_METHOD
 from tests.dashboard.conftest import browser, page, screenshot, traffic  # noqa: F401
 
 pytestmark = [pytest.mark.browser, pytest.mark.postgres]
@@ -45,6 +46,13 @@ def test_researcher_filters_exports_and_sees_the_agreement(page, research_server
     assert "BULK-" not in page.content()  # no hospital id anywhere on the page
     first = page.locator("#cohort tbody tr").first.locator("th").inner_text()
     assert first.startswith("R-")
+    # every method the reports can hold is offered: the filter, and the agreement
+    # against the reference
+    def offered(select: str) -> list[str]:
+        return page.locator(f"{select} option").evaluate_all("os => os.map(o => o.value)")
+    assert offered("#filters select[name=method]") == ["", *METHODS]
+    assert offered("#agreement-form select[name=method]") == [
+        m for m in METHODS if m != REFERENCE_METHOD]
 
     ba = _plot_points(page, "#bland-altman")
     sessions = next(t for t in ba if t["name"] == "sessions")
