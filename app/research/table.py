@@ -2,7 +2,9 @@
 
 Rows are the amplitude classes of the thesis (< 5 mm, 5-10 mm, > 10 mm peak to peak,
 judged on the reference) and all sessions, for the peak-to-peak amplitude (mm) and
-the dominant frequency (Hz); columns are the contactless methods. Each cell is the
+the dominant frequency (Hz); columns are the contactless methods and the camera + IMU
+fusion (which reads the same IMU as its reference, so its agreement is not independent of
+it). Each cell is the
 mean absolute error and the standard deviation of the differences (method −
 accelerometer) over the session pairs in that row, and their number.
 """
@@ -14,8 +16,8 @@ from typing import Any
 
 from app.research.statistics import agreement
 
-METHODS = ("kinect", "poff", "marker")
-METHOD_LABELS = {"kinect": "Kinect", "poff": "POFF", "marker": "Marker"}
+METHODS = ("kinect", "poff", "marker", "fusion")
+METHOD_LABELS = {"kinect": "Kinect", "poff": "POFF", "marker": "Marker", "fusion": "Fusion"}
 QUANTITIES = (("peak_to_peak", "Peak to peak (mm)"), ("frequency", "Frequency (Hz)"))
 
 #: Amplitude classes of Table 6.1, on the reference's peak-to-peak amplitude (mm).
