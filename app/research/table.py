@@ -3,10 +3,10 @@
 Rows are the amplitude classes of the thesis (< 5 mm, 5-10 mm, > 10 mm peak to peak,
 judged on the reference) and all sessions, for the peak-to-peak amplitude (mm) and
 the dominant frequency (Hz); columns are the contactless methods and the camera + IMU
-fusion (which reads the same IMU as its reference, so its agreement is not independent of
-it). Each cell is the
-mean absolute error and the standard deviation of the differences (method −
-accelerometer) over the session pairs in that row, and their number.
+fusion (which reads the same IMU as its reference, so its agreement is not independent
+of it). Each cell is the mean absolute error and the standard deviation of the
+differences (method − accelerometer) over the session pairs in that row, and their
+number.
 """
 from __future__ import annotations
 
