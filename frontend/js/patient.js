@@ -81,28 +81,28 @@ async function loadTrends() {
     await markPlotsDrawn(0);
     return;
   }
-  trends.replaceChildren();
-  for (const limb of body.limbs) {
+  // Every limb's section is laid out once, then the plots are drawn into it.
+  const plots = [];
+  trends.replaceChildren(...body.limbs.map((limb) => {
     const freq = el("div", { class: "plot loading", id: `trend-frequency-${limb.limb}`, role: "img",
       "aria-label": `Dominant frequency over time, ${limb.label}` });
     const amp = el("div", { class: "plot loading", id: `trend-amplitude-${limb.limb}`, role: "img",
       "aria-label": `Peak-to-peak amplitude over time, ${limb.label}` });
-    const section = el("section", { class: "limb-trends", "data-limb": limb.limb },
+    plots.push([freq, limb.frequency], [amp, limb.amplitude]);
+    return el("section", { class: "limb-trends", "data-limb": limb.limb },
       el("h2", {}, limb.label),
       el("div", { class: "plot-grid two" },
         el("figure", { class: "plot-card" }, freq),
         el("figure", { class: "plot-card" }, amp)));
-    trends.append(section);
-    await drawFigure(freq, limb.frequency);
-    await drawFigure(amp, limb.amplitude);
-    for (const node of [freq, amp]) {
-      node.on("plotly_click", (event) => {
-        const point = event.points && event.points[0];
-        if (point && point.customdata) location.assign(`/sessions/${point.customdata[0]}`);
-      });
-    }
+  }));
+  for (const [node, figure] of plots) {
+    await drawFigure(node, figure);
+    node.on("plotly_click", (event) => {
+      const point = event.points && event.points[0];
+      if (point && point.customdata) location.assign(`/sessions/${point.customdata[0]}`);
+    });
   }
-  await markPlotsDrawn(2 * body.limbs.length);
+  await markPlotsDrawn(plots.length);
 }
 
 // The page follows new sessions by itself: every REFRESH_MS while one is waiting or
@@ -130,19 +130,21 @@ async function load() {
     const { body: patient } = await apiPoll(`/api/v1/dashboard/patients/${patientId}`);
     title.textContent = `Patient ${patient.external_id}`;
     document.title = `${patient.external_id} · Tremor clinic`;
+    const n = patient.sessions.length;
+    const busy = patient.sessions.filter((s) => s.status === "queued" || s.status === "processing").length;
+    status.textContent = `${n} session${n === 1 ? "" : "s"}` + (busy ? `, ${busy} being analysed (this page updates by itself).` : ".");
+    // The plots first, then the table: the trends' answer is already here (it went out
+    // with the patient request) and a long table would hold them back.
+    const done = patient.sessions.filter((s) => s.status === "done").length;
+    if (done !== analysed) {
+      analysed = done;
+      await loadTrends();
+    }
     const snapshot = JSON.stringify([patient.sessions, taskFilter.value, medicationFilter.value]);
     if (snapshot !== shown) {  // redraw only on change: keyboard focus stays where it is
       shown = snapshot;
       tbody.replaceChildren(...shownSessions(patient.sessions).map(sessionRow));
       medicationResponse(patient.medication_response);
-    }
-    const n = patient.sessions.length;
-    const busy = patient.sessions.filter((s) => s.status === "queued" || s.status === "processing").length;
-    status.textContent = `${n} session${n === 1 ? "" : "s"}` + (busy ? `, ${busy} being analysed (this page updates by itself).` : ".");
-    const done = patient.sessions.filter((s) => s.status === "done").length;
-    if (done !== analysed) {
-      analysed = done;
-      await loadTrends();
     }
     refresh = setTimeout(load, busy ? REFRESH_MS : IDLE_REFRESH_MS);
   } catch (e) {

@@ -22,7 +22,10 @@ const CONFIG = {
 export async function drawFigure(node, figure) {
   await plotlyReady;
   node.classList.remove("loading");
+  const start = performance.now();
   await window.Plotly.react(node, figure.data || [], figure.layout || {}, CONFIG);
+  // User Timing: how long each plot took to draw (bench/dashboard_browser.py reads it)
+  performance.measure(`draw ${node.id || "plot"}`, { start });
   node.dataset.ready = "1";
   return node;
 }
