@@ -16,7 +16,8 @@ the data and figure requests, and drawing. "first": the first visit after sign-i
 (plotly.js and the page's scripts not in the browser's cache yet, the server's figure
 caches empty); then the median and 95th percentile of the visits that follow
 (everything versioned comes from the browser's cache, figures from the server's).
-Goal: every plot drawn ≤ 1 s after navigation.
+"drawing ms": the median time the visits spent inside ``Plotly.react`` (the page's
+``draw <plot>`` User Timing measures). Goal: every plot drawn ≤ 1 s after navigation.
 
 Run: ``python bench/dashboard_browser.py [--database-url URL] [--sessions 200] [--repeat 10]``
 """
@@ -66,6 +67,14 @@ def plots_drawn_ms(page, url: str, n_plots: int) -> float:
     return float(page.evaluate("performance.getEntriesByName('plots-drawn')[0].startTime"))
 
 
+def drawing_ms(page) -> float:
+    """The visit's time inside ``Plotly.react``: the sum of the page's ``draw …`` measures
+    (``frontend/js/plots.js``)."""
+    return float(page.evaluate("performance.getEntriesByType('measure')"
+                               ".filter(m => m.name.startsWith('draw '))"
+                               ".reduce((a, m) => a + m.duration, 0)"))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--database-url")
@@ -95,13 +104,14 @@ def main() -> None:
                 page = context.new_page()
                 sign_in(page, base_url)
                 print(f"{'page':<14} {'first ms':>9} {'median ms':>10} {'p95 ms':>8} "
-                      f"{'max ms':>8}  goal ≤ {GOAL_MS:.0f} ms")
+                      f"{'max ms':>8} {'drawing ms':>11}  goal ≤ {GOAL_MS:.0f} ms")
                 for name, path, n_plots in pages:
-                    first, *rest = (plots_drawn_ms(page, base_url + path, n_plots)
-                                    for _ in range(args.repeat + 1))
-                    t = np.asarray(rest)
+                    visits = [(plots_drawn_ms(page, base_url + path, n_plots), drawing_ms(page))
+                              for _ in range(args.repeat + 1)]
+                    first, t = visits[0][0], np.asarray([v[0] for v in visits[1:]])
+                    drawing = np.median([v[1] for v in visits[1:]])
                     print(f"{name:<14} {first:>9.0f} {np.median(t):>10.0f} "
-                          f"{np.percentile(t, 95):>8.0f} {t.max():>8.0f}")
+                          f"{np.percentile(t, 95):>8.0f} {t.max():>8.0f} {drawing:>11.0f}")
                 context.close()
             finally:
                 browser.close()
