@@ -39,6 +39,7 @@ from app.analysis.io.calibration import (
     pydantic_problems,
     read_calibration,
 )
+from app.analysis.io.depth import check_depth_files
 from app.analysis.io.frames import frame_times_s, read_frames
 from app.analysis.io.hashing import sha256_file
 from app.analysis.io.limits import MAX_JSON_DEPTH, json_depth
@@ -220,12 +221,21 @@ def _check_kinect_v2(root: Path, m: Manifest, present: set[str], found: _Inspect
             found.notes += nominal_extrinsics_notes(calib, k.calibration)
 
     if k.depth is not None:
-        depth = root / k.depth
-        if not depth.is_dir() or depth.is_symlink():
-            found.add(k.depth, "kinect.depth names a folder that is not in the bundle")
-        else:
-            found.depth_dir = depth
+        _check_depth(root, m, k.depth, calib, stamps, found)
     return stamps
+
+
+def _check_depth(root: Path, m: Manifest, folder: str, calib: Calibration | None,
+                 stamps: np.ndarray | None, found: _Inspection) -> None:
+    """The depth folder and the depth frames the manifest lists in it."""
+    depth = root / folder
+    if not depth.is_dir() or depth.is_symlink():
+        found.add(folder, "kinect.depth names a folder that is not in the bundle")
+        return
+    found.depth_dir = depth
+    if calib is not None:
+        found.problems.extend(check_depth_files(root, folder, list(m.files), calib.depth,
+                                                None if stamps is None else int(stamps.size)))
 
 
 def _check_limb(skeleton: Skeleton, m: Manifest, stamps: np.ndarray, found: _Inspection) -> None:
