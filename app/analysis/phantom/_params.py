@@ -98,6 +98,9 @@ class SimulationParams(BaseModel):
                                             "the wrist (manifest 'marker')")
     marker_size_mm: float = Field(35.0, ge=20.0, le=50.0,
                                   description="side of the marker's (rounded) square")
+    depth_frames: bool = Field(False, description="write kinect/depth/<frame>.png, one "
+                                                  "depth frame per color frame (manifest "
+                                                  "kinect.depth)")
     accel_rate_hz: float = Field(200.0, ge=50.0, le=5000.0)
     accel_offset_s: float = Field(2.37, ge=0.0, le=60.0,
                                   description="accelerometer-clock time of the first color frame")

@@ -10,7 +10,11 @@ from pathlib import Path
 import numpy as np
 
 from app.analysis.io.bundle_writer import ArchiveFormat, pack_bundle, write_manifest_hashes
-from app.analysis.io.calibration import camera_to_color_px
+from app.analysis.io.calibration import (
+    NOMINAL_DEPTH_TO_COLOR,
+    IntrinsicsModel,
+    camera_to_color_px,
+)
 from app.analysis.phantom._accel import (
     ROLL_FREQ_HZ,
     SENSOR_ALONG_M,
@@ -18,6 +22,14 @@ from app.analysis.phantom._accel import (
     SimulatedGyro,
     simulate_accel,
     write_accel_csv,
+)
+from app.analysis.phantom._depth import (
+    EDGE_DROPOUT,
+    EDGE_JUMP_MM,
+    NOISE_MM_AT_2M,
+    WALL_BEHIND_M,
+    DepthRenderer,
+    write_depth_png,
 )
 from app.analysis.phantom._geometry import ArmGeometry, body_joints_m, make_arm, scaled_intrinsics
 from app.analysis.phantom._motion import WristMotion, drift_term, shake_term, tremor_term
@@ -33,6 +45,7 @@ from app.analysis.phantom._skeleton import (
     SimulatedSkeleton,
     add_depth_pixel_jitter,
     body_frame_times_us,
+    in_depth_frame,
     jitter_std_m,
     passer_by,
     simulate_skeleton,
@@ -40,7 +53,7 @@ from app.analysis.phantom._skeleton import (
     write_body_wide,
 )
 from app.analysis.phantom._video import H264_PRESET, MJPEG_QUALITY, VideoSink
-from app.analysis.recording import CameraIntrinsics
+from app.analysis.recording import CameraIntrinsics, Extrinsics
 
 Progress = Callable[[str, float], None]
 
@@ -51,6 +64,9 @@ FRAMES_PATH = "kinect/frames.csv"
 BODY_PATH = "kinect/body.csv"
 CALIBRATION_PATH = "kinect/calibration.json"
 ACCEL_PATH = "accel/recording.csv"
+DEPTH_DIR = "kinect/depth"
+_SAME_ORIGIN = Extrinsics(rotation=((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),
+                          translation_m=(0.0, 0.0, 0.0))
 
 # Depth intrinsics of RECORDING_FORMAT.md's example (not used by the phantom's images).
 _DEPTH_INTRINSICS = {"width": 512, "height": 424, "fx": 365.46, "fy": 365.46, "cx": 257.0,
@@ -70,6 +86,8 @@ class SimulationResult:
     render_fps: float = field(metadata={"unit": "frames per second of rendering alone"})
     total_fps: float = field(metadata={"unit": "frames per second including encoding and files"})
     archive_path: Path | None = None
+    depth_ms_per_frame: float | None = field(
+        default=None, metadata={"unit": "ms to render one depth frame (None: no depth frames)"})
 
     @property
     def video_path(self) -> Path:
@@ -79,7 +97,7 @@ class SimulationResult:
 def _streams(seed: int) -> dict[str, np.random.Generator]:
     """Independent random streams per component (adding one never shifts the others)."""
     names = ("geometry", "motion", "frames", "render", "noise", "skeleton", "accel", "passer_by",
-             "jitter", "gyro", "marker")
+             "jitter", "gyro", "marker", "depth")
     seqs = np.random.SeedSequence(seed).spawn(len(names))
     return {n: np.random.default_rng(s) for n, s in zip(names, seqs, strict=True)}
 
@@ -152,7 +170,8 @@ def _manifest(params: SimulationParams, video_rel: str) -> dict:
         "clothing": params.clothing,
         "kinect": {"video": video_rel, "frames": FRAMES_PATH, "body": BODY_PATH,
                    "body_format": params.body_format, "body_id": None,
-                   "calibration": CALIBRATION_PATH, "depth": None},
+                   "calibration": CALIBRATION_PATH,
+                   "depth": DEPTH_DIR if params.depth_frames else None},
         "accelerometer": None,
         "files": {},
     }
@@ -225,13 +244,15 @@ def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
     n = ts_us.size
 
     # --- calibration and frames
+    depth_to_color = NOMINAL_DEPTH_TO_COLOR if params.depth_frames else _SAME_ORIGIN
     calib = {"color": {"width": intr.width, "height": intr.height, "fx": round(intr.fx, 6),
                        "fy": round(intr.fy, 6), "cx": round(intr.cx, 6), "cy": round(intr.cy, 6),
                        "distortion": [0, 0, 0, 0, 0]},
              "depth": _DEPTH_INTRINSICS,
-             # the phantom renders the color image from the depth sensor's origin
+             # without depth frames the phantom's depth sensor and color camera coincide;
+             # with them the depth camera sits the Kinect v2's 52 mm beside the color one
              "depth_to_color": {"rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
-                                "translation_m": [0, 0, 0]}}
+                                "translation_m": list(depth_to_color.translation_m)}}
     (bundle / CALIBRATION_PATH).write_text(json.dumps(calib, indent=2) + "\n", encoding="utf-8")
     (bundle / FRAMES_PATH).write_text(
         "frame,timestamp_us\n" + "".join(f"{i},{t}\n" for i, t in enumerate(ts_us)),
@@ -271,10 +292,26 @@ def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
     others: tuple[SimulatedSkeleton, ...] = ()
     if params.passer_by_s > 0:
         others = (passer_by(body_us, sk, arm.elbow_m, params.passer_by_s, rng["passer_by"]),)
+    sk_file = in_depth_frame(sk, depth_to_color)
+    others = tuple(in_depth_frame(o, depth_to_color) for o in others)
     if params.body_format == "long":
-        write_body_long(bundle / BODY_PATH, sk, intr, others)
+        write_body_long(bundle / BODY_PATH, sk_file, intr, others, depth_to_color)
     else:
-        write_body_wide(bundle / BODY_PATH, sk)
+        write_body_wide(bundle / BODY_PATH, sk_file)
+
+    # --- depth frames
+    depth_s = 0.0
+    if params.depth_frames:
+        (bundle / DEPTH_DIR).mkdir(parents=True, exist_ok=True)
+        depth_intr = IntrinsicsModel.model_validate(_DEPTH_INTRINSICS).to_intrinsics()
+        depth_renderer = DepthRenderer(arm, params.side, params.clothing, depth_intr,
+                                       depth_to_color)
+        thetas = motion.angle_rad(t_s)[0]
+        for i in range(n):
+            d0 = time.perf_counter()
+            img = depth_renderer.frame_mm(float(thetas[i]), rng["depth"])
+            depth_s += time.perf_counter() - d0
+            write_depth_png(bundle / DEPTH_DIR / f"{i}.png", img)
 
     # --- accelerometer
     accel_truth = None
@@ -354,6 +391,15 @@ def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
         "shake": shake,
         "accelerometer": accel_truth,
         "marker": _marker_truth(renderer, motion, t_s),
+        "depth_frames": None if not params.depth_frames else {
+            "folder": DEPTH_DIR, "depth_to_color_translation_m": list(
+                depth_to_color.translation_m),
+            "noise_mm_at_2m": NOISE_MM_AT_2M, "noise_growth": "std proportional to depth^2",
+            "edge_jump_mm": EDGE_JUMP_MM, "edge_dropout": EDGE_DROPOUT,
+            "wall_behind_elbow_m": WALL_BEHIND_M,
+            "frames": "kinect/depth/<color frame>.png at the color frame's time; truth "
+                      "positions are in the color camera's frame, body.csv's in the depth "
+                      "camera's"},
         "skeleton": {"body_id": str(sk.body_id), "noise_mm": params.joint_noise_mm,
                      "noise_model": params.skeleton_noise,
                      "wrist_jitter_mm": (float(1e3 * np.median(jitter_std_m(
@@ -383,4 +429,6 @@ def simulate_bundle(out_dir: Path, params: SimulationParams | None = None,
     return SimulationResult(out_dir=out_dir, bundle_dir=bundle, truth_path=truth_path,
                             manifest=manifest, truth=truth, n_frames=int(n),
                             render_fps=n / render_s if render_s > 0 else float("inf"),
-                            total_fps=n / total_s, archive_path=archive_path)
+                            total_fps=n / total_s, archive_path=archive_path,
+                            depth_ms_per_frame=(1e3 * depth_s / n) if params.depth_frames
+                            else None)

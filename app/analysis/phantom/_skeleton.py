@@ -19,7 +19,7 @@ import numpy as np
 
 from app.analysis.io.calibration import camera_to_color_px
 from app.analysis.phantom._geometry import JOINT_NAMES
-from app.analysis.recording import INFERRED, TRACKED, CameraIntrinsics
+from app.analysis.recording import INFERRED, TRACKED, CameraIntrinsics, Extrinsics
 
 STATE_NAMES = {0: "NotTracked", 1: "Inferred", 2: "Tracked"}
 # Joint noise scale relative to joint_noise_mm (hands are noisier than the trunk).
@@ -107,13 +107,16 @@ def simulate_skeleton(times_us: np.ndarray, truth_m: dict[str, np.ndarray], side
 
 
 def write_body_long(path: Path, sk: SimulatedSkeleton, intr: CameraIntrinsics,
-                    others: tuple[SimulatedSkeleton, ...] = ()) -> None:
-    """``body.csv`` in the long layout; color pixels from the noisy joint's projection.
+                    others: tuple[SimulatedSkeleton, ...] = (),
+                    depth_to_color: Extrinsics | None = None) -> None:
+    """``body.csv`` in the long layout; color pixels from the noisy joint's projection
+    (through ``depth_to_color`` when the positions are in a depth camera's frame apart
+    from the color camera's).
     ``others``: more bodies (their frames must be a subset of ``sk``'s), written in the
     same body frames, as the Kinect lists every tracked body per frame."""
     bodies = (sk, *others)
-    px = [{name: camera_to_color_px(b.positions_m[name], intr) for name in JOINT_NAMES}
-          for b in bodies]
+    px = [{name: camera_to_color_px(b.positions_m[name], intr, depth_to_color)
+           for name in JOINT_NAMES} for b in bodies]
     index = [{int(t): k for k, t in enumerate(b.times_us)} for b in bodies]
     lines = ["timestamp_us,body_id,joint,state,x_m,y_m,z_m,color_u,color_v"]
     for t in sk.times_us:
@@ -230,3 +233,12 @@ def add_depth_pixel_jitter(sk: SimulatedSkeleton, side: str, rng: np.random.Gene
         positions[name] = p + noise
     return SimulatedSkeleton(times_us=sk.times_us, positions_m=positions, states=sk.states,
                              body_id=sk.body_id)
+
+
+def in_depth_frame(sk: SimulatedSkeleton, depth_to_color: Extrinsics) -> SimulatedSkeleton:
+    """``sk`` (positions in the color camera's frame) in the depth camera's frame, where
+    the Kinect gives joints: ``p_depth = R^T (p_color - t)``."""
+    rot = np.asarray(depth_to_color.rotation, np.float64)
+    t = np.asarray(depth_to_color.translation_m, np.float64)
+    return SimulatedSkeleton(times_us=sk.times_us, states=sk.states, body_id=sk.body_id,
+                             positions_m={k: (v - t) @ rot for k, v in sk.positions_m.items()})

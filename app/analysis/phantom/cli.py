@@ -63,6 +63,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="peak of a slow forearm roll that turns the IMU (degrees)")
     p.add_argument("--marker", action="store_true",
                    help="a green marker taped on the dorsal forearm near the wrist")
+    p.add_argument("--depth", action="store_true",
+                   help="write the Kinect's depth frames too (kinect/depth/<frame>.png)")
     p.add_argument("--archive", choices=["zip", "tar", "tar.gz"], default=None,
                    help="also pack the bundle as OUT/bundle.<fmt>")
     p.set_defaults(func=_run)
@@ -80,7 +82,7 @@ def _run(args: argparse.Namespace) -> int:
                                   accelerometer=not args.no_accelerometer,
                                   gyroscope=not args.no_gyroscope,
                                   posture_roll_deg=args.posture_roll_deg,
-                                  marker=args.marker)
+                                  marker=args.marker, depth_frames=args.depth)
     except ValidationError as exc:
         for err in exc.errors():
             loc = ".".join(str(x) for x in err["loc"]) or "parameters"
@@ -92,7 +94,9 @@ def _run(args: argparse.Namespace) -> int:
         print(f"tremor simulate: {exc}", file=sys.stderr)
         return 2
     print(f"rendered {result.n_frames} frames at {result.render_fps:.1f} fps "
-          f"({result.total_fps:.1f} fps with encoding)", file=sys.stderr)
+          f"({result.total_fps:.1f} fps with encoding)"
+          + ("" if result.depth_ms_per_frame is None
+             else f", depth frames {result.depth_ms_per_frame:.1f} ms each"), file=sys.stderr)
     print(json.dumps({"bundle": str(result.bundle_dir), "truth": str(result.truth_path),
                       "archive": (None if result.archive_path is None
                                   else str(result.archive_path))}))
