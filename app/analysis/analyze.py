@@ -432,6 +432,7 @@ def _marker(rec: SessionRecording, limb: LimbAtFrames, facts: list[_SpanFacts],
         marker_displacement_mm,
         track_marker,
         train_on_frame,
+        window_marker_depth_m,
     )
 
     video = rec.video
@@ -461,6 +462,8 @@ def _marker(rec: SessionRecording, limb: LimbAtFrames, facts: list[_SpanFacts],
         n_lost = int((~track.found).sum())
         warnings.append(f"the marker was not found in {n_lost} of {track.found.size} tracked "
                         "frames: windows holding them are not usable for the marker")
+    marker_z = _marker_depth(rec, track, z_m)
+    sources: dict[int, str | None] = {}
 
     def marker_signal(span: WindowSpan):
         if track is None:
@@ -471,14 +474,49 @@ def _marker(rec: SessionRecording, limb: LimbAtFrames, facts: list[_SpanFacts],
             first = float(limb.times_s[span.i0 + int(np.argmin(found))])
             raise ValueError(f"the marker was not found in {int((~found).sum())} of "
                              f"{found.size} frames (first at {first:.2f} s)")
-        depth_m = float(np.nanmedian(limb.wrist_m[sl, 2]))
+        depth_m, why_not = (float("nan"), "the bundle has no depth frames") if marker_z is None \
+            else window_marker_depth_m(marker_z, span.i0, span.i1)
+        sources[span.i0] = why_not
+        if why_not is not None:
+            depth_m = float(np.nanmedian(limb.wrist_m[sl, 2]))
         x_mm = marker_displacement_mm(centroid, depth_m, rec.calibration.color,
                                       limb.elbow_m[sl], limb.wrist_m[sl], limb.elbow_px[sl],
                                       limb.wrist_px[sl], limb.side,
                                       rec.calibration.depth_to_color)
         return x_mm, limb.times_s[sl], None, None
 
-    return _analyse_method(facts, limb, float(video.fps), params, marker_signal)
+    result = _analyse_method(facts, limb, float(video.fps), params, marker_signal)
+    if marker_z is not None:
+        warnings.extend(_marker_depth_notes(sources))
+    return result
+
+
+def _marker_depth(rec: SessionRecording, track, wrist_z_m: np.ndarray):
+    """The marker's depth per tracked frame from the bundle's depth frames (a
+    :class:`~app.analysis.marker.MarkerDepth`), or None without depth frames."""
+    if track is None or rec.depth_dir is None or rec.calibration.depth is None:
+        return None
+    from app.analysis.io.depth import DepthFrames
+    from app.analysis.marker import marker_depths_m
+
+    kinect = rec.manifest.kinect
+    frames = DepthFrames(rec.depth_dir, rec.calibration.depth,
+                         name=kinect.depth if kinect is not None and kinect.depth else "depth")
+    return marker_depths_m(track, frames.read_mm, wrist_z_m, rec.calibration)
+
+
+def _marker_depth_notes(sources: dict[int, str | None]) -> list[str]:
+    """What the marker's windows took their depth from, in words."""
+    fallback = {i0: why for i0, why in sources.items() if why is not None}
+    if not sources:
+        return []
+    head = (f"the marker's depth: the median depth of its pixels in the depth frames in "
+            f"{len(sources) - len(fallback)} of {len(sources)} windows")
+    if not fallback:
+        return [head]
+    first = next(iter(fallback.values()))
+    return [f"{head}; the skeleton's wrist depth in {len(fallback)} ({first}"
+            + (", and others" if len(fallback) > 1 else "") + ")"]
 
 
 # --------------------------------------------------------------------------- accelerometer

@@ -37,9 +37,17 @@ Steps
    9 % small). After a lost frame the search goes
    back to the skeleton's wrist plus the marker's trained offset from it. A lost frame
    is NaN, never interpolated.
-4. **Displacement** (:func:`marker_displacement_mm`): the centroid's ray scaled by the
-   depth (the window's median skeleton wrist depth: the bundle's depth frames are not
-   registered to the color image here), in camera space, along the forearm normal of
+4. **Depth** (:func:`marker_depths_m`, :func:`window_marker_depth_m`): with the bundle's
+   depth frames, in every frame the marker's pixels are mapped into the depth image
+   (:mod:`app.analysis.registration`) and the median of their readings within
+   :data:`DEPTH_GATE_MM` of the skeleton's wrist depth taken, once more at the measured
+   depth; a window's depth is the median of its frames' (one scale per window: the
+   sensor's frame-to-frame noise must not enter the tremor as scale jitter). Without
+   depth frames, or where fewer than half a window's frames have a marker depth, the
+   window takes the skeleton's median wrist depth, and the report's warnings say which
+   windows did and why.
+5. **Displacement** (:func:`marker_displacement_mm`): the centroid's ray scaled by the
+   window's depth, in camera space, along the forearm normal of
    :mod:`app.analysis.geometry` (rotated into the color camera's frame), divided by the
    marker's fraction of the elbow-wrist distance: the forearm turns about the elbow,
    so a point a few cm proximal of the wrist moves that much less than the wrist that
@@ -48,16 +56,18 @@ Steps
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
 
 from app.analysis.geometry import forearm_normal_m
-from app.analysis.recording import CameraIntrinsics, Extrinsics
+from app.analysis.recording import Calibration, CameraIntrinsics, Extrinsics
+from app.analysis.registration import color_px_to_depth_px, depth_reading_to_color_z_m
 
-__all__ = ["MarkerModel", "MarkerNotFound", "MarkerTrack", "marker_displacement_mm",
+__all__ = ["MarkerDepth", "MarkerModel", "MarkerNotFound", "MarkerTrack", "marker_depths_m",
+           "marker_displacement_mm", "marker_frame_depth_m", "window_marker_depth_m",
            "pixel_features", "seed_labels", "track_marker", "train_classifier",
            "train_on_frame"]
 
@@ -110,6 +120,9 @@ class MarkerTrack:
     area_px: np.ndarray
     found: np.ndarray
     model: MarkerModel
+    #: Per frame, the marker's pixels the centroid averages (``(K, 2)`` image ``(u, v)``;
+    #: empty where lost, and in a training frame).
+    pixels_px: list[np.ndarray] = field(default_factory=list)
 
     def at(self, i0: int, i1: int) -> tuple[np.ndarray, np.ndarray]:
         """Centroids and found flags of frames ``[i0, i1)`` (NaN / False outside the
@@ -233,6 +246,9 @@ def train_classifier(bgr: np.ndarray, wrist_px: np.ndarray, radius_px: float,
 
 
 # --------------------------------------------------------------------------- tracking
+_NO_PIXELS = np.zeros((0, 2), np.float32)
+
+
 def _box(centre_px: np.ndarray, half_px: float, width: int, height: int
          ) -> tuple[int, int, int, int] | None:
     x0 = max(0, int(np.floor(centre_px[0] - half_px)))
@@ -245,25 +261,27 @@ def _box(centre_px: np.ndarray, half_px: float, width: int, height: int
 
 
 def locate(model: MarkerModel, bgr: np.ndarray, origin_px: tuple[int, int],
-           centre_px: np.ndarray) -> tuple[np.ndarray, float]:
-    """The marker's centroid (image pixels) and area in one ROI patch, classified with
-    ``model`` around the approximate ``centre_px`` (step 3); NaN centroid and the largest
-    area seen when the marker is not found there."""
+           centre_px: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+    """The marker's centroid (image pixels), area and pixels (``(K, 2)`` image ``(u, v)``,
+    those the centroid averages) in one ROI patch, classified with ``model`` around the
+    approximate ``centre_px`` (step 3); NaN centroid, the largest area seen and no pixels
+    when the marker is not found there."""
     feats = pixel_features(hsv_of(bgr), model.hue_deg, origin_px, centre_px, model.radius_px)
     mask = model.classify(feats).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     if n < 2:
-        return np.full(2, np.nan), 0.0
+        return np.full(2, np.nan), 0.0, _NO_PIXELS
     k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     area = float(stats[k, cv2.CC_STAT_AREA])
     if not MIN_AREA_FRACTION * model.area_px <= area <= MAX_AREA_FRACTION * model.area_px:
-        return np.full(2, np.nan), area
+        return np.full(2, np.nan), area, _NO_PIXELS
     near = cv2.dilate((labels == k).astype(np.uint8),
                       np.ones((2 * EDGE_RING_PX + 1,) * 2, np.uint8)) > 0
     colour = feats.copy()
     colour[..., 3] = 0.0  # the colour's own verdict on the region's edge (see step 3)
     ys, xs = np.nonzero(near & model.classify(colour))
-    return np.array([xs.mean() + origin_px[0], ys.mean() + origin_px[1]]), area
+    pixels = np.column_stack([xs + origin_px[0], ys + origin_px[1]]).astype(np.float32)
+    return pixels.mean(axis=0).astype(np.float64), area, pixels
 
 
 def train_on_frame(frame, index: int, wrist_px: np.ndarray, px_per_mm: np.ndarray,
@@ -299,6 +317,7 @@ def track_marker(frames: Iterable, first_index: int, wrist_px: np.ndarray,
     Raises :class:`MarkerNotFound` when the training frame shows no marker.
     """
     idx, cents, areas = [], [], []
+    pixels: list[np.ndarray] = []
     prev = np.full(2, np.nan)
     trained_scale = float(np.nanmedian(px_per_mm))
     for k, frame in enumerate(frames):
@@ -306,7 +325,7 @@ def track_marker(frames: Iterable, first_index: int, wrist_px: np.ndarray,
         if model is None:
             model, prev = train_on_frame(frame, i, wrist_px, px_per_mm, width, height)
             trained_scale = float(px_per_mm[i])
-            c, a = prev, model.area_px
+            c, a, pix = prev, model.area_px, _NO_PIXELS
         else:
             dt = float(frame_times_s[i] - frame_times_s[i - 1]) if i > 0 else 0.0
             scale = float(px_per_mm[i]) if np.isfinite(px_per_mm[i]) else trained_scale
@@ -318,13 +337,14 @@ def track_marker(frames: Iterable, first_index: int, wrist_px: np.ndarray,
                 half = model.radius_px + SEARCH_RADIUS_MM * 0.5 * scale
             box = _box(centre, half, width, height) if np.isfinite(centre).all() else None
             if box is None:
-                c, a = np.full(2, np.nan), 0.0
+                c, a, pix = np.full(2, np.nan), 0.0, _NO_PIXELS
             else:
                 x0, y0, x1, y1 = box
-                c, a = locate(model, frame.rows(y0, y1)[:, x0:x1], (x0, y0), centre)
+                c, a, pix = locate(model, frame.rows(y0, y1)[:, x0:x1], (x0, y0), centre)
         idx.append(i)
         cents.append(c)
         areas.append(a)
+        pixels.append(pix)
         prev = c
         if progress is not None and k % 30 == 0:
             progress(float(k))
@@ -333,7 +353,7 @@ def track_marker(frames: Iterable, first_index: int, wrist_px: np.ndarray,
     centroid = np.array(cents, float).reshape(-1, 2)
     return MarkerTrack(frame_index=np.array(idx), centroid_px=centroid,
                        area_px=np.array(areas, float),
-                       found=np.isfinite(centroid).all(axis=1), model=model)
+                       found=np.isfinite(centroid).all(axis=1), model=model, pixels_px=pixels)
 
 
 # --------------------------------------------------------------------------- displacement
@@ -386,3 +406,121 @@ def marker_displacement_mm(centroid_px: np.ndarray, depth_m: float, intr: Camera
         normal = np.asarray(depth_to_color.rotation, np.float64) @ normal
     xy = xy_m - np.median(xy_m, axis=0)
     return (xy @ normal[:2]) * 1000.0 / frac
+
+
+# --------------------------------------------------------------------------- depth
+#: Depth readings of the marker kept: within this of the skeleton's wrist depth, mm. The
+#: marker lies on the forearm's surface, up to a forearm's radius (~45 mm) in front of the
+#: wrist joint at the forearm's axis; the skeleton's depth errs by a few cm at most.
+#: Background and a torso more than 10 cm behind fall outside, as does a sensor dropout.
+DEPTH_GATE_MM = 100.0
+#: Fewest gated readings for a frame's marker depth: a 20 mm marker at 4.5 m covers
+#: about 2 x 2 depth pixels (12 mm each), a 35 mm one at 3 m about 4 x 4.
+MIN_DEPTH_READINGS = 3
+#: A window's depth comes from the depth frames when at least this fraction of its frames
+#: have a marker depth; otherwise from the skeleton's wrist.
+MIN_DEPTH_FRAME_FRACTION = 0.5
+
+
+@dataclass(frozen=True)
+class MarkerDepth:
+    """Per tracked frame (``MarkerTrack.frame_index``), the marker's depth in the color
+    camera's frame, m (NaN without one), and why not where NaN."""
+
+    frame_index: np.ndarray
+    depth_m: np.ndarray
+    reason: list[str | None]
+
+
+def marker_frame_depth_m(pixels_px: np.ndarray, wrist_z_m: float, depth_mm: np.ndarray,
+                         calibration: Calibration) -> tuple[float, int]:
+    """The marker's depth in one depth frame (color camera ``z``, m) and the number of
+    readings it rests on: NaN when fewer than :data:`MIN_DEPTH_READINGS`.
+
+    The marker's color pixels are mapped into the depth image at the skeleton's wrist
+    depth ``wrist_z_m`` (:func:`~app.analysis.registration.color_px_to_depth_px`), the
+    nearest depth pixel read, readings outside :data:`DEPTH_GATE_MM` of the wrist and
+    zeros (no reading) dropped, and the rest's median taken: edge pixels of the marker
+    can land on depth pixels across the forearm's silhouette (a torso within the gate, a
+    pixel mixing arm and background), and the median ignores such a minority, where the
+    sensor's own noise (a few mm) costs it little. The mapping is then repeated once at
+    the measured depth (the skeleton's depth is the forearm's axis, the marker its
+    surface)."""
+    assert calibration.depth is not None
+    depth_intr, ext = calibration.depth, calibration.depth_to_color
+    if pixels_px.size == 0 or not np.isfinite(wrist_z_m):
+        return float("nan"), 0
+    h, w = depth_mm.shape
+    z_m, result, n_ok = wrist_z_m, float("nan"), 0
+    for _ in range(2):
+        dpx = color_px_to_depth_px(pixels_px, z_m, calibration.color, depth_intr, ext)
+        finite = np.isfinite(dpx).all(axis=1)
+        ui = np.rint(np.where(finite, dpx[:, 0], -1)).astype(np.int64)
+        vi = np.rint(np.where(finite, dpx[:, 1], -1)).astype(np.int64)
+        inside = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+        reading_m = np.zeros(ui.size)
+        reading_m[inside] = depth_mm[vi[inside], ui[inside]] * 1e-3
+        ok = reading_m > 0
+        z_color = np.full(ui.size, np.nan)
+        if ok.any():
+            z_color[ok] = depth_reading_to_color_z_m(dpx[ok], reading_m[ok], depth_intr, ext)
+        ok &= np.abs(z_color - wrist_z_m) * 1e3 <= DEPTH_GATE_MM
+        n_ok = int(ok.sum())
+        if n_ok < MIN_DEPTH_READINGS:
+            return float("nan"), n_ok
+        result = float(np.median(z_color[ok]))
+        z_m = result
+    return result, n_ok
+
+
+def marker_depths_m(track: MarkerTrack, read_depth_mm: Callable[[int], np.ndarray | None],
+                    wrist_z_m: np.ndarray, calibration: Calibration) -> MarkerDepth:
+    """:func:`marker_frame_depth_m` in every frame where the marker was found;
+    ``read_depth_mm(frame)`` gives that frame's depth image (None: the bundle has none),
+    read one frame at a time; ``wrist_z_m`` the skeleton's wrist depth by frame index."""
+    depth = np.full(track.frame_index.size, np.nan)
+    reasons: list[str | None] = []
+    for k, i in enumerate(track.frame_index):
+        pix = track.pixels_px[k] if k < len(track.pixels_px) else _NO_PIXELS
+        if not track.found[k] or pix.size == 0:
+            reasons.append("the marker was not found")
+            continue
+        try:
+            img = read_depth_mm(int(i))
+        except ValueError as exc:  # InvalidRecording: a frame past validation's sample
+            reasons.append(f"unreadable depth frame ({exc})")
+            continue
+        if img is None:
+            reasons.append("no depth frame")
+            continue
+        depth[k], n_ok = marker_frame_depth_m(pix, float(wrist_z_m[i]), img, calibration)
+        reasons.append(None if np.isfinite(depth[k]) else
+                       f"{n_ok} depth readings of the marker within {DEPTH_GATE_MM:g} mm of "
+                       f"the wrist (at least {MIN_DEPTH_READINGS} needed)")
+    return MarkerDepth(frame_index=track.frame_index, depth_m=depth, reason=reasons)
+
+
+def window_marker_depth_m(depth: MarkerDepth, i0: int, i1: int) -> tuple[float, str | None]:
+    """The window ``[i0, i1)``'s marker depth (m): the median of its frames' depths when
+    at least :data:`MIN_DEPTH_FRAME_FRACTION` of them have one, else NaN and why in words.
+
+    One depth for the window, not one per frame: the depth sets the mm-per-pixel scale,
+    and a per-frame depth would add the sensor's frame-to-frame noise (1-3 mm at 2-4 m,
+    ~0.1 % of the depth) to the tremor as scale jitter, while the wrist's true depth
+    changes within a window by the tremor's out-of-plane part only."""
+    pos = np.arange(i0, i1) - int(depth.frame_index[0]) if depth.frame_index.size else None
+    if pos is None or pos.size == 0:
+        return float("nan"), "the marker was not tracked in this window"
+    inside = pos[(pos >= 0) & (pos < depth.frame_index.size)]
+    z = depth.depth_m[inside]
+    good = np.isfinite(z)
+    if inside.size < pos.size or good.sum() < MIN_DEPTH_FRAME_FRACTION * pos.size:
+        why: dict[str, int] = {}
+        for k in inside[~good]:
+            r = depth.reason[k] or "no depth"
+            why[r] = why.get(r, 0) + 1
+        detail = "; ".join(f"{r} in {c} frames" for r, c in sorted(why.items(),
+                                                                     key=lambda rc: -rc[1]))
+        return float("nan"), (f"{int(good.sum())} of {pos.size} frames have a marker depth from "
+                              f"the depth frames ({detail})")
+    return float(np.median(z[good])), None
