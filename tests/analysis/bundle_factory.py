@@ -17,7 +17,7 @@ Content
     channel 32) or "ide_gyro" (a copy of ``XS5E25D40.IDE``: channel 80 and its rotation
     channel 84, found by the reader);
     ``accel_rate_hz`` (CSV rate, 200.0); ``depth`` (True: a ``kinect/depth/`` folder
-    with one 16-bit PNG); ``video_source``: copy this video file instead of writing
+    with one 16-bit PNG, and depth intrinsics of its size in calibration.json); ``video_source``: copy this video file instead of writing
     one (it must have ``n_frames`` frames of ``width`` x ``height``).
 
 Breaking things
@@ -130,9 +130,12 @@ def make_bundle(root: Path, *, n_frames: int = 20, width: int = 64, height: int 
 
     intr = CameraIntrinsics(width, height, fx=width * 0.9, fy=width * 0.9,
                             cx=(width - 1) / 2, cy=(height - 1) / 2)
-    (root / "kinect/calibration.json").write_text(json.dumps(
-        {"color": {"width": width, "height": height, "fx": intr.fx, "fy": intr.fy,
-                   "cx": intr.cx, "cy": intr.cy, "distortion": [0, 0, 0, 0, 0]}}))
+    calib: dict = {"color": {"width": width, "height": height, "fx": intr.fx, "fy": intr.fy,
+                             "cx": intr.cx, "cy": intr.cy, "distortion": [0, 0, 0, 0, 0]}}
+    if depth:  # a depth frame is read at the depth intrinsics' size
+        calib["depth"] = {"width": 16, "height": 12, "fx": 12.0, "fy": 12.0, "cx": 7.5,
+                          "cy": 5.5, "distortion": [0, 0, 0, 0, 0]}
+    (root / "kinect/calibration.json").write_text(json.dumps(calib))
 
     # Body frames 5 ms after each color frame (not locked to color), one frame more.
     body_t_us = [int(t) + 5000 for t in stamps] + [int(stamps[-1]) + FRAME_STEP_US + 5000]
@@ -204,7 +207,7 @@ def make_bundle(root: Path, *, n_frames: int = 20, width: int = 64, height: int 
         raise ValueError(f"accel {accel!r}")
     if depth:
         (root / "kinect/depth").mkdir(exist_ok=True)
-        cv2.imwrite(str(root / "kinect/depth/0.png"), np.full((4, 4), 2500, dtype=np.uint16))
+        cv2.imwrite(str(root / "kinect/depth/0.png"), np.full((12, 16), 2500, dtype=np.uint16))
         manifest["kinect"]["depth"] = "kinect/depth"
 
     for rel, text in (files_text or {}).items():
