@@ -17,8 +17,9 @@ Content
     channel 32) or "ide_gyro" (a copy of ``XS5E25D40.IDE``: channel 80 and its rotation
     channel 84, found by the reader);
     ``accel_rate_hz`` (CSV rate, 200.0); ``depth`` (True: a ``kinect/depth/`` folder
-    with one 16-bit PNG, and depth intrinsics of its size in calibration.json); ``video_source``: copy this video file instead of writing
-    one (it must have ``n_frames`` frames of ``width`` x ``height``).
+    with one 16-bit PNG, and depth intrinsics of its size in calibration.json);
+    ``video_source``: copy this video file instead of writing one (it must have
+    ``n_frames`` frames of ``width`` x ``height``).
 
 Breaking things
     ``manifest_overrides``: dict deep-merged into the manifest *after* hashing (use

@@ -66,3 +66,20 @@ def test_noise_grows_with_depth_squared_and_edges_drop_out() -> None:
     assert edge.any()
     assert 0.3 < (frames[:, edge] == 0).mean() < 0.7
     assert (frames[:, ~edge] == 0).mean() < 0.05
+
+
+def test_cli_simulate_depth_writes_a_valid_bundle_with_depth_frames(tmp_path, capsys) -> None:
+    import json
+
+    from app.analysis.io.bundle import check_bundle
+    from app.cli import main as tremor_main
+
+    out = tmp_path / "ph"
+    assert tremor_main(["simulate", str(out), "--seconds", "2", "--width", "192", "--height",
+                        "108", "--shake-s", "0", "--no-accelerometer", "--depth"]) == 0
+    assert "ms each" in capsys.readouterr().err
+    manifest = json.loads((out / "bundle/manifest.json").read_text())
+    truth = json.loads((out / "truth.json").read_text())
+    assert manifest["kinect"]["depth"] == "kinect/depth"
+    assert sum(f.startswith("kinect/depth/") for f in manifest["files"]) == truth["frames"]["n"]
+    assert check_bundle(out / "bundle") == []
