@@ -281,7 +281,7 @@ def locate(model: MarkerModel, bgr: np.ndarray, origin_px: tuple[int, int],
     colour[..., 3] = 0.0  # the colour's own verdict on the region's edge (see step 3)
     ys, xs = np.nonzero(near & model.classify(colour))
     pixels = np.column_stack([xs + origin_px[0], ys + origin_px[1]]).astype(np.float32)
-    return pixels.mean(axis=0).astype(np.float64), area, pixels
+    return pixels.mean(axis=0, dtype=np.float64), area, pixels
 
 
 def train_on_frame(frame, index: int, wrist_px: np.ndarray, px_per_mm: np.ndarray,
