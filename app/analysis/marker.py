@@ -519,6 +519,8 @@ def window_marker_depth_m(depth: MarkerDepth, i0: int, i1: int) -> tuple[float, 
         for k in inside[~good]:
             r = depth.reason[k] or "no depth"
             why[r] = why.get(r, 0) + 1
+        if inside.size < pos.size:
+            why["outside the tracked frames"] = pos.size - inside.size
         detail = "; ".join(f"{r} in {c} frames" for r, c in sorted(why.items(),
                                                                      key=lambda rc: -rc[1]))
         return float("nan"), (f"{int(good.sum())} of {pos.size} frames have a marker depth from "

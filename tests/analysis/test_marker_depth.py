@@ -20,7 +20,12 @@ import pytest
 
 from app.analysis.analyze import analyze_session
 from app.analysis.io.bundle import check_bundle, load_session
-from app.analysis.marker import DEPTH_GATE_MM, marker_frame_depth_m
+from app.analysis.marker import (
+    DEPTH_GATE_MM,
+    MarkerDepth,
+    marker_frame_depth_m,
+    window_marker_depth_m,
+)
 from app.analysis.phantom import SimulationParams, simulate_bundle
 from app.analysis.phantom._render import _half_width_m
 
@@ -112,3 +117,21 @@ def test_missing_depth_frames_fall_back_to_the_skeleton_with_a_reason(depth_phan
     assert len(notes) == 1, report.warnings
     assert "the skeleton's wrist depth in" in notes[0]
     assert "no depth frame in" in notes[0]
+
+
+def test_window_depth_is_the_median_of_its_frames_or_says_why_not() -> None:
+    z = np.full(10, 2.5)
+    z[3] = 2.6  # one noisy frame does not move the median
+    reasons: list[str | None] = [None] * 10
+    depth = MarkerDepth(frame_index=np.arange(100, 110), depth_m=z, reason=reasons)
+    assert window_marker_depth_m(depth, 100, 110) == (2.5, None)
+    z2 = z.copy()
+    z2[:6] = np.nan
+    why = ["no depth frame"] * 4 + ["1 depth readings of the marker"] * 2 + [None] * 4
+    d2 = MarkerDepth(frame_index=np.arange(100, 110), depth_m=z2, reason=why)
+    value, reason = window_marker_depth_m(d2, 100, 110)
+    assert np.isnan(value)
+    assert reason == ("4 of 10 frames have a marker depth from the depth frames (no depth "
+                      "frame in 4 frames; 1 depth readings of the marker in 2 frames)")
+    value, reason = window_marker_depth_m(depth, 105, 115)
+    assert np.isnan(value) and reason is not None and "outside the tracked frames in 5" in reason
