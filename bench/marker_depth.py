@@ -5,9 +5,10 @@ Per cell (1920x1080 MJPEG q95, 30 fps, a 35 mm marker, 2 mm peak-to-peak tremor 
 no shake, seed 4; the elbow at ``--distances``), two phantoms identical but for the depth
 frames (``depth_frames`` False / True: the same video and skeleton pixels; with depth
 frames the calibration's depth camera sits 52 mm from the color camera). It reports,
-on one thread (``cv2.setNumThreads(1)``):
+on one thread (``cv2.setNumThreads(1)``), in CPU time (``time.process_time``: the
+machine is shared, and wall time under load measures the neighbours):
 
-* the phantom's cost to render one depth frame (``SimulationResult.depth_ms_per_frame``);
+* the phantom's cost to render one depth frame (``DepthRenderer.frame_mm``, 150 frames);
 * the marker method as ``analyze_session`` runs it (``_marker``), ms per tracked frame,
   without and with depth frames, and ``marker_depths_m`` alone (reading each PNG,
   mapping the marker's pixels, the gated median);
@@ -30,20 +31,34 @@ import time
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def _phantom(out: Path, seconds: float, distance_m: float, depth: bool) -> float | None:
+    """Simulate (once) and return the CPU ms to render one depth frame (None: none)."""
+    from app.analysis.io.calibration import NOMINAL_DEPTH_TO_COLOR, IntrinsicsModel
     from app.analysis.phantom import SimulationParams, simulate_bundle
+    from app.analysis.phantom._depth import DepthRenderer
+    from app.analysis.phantom._simulate import _DEPTH_INTRINSICS, build_scene
 
-    if (out / "truth.json").is_file():
-        return json.loads((out / "depth_ms.json").read_text()) if depth else None
-    r = simulate_bundle(out, SimulationParams(seconds=seconds, marker=True, shake_s=0.0,
-                                              peak_to_peak_mm=2.0, distance_m=distance_m,
-                                              seed=4, depth_frames=depth))
-    (out / "depth_ms.json").write_text(json.dumps(r.depth_ms_per_frame))
-    return r.depth_ms_per_frame
+    params = SimulationParams(seconds=seconds, marker=True, shake_s=0.0, peak_to_peak_mm=2.0,
+                              distance_m=distance_m, seed=4, depth_frames=depth)
+    if not (out / "truth.json").is_file():
+        simulate_bundle(out, params)
+    if not depth:
+        return None
+    scene = build_scene(params)
+    renderer = DepthRenderer(scene.arm, params.side, params.clothing,
+                             IntrinsicsModel.model_validate(_DEPTH_INTRINSICS).to_intrinsics(),
+                             NOMINAL_DEPTH_TO_COLOR)
+    thetas = scene.motion.angle_rad(np.arange(150) / params.fps)[0]
+    rng = np.random.default_rng(0)
+    t0 = time.process_time()
+    for th in thetas:
+        renderer.frame_mm(float(th), rng)
+    return 1000.0 * (time.process_time() - t0) / thetas.size
 
 
 def _cell(cache: Path, seconds: float, distance_m: float) -> list[str]:
@@ -63,9 +78,9 @@ def _cell(cache: Path, seconds: float, distance_m: float) -> list[str]:
             facts = [A._SpanFacts(s, 0.0, True) for s in spans]
             n = max(s.i1 for s in spans) - min(s.i0 for s in spans)
             warnings: list[str] = []
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             result = A._marker(rec, limb, facts, spans, params, warnings, A._noop)
-            whole_s = time.perf_counter() - t0
+            whole_s = time.process_time() - t0
             depth_only = ""
             if depth:
                 from app.analysis.io.depth import DepthFrames
@@ -83,9 +98,9 @@ def _cell(cache: Path, seconds: float, distance_m: float) -> list[str]:
                                      rec.video.height, model=model)
                 assert rec.depth_dir is not None and rec.calibration.depth is not None
                 frames = DepthFrames(rec.depth_dir, rec.calibration.depth)
-                t0 = time.perf_counter()
+                t0 = time.process_time()
                 md = marker_depths_m(track, frames.read_mm, z, rec.calibration)
-                depth_only = f"{1000 * (time.perf_counter() - t0) / n:.2f}"
+                depth_only = f"{1000 * (time.process_time() - t0) / n:.2f}"
                 ok = int((md.depth_m == md.depth_m).sum())
                 depth_only += f" ({ok}/{md.depth_m.size} frames with a depth)"
         assert result is not None
@@ -111,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for d in args.distances:
         rows += _cell(args.cache, args.seconds, d)
-    print(f"# marker depth, 1920x1080 MJPEG, {args.seconds:g} s, truth 5 Hz 2.000 mm; pid "
+    print(f"# marker depth, 1920x1080 MJPEG, {args.seconds:g} s, truth 5 Hz 2.000 mm; CPU ms; pid "
           f"{os.getpid()}, load average {os.getloadavg()[0]:.1f}")
     print("| elbow | depth frames | phantom ms/depth frame | `_marker` ms/frame | "
           "`marker_depths_m` ms/frame | Hz | peak to peak mm (error) | depth source |")
