@@ -277,9 +277,11 @@ def locate(model: MarkerModel, bgr: np.ndarray, origin_px: tuple[int, int],
         return np.full(2, np.nan), area, _NO_PIXELS
     near = cv2.dilate((labels == k).astype(np.uint8),
                       np.ones((2 * EDGE_RING_PX + 1,) * 2, np.uint8)) > 0
-    colour = feats.copy()
-    colour[..., 3] = 0.0  # the colour's own verdict on the region's edge (see step 3)
-    ys, xs = np.nonzero(near & model.classify(colour))
+    ys, xs = np.nonzero(near)
+    colour = feats[ys, xs]  # (K, 4) copy: only the region and its ring are asked again
+    colour[:, 3] = 0.0  # the colour's own verdict on the region's edge (see step 3)
+    keep = model.classify(colour)
+    ys, xs = ys[keep], xs[keep]
     pixels = np.column_stack([xs + origin_px[0], ys + origin_px[1]]).astype(np.float32)
     return pixels.mean(axis=0, dtype=np.float64), area, pixels
 
