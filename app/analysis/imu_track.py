@@ -6,7 +6,8 @@ is predicted with.
   on the sensor-frame axis (gravity left in: the filter estimates it), its times
   mapped to the Kinect clock by the alignment (:func:`~app.analysis.accelerometer.
   kinect_time_s`);
-* the gyroscope, when the recording has one, interpolated onto the same samples and
+* the gyroscope, when the recording has one, on the same samples
+  (:func:`~app.analysis.accelerometer.gyro_on_grid`) and
   projected on the forearm's turning axis: the principal axis of its tremor-band rate
   (the tremor turns the forearm about the elbow), signed so that its rate of change
   agrees with the acceleration along the axis (``a = L θ''``);
@@ -21,7 +22,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.analysis.accelerometer import ACCEL_RATE_HZ, kinect_time_s, resample_accel
+from app.analysis.accelerometer import (
+    ACCEL_RATE_HZ,
+    gyro_on_grid,
+    kinect_time_s,
+    resample_accel,
+)
 from app.analysis.filters import bandpass
 from app.analysis.fusion import white_sigma
 from app.analysis.recording import AccelRecording
@@ -101,12 +107,10 @@ def imu_axis_track(acc: AccelRecording, axis_sensor: Sequence[float], offset_s: 
     gyro = gyro_sigma = None
     if acc.gyro_rad_s is not None and acc.gyro_times_s is not None:
         gt = np.asarray(acc.gyro_times_s, dtype=float)
-        gr = np.asarray(acc.gyro_rad_s, dtype=float)
-        ok = np.isfinite(gt) & np.all(np.isfinite(gr), axis=1)
-        gt, gr = gt[ok], gr[ok]
         inside = (t_acc >= gt[0]) & (t_acc <= gt[-1])
         t_acc, along = t_acc[inside], along[inside]
-        rates = np.column_stack([np.interp(t_acc, gt, gr[:, k]) for k in range(3)])
+        rates, _ = gyro_on_grid(acc, t_acc, fs_hz, margin_s=0.0)  # covers t_acc: not None
+        assert rates is not None
         gyro = rates @ turning_axis(rates, along, fs_hz, band_hz)
         gyro_native_hz = float(1.0 / np.median(np.diff(gt)))
         gyro_sigma = _sigma(gyro, fs_hz, gyro_native_hz, band_hz, MIN_GYRO_DENSITY_RAD_S_RTHZ,
