@@ -17,3 +17,8 @@ METHODS: Final[tuple[MethodName, ...]] = ("poff", "kinect", "accelerometer", "ma
 CLINICAL_METHOD: Final[MethodName] = "poff"
 #: The ground truth other methods are compared against.
 REFERENCE_METHOD: Final[MethodName] = "accelerometer"
+#: Shown on a session's report and in research exports, kept out of the clinicians'
+#: trends: the camera + IMU fusion needs a wrist IMU, which a contactless clinic session
+#: does not have, and on the phantom it does not beat the accelerometer alone
+#: (docs/benchmarks.md, "Camera + IMU fusion").
+RESEARCH_ONLY_METHODS: Final[tuple[MethodName, ...]] = ("fusion",)

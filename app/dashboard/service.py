@@ -14,7 +14,7 @@ from collections import OrderedDict, defaultdict
 
 from sqlalchemy.orm import Session
 
-from app.analysis.method_names import METHODS
+from app.analysis.method_names import METHODS, RESEARCH_ONLY_METHODS
 from app.analysis.report import Report
 from app.auth.principal import Principal
 from app.dashboard import figures, repository
@@ -149,11 +149,6 @@ def context_of(s: RecordingSession) -> SessionContext:
                            s.acquired_at)
 
 
-#: Methods shown on a session's report but kept out of the clinicians' trends: the
-#: camera + IMU fusion is a research method (it needs an IMU, which clinic sessions do
-#: not have, and on the phantom it does not beat the accelerometer: docs/benchmarks.md);
-#: the trends are POFF's with their references.
-RESEARCH_ONLY_METHODS = ("fusion",)
 #: One trend point as read (:data:`repository.TREND_COLUMNS`, then the POFF quartiles of
 #: frequency and peak to peak): plain values, hashable, the key of the figures' cache.
 TrendRow = tuple
