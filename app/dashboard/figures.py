@@ -26,7 +26,6 @@ from app.analysis.methods import clinical, names, spec
 from app.analysis.report import MethodResult, Psd, Report
 from app.dashboard.context import context_words
 from app.dashboard.palette import (
-    ACCENT,
     BAND_FILLS,
     INK,
     METHOD_COLOURS,
@@ -308,7 +307,7 @@ def alignment_figure(report: Report) -> go.Figure:
     figure.add_trace(go.Scatter(
         x=[alignment.offset_s], y=[alignment.ncc_peak], mode="markers", name="chosen offset",
         meta={"role": "offset"},
-        marker=dict(symbol="x", size=12, color=ACCENT, line=dict(width=2, color=ACCENT)),
+        marker=dict(symbol="x", size=12, color=INK, line=dict(width=2, color=INK)),
         hovertemplate="offset %{x:.4f} s<br>NCC %{y:.3f}<extra></extra>",
     ))
     drift = (
@@ -320,7 +319,7 @@ def alignment_figure(report: Report) -> go.Figure:
             f"clock drift {drift} · reference: {reference}")
     layout["shapes"] = [dict(type="line", xref="x", yref="paper",
                              x0=alignment.offset_s, x1=alignment.offset_s,
-                             y0=0, y1=1, line=dict(color=ACCENT, dash="dash", width=1))]
+                             y0=0, y1=1, line=dict(color=INK, dash="dash", width=1))]
     layout["annotations"] = [dict(text=text, xref="paper", yref="paper", x=0.0, y=1.0,
                                   xanchor="left", yanchor="bottom", showarrow=False,
                                   font=dict(size=12))]
@@ -329,9 +328,10 @@ def alignment_figure(report: Report) -> go.Figure:
     return figure
 
 
-#: Line colour and dash of session A and B in a comparison (colour-blind safe, and told
-#: apart by dash in greyscale print).
-COMPARISON_STYLES = ((OKABE_ITO["blue"], "solid"), (OKABE_ITO["vermillion"], "dash"))
+#: Line colour and dash of session A and B in a comparison: the clinical method's blue and
+#: its lighter sky blue (the same method twice, no other method's colour), told apart by
+#: dash in greyscale print.
+COMPARISON_STYLES = ((OKABE_ITO["blue"], "solid"), (OKABE_ITO["sky_blue"], "dash"))
 
 
 def comparison_psd_figure(sessions: Sequence[tuple[str, Report | None]]) -> go.Figure:

@@ -40,6 +40,6 @@ METHOD_SYMBOLS: Final[Mapping[str, str]] = ByMethod(lambda m: m.symbol)
 #: Shades behind the clinical amplitude bands (light greys: they must not compete with data).
 BAND_FILLS: Final[tuple[str, ...]] = ("#F7F7F7", "#EBEBEB", "#DCDCDC", "#CCCCCC")
 
-#: Colour used for annotations and the alignment curve.
+#: Colour of annotations, the alignment curve and its chosen offset (told apart by
+#: marker and dash): no method's colour, so no mark reads as a method.
 INK: Final[str] = OKABE_ITO["black"]
-ACCENT: Final[str] = OKABE_ITO["vermillion"]

@@ -21,11 +21,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime
 
-from app.analysis.change import (
-    MDC_MIN_SESSIONS,
-    amplitude_ratio,
-    minimal_detectable_change,
-)
+from app.analysis.change import amplitude_ratio, minimal_detectable_change
 from app.analysis.method_names import CLINICAL_METHOD
 from app.analysis.report import MethodSummary
 from app.analysis.scales import scale_estimates
@@ -241,10 +237,11 @@ def change_between(previous: Reading, current: Reading, before: Sequence[Reading
         previous_verdict=previous.verdict, previous_peak_to_peak_mm=previous.amplitude_mm,
         n_comparable=len(series), words="",
         mdc_factor=mdc.factor if mdc else None, mdc_n_sessions=mdc.n_sessions if mdc else 0,
+        # Said only once it is known (MDC_MIN_SESSIONS comparable tremor sessions): a
+        # line saying what is not yet known would sit beside every second visit's ratio.
         mdc_words=(f"This patient's minimal detectable change: × {mdc.factor:.2f} "
                    f"(±{mdc.percent:.0f} %), from {mdc.n_sessions} comparable sessions"
-                   if mdc else (f"The minimal detectable change needs {MDC_MIN_SESSIONS} "
-                                "comparable sessions with a tremor")))
+                   if mdc else None))
     if previous.comparable_key != current.comparable_key:
         view.mdc_words = None
     before_mm, after_mm = previous.amplitude_mm, current.amplitude_mm

@@ -66,12 +66,20 @@ function showState(s) {
   state.replaceChildren();
 }
 
+// The windows' spread (interquartile range) in brackets, "< 0.01" where it rounds to
+// zero (a steady tremor), nothing where there is no spread to state.
+function spread(value) {
+  if (value == null) return "";
+  const words = value < 0.005 ? "< 0.01" : fmt(value, 2);
+  return el("span", { class: "muted", "data-role": "spread" }, ` (${words})`);
+}
+
 function summaryTable(rows) {
   document.querySelector("#summary tbody").replaceChildren(...rows.map((r) => el("tr", { "data-method": r.method },
     el("th", { scope: "row" }, r.label),
     el("td", { class: "verdict", title: r.verdict_reasons.join(" ") }, r.verdict_words),
-    el("td", { class: "num", "data-field": "dominant_frequency_hz" }, fmt(r.dominant_frequency_hz, 2), r.frequency_iqr_hz != null ? el("span", { class: "muted" }, ` (${fmt(r.frequency_iqr_hz, 2)})`) : ""),
-    el("td", { class: "num", "data-field": "peak_to_peak_mm" }, fmt(r.peak_to_peak_mm, 2), r.peak_to_peak_iqr_mm != null ? el("span", { class: "muted" }, ` (${fmt(r.peak_to_peak_iqr_mm, 2)})`) : ""),
+    el("td", { class: "num", "data-field": "dominant_frequency_hz" }, fmt(r.dominant_frequency_hz, 2), spread(r.frequency_iqr_hz)),
+    el("td", { class: "num", "data-field": "peak_to_peak_mm" }, fmt(r.peak_to_peak_mm, 2), spread(r.peak_to_peak_iqr_mm)),
     el("td", { class: "num", "data-field": "rms_mm" }, fmt(r.rms_mm, 2)),
     el("td", { class: "num" }, `${r.n_windows} of ${r.n_windows_total}`),
     el("td", { class: "num", "data-field": "usable_s" }, fmt(r.usable_s, 0)),

@@ -101,6 +101,9 @@ def test_the_headline_of_a_tremor_session(page, reading_server):
     expect(change).to_contain_text("beyond measurement noise")
     expect(change).to_contain_text("1.64 ×")
     expect(page.locator("#mdc")).to_contain_text("minimal detectable change")
+    # the windows' spread in words a clinician reads, not a statistics abbreviation
+    expect(page.locator("#summary thead")).to_contain_text("(spread)")
+    expect(page.locator("#summary thead")).not_to_contain_text("IQR")
     # engineering detail waits behind its disclosure
     expect(page.locator("#quality")).to_be_hidden()
     page.click("#technical > summary")

@@ -1,10 +1,12 @@
 """Figure builders: traces, peaks, units, palette, bands, on schema-valid reports."""
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from datetime import UTC, datetime, timedelta
 
+import cv2
 import numpy as np
 import pytest
 
@@ -84,6 +86,24 @@ def test_method_colours_are_okabe_ito_and_distinct():
     assert set(colours) <= set(OKABE_ITO.values())
     dashes = {t.line.dash for t in _by_role(fig, "psd")}
     assert len(dashes) == 3  # not only colour tells the methods apart
+
+
+def _cielab(hex_colour: str) -> tuple[float, float, float]:
+    """sRGB (D65) to CIELAB by OpenCV (float input: L* 0-100, a*, b*)."""
+    rgb = np.array([[[int(hex_colour[i:i + 2], 16) / 255.0 for i in (1, 3, 5)]]], np.float32)
+    lab = cv2.cvtColor(rgb, cv2.COLOR_RGB2Lab)[0, 0]
+    return float(lab[0]), float(lab[1]), float(lab[2])
+
+
+def test_every_method_colour_is_far_from_every_other():
+    """No two methods in shades of one hue: POFF's blue beside sky blue (CIE76 distance
+    26) was read as one colour; every pair must be further apart than that."""
+    colours = dict(METHOD_COLOURS)
+    for (a, ca), (b, cb) in itertools.combinations(colours.items(), 2):
+        distance = math.dist(_cielab(ca), _cielab(cb))
+        assert distance > 30.0, f"{a} and {b}: CIE76 distance {distance:.1f}"
+    # a comparison draws the clinical method twice: no other method's colour
+    assert figures.COMPARISON_STYLES[1][0] not in colours.values()
 
 
 def test_displacement_on_one_time_base_with_units_and_decimation():

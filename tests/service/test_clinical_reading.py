@@ -75,6 +75,10 @@ def test_headlines_results_and_change_since_the_last_comparable_session(
     d = [math.log(22 / 20), math.log(36 / 22)]
     assert change["mdc_factor"] == pytest.approx(math.exp(1.959964 * math.sqrt(
         (d[0] ** 2 + d[1] ** 2) / 2)), rel=1e-5)
+    # on the second comparable session the ratio stands alone: the MDC is not yet known
+    second = _page(client, actors, ids["v2_right_postural"])["change"]
+    assert second["ratio"] == pytest.approx(22.0 / 20.0)
+    assert second["mdc_factor"] is None and second["mdc_words"] is None
 
     none = _page(client, actors, ids["v3_left_postural"])
     h = none["report"]["headline"]

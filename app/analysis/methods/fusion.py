@@ -99,7 +99,7 @@ def run(ctx: SessionContext) -> MethodRun:
 
 METHOD = MethodSpec(
     name=NAME, label="Camera + IMU fusion (research)", short="Fusion", order=50, run_order=50,
-    colour="sky_blue", dash="longdash", symbol="x",
+    colour="vermillion", dash="longdash", symbol="x",
     fhir_text="Camera and IMU Kalman fusion", fhir_device="Kinect v2 color stream and wrist IMU",
     stages=(Stage(NAME, "fusing the camera and the IMU", 7.0),),
     research_only=True, applies=applies, run=run,

@@ -28,9 +28,10 @@ if TYPE_CHECKING:  # pragma: no cover
 #: A line dash: Plotly's names (``solid``, ``dot``, ``dash``, ``longdash``, ``dashdot``,
 #: ``longdashdot``) or a dash length list in pixels (``"5px,10px,2px,2px"``).
 Dash = str
-#: The Okabe-Ito colours a method may draw with (black and vermillion are the figures'
-#: ink and accent; ``app.dashboard.palette`` holds the values).
-Colour = Literal["orange", "sky_blue", "bluish_green", "yellow", "blue", "reddish_purple"]
+#: The Okabe-Ito colours a method may draw with (black is the figures' ink, sky blue the
+#: second session of a comparison beside the clinical method's blue and the band's shade;
+#: ``app.dashboard.palette`` holds the values).
+Colour = Literal["orange", "bluish_green", "yellow", "blue", "vermillion", "reddish_purple"]
 
 
 @dataclass(frozen=True)
