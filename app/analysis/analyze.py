@@ -64,7 +64,9 @@ __all__ = ["ALGORITHM_VERSION", "analyze_accelerometer", "analyze_accelerometer_
 #: binomial test over windows; the accelerometer's clock comes from the shake in the color
 #: frames (the skeleton's lag reported apart); fusion only on a clock it can verify; POFF
 #: reports the forearm's rigid registration where it and the flow agree on a tremor.
-ALGORITHM_VERSION = "poff-2.0.0"
+#: 2.1.0: a session's detection limits are the peak-to-peak called ``tremor`` with
+#: probability 0.95 (0.9 under 2.0.0), so the limits read higher; verdicts are unchanged.
+ALGORITHM_VERSION = "poff-2.1.0"
 
 
 def _session_facts(rec: SessionRecording, limb: LimbAtFrames) -> SessionFacts:

@@ -152,7 +152,7 @@ class BandLimit(_Model):
     low_hz: float = Field(description="lower edge of the part of the band, Hz")
     high_hz: float = Field(description="upper edge, Hz")
     detection_limit_mm: float | None = Field(
-        description="the peak-to-peak tremor this recording detects with probability 0.9 or "
+        description="the peak-to-peak tremor this recording detects with probability 0.95 or "
                     "more anywhere in this part of the band (at its least sensitive "
                     "frequency), mm; None where the part lies outside the measured band")
 
@@ -190,7 +190,7 @@ class MethodSummary(_Model):
                                             "numbers rest on little signal")
     detection_limit_mm: float | None = Field(
         None, description="the peak-to-peak tremor this recording's verdict rule calls a "
-                          "tremor with probability 0.9 or more at the least sensitive frequency "
+                          "tremor with probability 0.95 or more at the least sensitive frequency "
                           "of 1.5-9.5 Hz, from its measured windows' noise floors, mm")
     detection_limit_by_band: list[BandLimit] = Field(
         default_factory=list, description="detection_limit_mm over parts of the search band "

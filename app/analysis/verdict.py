@@ -25,10 +25,10 @@ binomial. The session rule is a binomial test on that count:
   ``absence_caveat``).
 
 The recording's detection limit (:func:`session_limits`) is the peak-to-peak of a
-sinusoid this rule calls ``tremor`` with probability
-:data:`~app.analysis.detection.DETECTION_PROBABILITY` (0.9), at the least sensitive
-frequency of a part of the band: each measured window's probability of detecting it
-over the noise's density (the windows' floors pooled) with its own floor's error
+sinusoid this rule calls ``tremor`` with probability :data:`LIMIT_PROBABILITY` (0.95, so
+that "detected in at least 90 % of sessions" can be shown by a Monte Carlo), at the least
+sensitive frequency of a part of the band: each measured window's probability of
+detecting it over the noise's density (the windows' floors pooled) with its own floor's error
 (:func:`~app.analysis.detection.detection_probability`), and the probability that at
 least :func:`min_detections` of them do (Poisson binomial).
 """
@@ -40,13 +40,13 @@ import numpy as np
 from scipy import stats
 
 from app.analysis.detection import (
-    DETECTION_PROBABILITY,
     STRICT_FALSE_ALARM,
     detection_probability,
 )
 from app.analysis.report import LIMITED_BELOW_S, BandLimit, Verdict, WindowResult
 
-__all__ = ["LIMIT_BANDS_HZ", "SESSION_FALSE_ALARM", "SESSION_WINDOW_RATE", "MethodVerdict",
+__all__ = ["LIMIT_BANDS_HZ", "LIMIT_PROBABILITY", "SESSION_FALSE_ALARM",
+           "SESSION_WINDOW_RATE", "MethodVerdict",
            "is_measured",
            "method_verdict", "min_detections", "session_limits", "tremor_time_fraction",
            "usable_seconds"]
@@ -62,6 +62,14 @@ SESSION_FALSE_ALARM = STRICT_FALSE_ALARM
 #: true 5.3 % doubles the binomial tail at the 5 % count, and 600 s records read 2.3 %
 #: tremor against the 1 % meant. Judged at 5.5 %, the 1 % holds up to that rate.
 SESSION_WINDOW_RATE = 0.055
+#: The session's detection limit is the peak-to-peak called ``tremor`` with this
+#: probability. The claim it stands for is "at least 90 % of sessions"; a Monte Carlo of
+#: n sessions shows a rate above 0.9 (Wilson's 95 % lower bound) only when the true rate
+#: exceeds 0.9 by about 1.96 sqrt(p (1 - p) / n), which a limit designed at exactly 0.9
+#: never does. At 0.95 the margin is 0.05: a true 0.95 over 200 sessions has a Wilson
+#: lower bound of 0.91 (and the model is itself a lower bound, detection.py step 5).
+#: Chosen from that arithmetic before the Monte Carlo was run (bench/verdict_mc.py).
+LIMIT_PROBABILITY = 0.95
 #: The parts of the band a detection limit is given for: slow (Holmes, cerebellar)
 #: tremor, the rest tremor of Parkinson's disease and essential tremor, and the faster
 #: physiological and enhanced-physiological tremor.
@@ -189,13 +197,13 @@ def session_limits(windows: list[WindowResult]
             _PP_GRID_MM[:, None], pooled[None, ok], sigma[None, ok, i], nf.duration_s, level,
             nf.tone_factor)
     session = _at_least(probability, 1 if single else k_min)  # (pp, f)
-    reached = session >= DETECTION_PROBABILITY
+    reached = session >= LIMIT_PROBABILITY
     index = np.where(reached.any(axis=0), np.argmax(reached, axis=0), -1)
     # Between the grid's amplitudes, linear in log amplitude.
     j = np.clip(index, 1, _PP_GRID_MM.size - 1)
     cols = np.arange(grid_hz.size)
     p0, p1 = session[j - 1, cols], session[j, cols]
-    frac = np.clip((DETECTION_PROBABILITY - p0) / np.maximum(p1 - p0, 1e-12), 0.0, 1.0)
+    frac = np.clip((LIMIT_PROBABILITY - p0) / np.maximum(p1 - p0, 1e-12), 0.0, 1.0)
     log_pp = np.log(_PP_GRID_MM[j - 1]) + frac * (np.log(_PP_GRID_MM[j]) - np.log(
         _PP_GRID_MM[j - 1]))
     limit_hz = np.where(index > 0, np.exp(log_pp),

@@ -12,6 +12,7 @@ from app.analysis.quality import advice_for, summarize, tremor_windows
 from app.analysis.report import NoiseFloor, WindowQuality, WindowResult
 from app.analysis.verdict import (
     LIMIT_BANDS_HZ,
+    LIMIT_PROBABILITY,
     SESSION_FALSE_ALARM,
     min_detections,
     session_limits,
@@ -102,10 +103,10 @@ def test_the_session_rule_false_alarm_does_not_grow_with_the_record(n):
     assert 1 - false_alarm >= 0.99
 
 
-def test_the_session_limit_is_detected_with_probability_point_nine():
+def test_the_session_limit_is_detected_with_the_limit_probability():
     """At the session's limit the rule's Poisson-binomial probability of a tremor at the
-    least sensitive frequency is 0.9; more windows lower the limit; a floor steeper
-    towards the low edge makes the slow band's limit the largest."""
+    least sensitive frequency is LIMIT_PROBABILITY (0.95); more windows lower the limit;
+    a floor steeper towards the low edge makes the slow band's limit the largest."""
     n = 10
     windows = [_window(2.0 * i, False, floor=_floor(alpha=2.0)) for i in range(n)]
     limit, bands = session_limits(windows)
@@ -116,7 +117,8 @@ def test_the_session_limit_is_detected_with_probability_point_nine():
                                     _NULL.log_threshold(0.05)))
     k = min_detections(n)
     session = stats.binom.sf(k - 1, n, p)
-    assert session == pytest.approx(0.9, abs=0.03), (f, p)
+    assert LIMIT_PROBABILITY == 0.95
+    assert session == pytest.approx(LIMIT_PROBABILITY, abs=0.02), (f, p)
     longer, _ = session_limits([_window(2.0 * i, False, floor=_floor(alpha=2.0))
                                 for i in range(60)])
     assert longer is not None and longer < limit
