@@ -158,6 +158,40 @@ def test_real_wrist_imu_against_each_recordings_own_peak(samples_dir):
     assert float(np.mean(np.abs(errors))) <= 0.05, errors
 
 
+def test_the_own_peak_estimator_reads_a_known_tone():
+    """The reference's estimator (``bench/accuracy_imu.own_peak_hz``: per-axis Welch
+    summed, a parabola through the log power) on 30 s at 200 Hz of a tone between its
+    0.1 Hz bins, on three axes with noise: within 0.01 Hz."""
+    from bench.accuracy_imu import own_peak_hz
+
+    rng = np.random.default_rng(4)
+    t = np.arange(0.0, 30.0, 1.0 / 200.0)
+    for f_hz in (3.83, 5.37, 7.05):
+        tone = np.sin(2 * np.pi * f_hz * t)
+        a = np.column_stack([0.3 * tone, 0.2 * tone, 9.81 + 0.1 * tone])
+        a = a + 0.05 * rng.standard_normal(a.shape)
+        assert own_peak_hz(AccelRecording(t, a, "tone")) == pytest.approx(f_hz, abs=0.01)
+
+
+def test_the_dataset_table_is_one_factor_of_the_recordings_own_peaks(samples_dir):
+    """Where the dataset's ``imu_raw_freq`` and ``mocap_raw_freq`` agree (001, 002, 005,
+    006, 007), both sit at one factor of each recording's own peak: 0.971 (within the
+    table's 0.1 Hz rounding, ±0.01 at 5 Hz), the factor docs/benchmarks.md explains."""
+    from bench.accuracy_imu import TABLE_AGREE_HZ, own_peak_hz, table_factor
+
+    with open(samples_dir / "imu_tremor" / "peaks_subjects_001_010.csv", newline="") as fh:
+        table = {r["id"]: r for r in csv.DictReader(fh)}
+    rows = [{"subject": s, "imu_raw_freq": float(r["imu_raw_freq"]),
+             "mocap_raw_freq": float(r["mocap_raw_freq"]),
+             "own_peak": own_peak_hz(_imu(samples_dir, s))} for s, r in sorted(table.items())]
+    factor, agree = table_factor(rows)
+    assert agree == ["001", "002", "005", "006", "007"], (agree, TABLE_AGREE_HZ)
+    assert factor == pytest.approx(0.971, abs=0.005)
+    for r in rows:
+        if r["subject"] in agree:
+            assert r["imu_raw_freq"] / r["own_peak"] == pytest.approx(factor, abs=0.02), r
+
+
 @pytest.mark.parametrize("subject", ["001", "003"])
 def test_real_patients_once_without_a_usable_window_get_a_result(samples_dir, subject):
     """001 and 003 had no usable window under the 6 dB SNR gate; the noise-floor test

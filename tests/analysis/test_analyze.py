@@ -398,19 +398,27 @@ def test_usable_seconds_are_the_union_of_the_usable_spans():
 
 
 @pytest.mark.slow
-def test_tremor_summaries_rms_matches_the_peak_to_peak(tmp_path):
+@pytest.mark.parametrize(("distance_m", "pp_mm", "freq_hz", "seed"),
+                         [(2.0, 4.0, 5.3, 12), (3.0, 1.5, 7.2, 14)])
+def test_tremor_summaries_rms_matches_the_peak_to_peak(tmp_path, distance_m, pp_mm, freq_hz,
+                                                       seed):
     """A steady tone's RMS is its peak-to-peak / (2√2): over the tremor windows only
     (not the shake, 0.5-3.5 s, nor the window after it that holds its settling), every
-    tremor summary within 1 ± 0.1; the settling window is left out."""
+    tremor summary (the fusion's too) within 1 ± 0.1, at 2 and 3 m; a summary of any
+    other verdict carries no RMS."""
     simulate_bundle(tmp_path, SimulationParams(seconds=20.0, width=640, height=360,
-                                               distance_m=2.0, peak_to_peak_mm=4.0, freq_hz=5.3,
-                                               seed=12))
+                                               distance_m=distance_m, peak_to_peak_mm=pp_mm,
+                                               freq_hz=freq_hz, seed=seed))
     report = analyze_bundle(tmp_path / "bundle")
-    tremors = 0
-    for name in ("poff", "kinect", "accelerometer"):
-        s = getattr(report.methods, name).summary
-        if s.verdict != "tremor":
+    tremors = []
+    for name in ("poff", "kinect", "accelerometer", "fusion"):
+        method = getattr(report.methods, name)
+        if method is None:
             continue
-        tremors += 1
+        s = method.summary
+        if s.verdict != "tremor":
+            assert s.rms_mm is None, name
+            continue
+        tremors.append(name)
         assert s.rms_mm * 2 * math.sqrt(2) / s.peak_to_peak_mm == pytest.approx(1.0, abs=0.1), name
-    assert tremors >= 2
+    assert {"poff", "accelerometer"} <= set(tremors), tremors
