@@ -12,13 +12,11 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 
-from app.api.docs import router as docs_router
-from app.api.main import api_router
+from app.api.main import api_router, page_router
 from app.core.config import PublicSecret, Settings, get_settings, refuse_public_secrets
 from app.core.db import make_engine, make_sessionmaker
 from app.core.errors import install_error_handlers
 from app.core.headers import ApiSecurityHeaders
-from app.dashboard.endpoints import router as dashboard_router
 
 
 def create_app(settings: Settings | None = None, *,
@@ -61,6 +59,5 @@ def create_app(settings: Settings | None = None, *,
     install_error_handlers(app)
     app.add_middleware(ApiSecurityHeaders)
     app.include_router(api_router, prefix="/api/v1")
-    app.include_router(docs_router)  # before the dashboard's /static/{path}
-    app.include_router(dashboard_router)  # pages, /static, /api/v1/dashboard and /api/v1/figures
+    app.include_router(page_router)  # the API docs page, the dashboard's pages and /static
     return app

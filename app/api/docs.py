@@ -15,7 +15,7 @@ from fastapi import APIRouter, Request
 from fastapi.responses import FileResponse, RedirectResponse, Response
 
 from app.core.errors import NotFound
-from app.dashboard.endpoints import html_page
+from app.dashboard.pages import html_page
 
 #: Swagger UI's script, style sheet and icon as installed.
 SWAGGER_UI_DIR = Path(fastapi_offline.__file__).resolve().parent / "static"

@@ -1,13 +1,18 @@
-"""Gather every domain's router under ``/api/v1`` (prefix added by app.main)."""
+"""Every route of the service: each domain's API router under ``/api/v1`` (``api_router``,
+prefix added by app.main) and the pages with their static files (``page_router``)."""
 from __future__ import annotations
 
 from fastapi import APIRouter
 
 from app import health
 from app.admin.endpoints import router as admin_router
+from app.api.docs import router as docs_router
 from app.audit.endpoints import router as audit_router
 from app.auth.endpoints import router as auth_router
 from app.auth.station_endpoints import router as stations_router
+from app.dashboard.endpoints import router as dashboard_router
+from app.dashboard.figure_endpoints import router as figures_router
+from app.dashboard.pages import router as dashboard_pages_router
 from app.ingest.endpoints import router as ingest_router
 from app.patients.endpoints import router as patients_router
 from app.pipeline.endpoints import router as pipeline_router
@@ -25,3 +30,9 @@ api_router.include_router(ingest_router)
 api_router.include_router(pipeline_router)
 api_router.include_router(research_router)
 api_router.include_router(fhir_router)
+api_router.include_router(dashboard_router)
+api_router.include_router(figures_router)
+
+page_router = APIRouter()
+page_router.include_router(docs_router)  # before the dashboard's /static/{path}
+page_router.include_router(dashboard_pages_router)

@@ -121,6 +121,14 @@ class AuditedAccess:
     principal: Principal
     action: str
     recorded: bool = field(default=False, init=False)
+    #: The patient and session a refusal names (:meth:`concerning`).
+    patient_id: uuid.UUID | None = field(default=None, init=False)
+    session_id: uuid.UUID | None = field(default=None, init=False)
+
+    def concerning(self, *, patient_id: uuid.UUID | None = None,
+                   session_id: uuid.UUID | None = None) -> None:
+        """Name the patient and session the route acts on, for a refusal raised later."""
+        self.patient_id, self.session_id = patient_id, session_id
 
     def allowed(self, *, patient_id: uuid.UUID | None = None,
                 session_id: uuid.UUID | None = None, detail: str | None = None,
@@ -145,6 +153,7 @@ class AuditedAccess:
         self.recorded = True
         outcome = Outcome.not_found if error.status == 404 else Outcome.denied
         record_event(self.db, self.request, self.principal, self.action, outcome,
+                     patient_id=self.patient_id, session_id=self.session_id,
                      detail=f"{error.status}: {error.detail or error.title}")
 
     @property

@@ -2,8 +2,8 @@
 ``GET /research/agreement``; the FHIR route is in :mod:`app.research.fhir_endpoints`.
 
 Researchers only, every site, pseudonymised (:mod:`app.research.service`). Every call
-appends an audit event (allowed, or refused by :func:`app.api.deps.allow`); an export
-is audited when it starts, with its filters.
+of patient data is audited through :func:`app.api.deps.audited` (allowed or refused);
+an export is audited when it starts, with its filters.
 """
 from __future__ import annotations
 
@@ -13,12 +13,12 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import StreamingResponse
 
-from app.api.deps import Principal, SessionDep, SettingsDep, allow
-from app.audit.service import record_event
+from app.api.deps import Principal, SettingsDep, allow, audited
+from app.audit.service import AuditedAccess
 from app.core.config import Settings
 from app.core.db import session_scope
 from app.core.errors import PROBLEM_RESPONSES, ErrorItem, UnprocessableContent
-from app.models import Outcome, Role
+from app.models import Role
 from app.research import service
 from app.research.export import (
     CSV_MEDIA_TYPE,
@@ -39,10 +39,8 @@ from app.research.schemas import (
 
 router = APIRouter(prefix="/research", tags=["research"], responses=PROBLEM_RESPONSES)
 
-CohortReader = Annotated[Principal, Depends(allow(Role.researcher,
-                                                  audit_action="research.sessions"))]
-AgreementReader = Annotated[Principal, Depends(allow(Role.researcher,
-                                                     audit_action="research.agreement"))]
+CohortReader = Annotated[AuditedAccess, audited("research.sessions", Role.researcher)]
+AgreementReader = Annotated[AuditedAccess, audited("research.agreement", Role.researcher)]
 MethodsReader = Annotated[Principal, Depends(allow(Role.researcher))]
 
 _ACCEPTED = {"text/csv": "csv", PARQUET_MEDIA_TYPE: "parquet", "application/json": "json"}
@@ -81,7 +79,7 @@ def _stream(request: Request, key: bytes, query: CohortQuery, fmt: str) -> Itera
 @router.get("/sessions", response_model=CohortPage,
             responses={200: {"content": {CSV_MEDIA_TYPE: {}, PARQUET_MEDIA_TYPE: {}},
                              "description": "a page (JSON) or the whole cohort (CSV, Parquet)"}})
-def cohort(request: Request, db: SessionDep, settings: SettingsDep, principal: CohortReader,
+def cohort(request: Request, settings: SettingsDep, access: CohortReader,
            query: Annotated[CohortQuery, Query()]):
     """One row per session × method (current analysis runs), pseudonymised.
 
@@ -90,15 +88,17 @@ def cohort(request: Request, db: SessionDep, settings: SettingsDep, principal: C
     """
     fmt = negotiated_format(query.format, request.headers.get("accept"))
     key = research_key(settings)
-    record_event(db, request, principal, "research.sessions", Outcome.allowed,
-                 detail=f"format={fmt} {filters_detail(query)}")
-    if fmt == "json":
-        return service.cohort_page(db, key, query, limit=query.limit, cursor=query.cursor)
-    if query.limit is not None or query.cursor is not None:
+    if fmt != "json" and (query.limit is not None or query.cursor is not None):
         raise UnprocessableContent(
             f"format={fmt} exports the whole cohort; limit and cursor page format=json only",
             errors=[ErrorItem(path="query.limit" if query.limit else "query.cursor",
                               message="only with format=json")])
+    if fmt == "json":
+        page = service.cohort_page(access.db, key, query, limit=query.limit,
+                                   cursor=query.cursor)
+        access.allowed(detail=f"format={fmt} {filters_detail(query)}")
+        return page
+    access.allowed(detail=f"format={fmt} {filters_detail(query)}")
     media_type, _, filename = _EXPORTS[fmt]
     return StreamingResponse(_stream(request, key, query, fmt), media_type=media_type,
                              headers={"Content-Disposition": f'attachment; filename="{filename}"'})
@@ -112,15 +112,13 @@ def methods(principal: MethodsReader) -> list[MethodInfo]:
 
 
 @router.get("/agreement", response_model=AgreementOut)
-def method_agreement(request: Request, db: SessionDep, settings: SettingsDep,
-                     principal: AgreementReader,
+def method_agreement(settings: SettingsDep, access: AgreementReader,
                      query: Annotated[AgreementQuery, Query()]) -> AgreementOut:
     """Bland-Altman agreement of ``method`` with the reference method on ``quantity``, over
     the rows of that method whose verdict is ``tremor`` (``include_non_tremor``: also its
     misses, as 0 mm) and whose reference measured a tremor. ``n_pairs_total``,
     ``n_used`` and ``n_dropped`` (by reason) say what was used; ``detection`` compares
     the two verdicts (sensitivity and specificity with Wilson intervals)."""
-    result = service.method_agreement(db, research_key(settings), query)
-    record_event(db, request, principal, "research.agreement", Outcome.allowed,
-                 detail=f"{filters_detail(query)} n={result.n}")
+    result = service.method_agreement(access.db, research_key(settings), query)
+    access.allowed(detail=f"{filters_detail(query)} n={result.n}")
     return result

@@ -10,13 +10,13 @@ from __future__ import annotations
 from typing import Annotated, Any
 from urllib.parse import urlencode
 
-from fastapi import APIRouter, Depends, Query, Request
+from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse
 
-from app.api.deps import Principal, SessionDep, SettingsDep, allow
-from app.audit.service import record_event
+from app.api.deps import SettingsDep, audited
+from app.audit.service import AuditedAccess
 from app.core.errors import PROBLEM_RESPONSES
-from app.models import Outcome, Role
+from app.models import Role
 from app.research import fhir, service
 from app.research.endpoints import filters_detail, research_key
 from app.research.repository import StoredRow
@@ -26,8 +26,8 @@ FHIR_MEDIA_TYPE = "application/fhir+json"
 
 router = APIRouter(prefix="/fhir", tags=["fhir"], responses=PROBLEM_RESPONSES)
 
-ObservationReader = Annotated[Principal, Depends(allow(Role.clinician, Role.researcher,
-                                                       audit_action="fhir.observation"))]
+ObservationReader = Annotated[AuditedAccess, audited("fhir.observation", Role.clinician,
+                                                     Role.researcher)]
 
 
 def _facts(stored: StoredRow, row: CohortRow, identified: bool) -> fhir.ObservationFacts:
@@ -56,19 +56,18 @@ def _page_url(request: Request, cursor: str | None) -> str:
 
 @router.get("/Observation", responses={200: {"content": {FHIR_MEDIA_TYPE: {}},
                                              "description": "a searchset Bundle"}})
-def search_observations(request: Request, db: SessionDep, settings: SettingsDep,
-                        principal: ObservationReader,
+def search_observations(request: Request, settings: SettingsDep, access: ObservationReader,
                         query: Annotated[FhirQuery, Query()]) -> JSONResponse:
     """One Observation per session × method of the current runs, ``_count`` per page."""
+    principal = access.principal
     identified = principal.role is Role.clinician
     rows, next_cursor = service.page_rows(
-        db, research_key(settings), query, limit=query.count, cursor=query.cursor,
+        access.db, research_key(settings), query, limit=query.count, cursor=query.cursor,
         cursor_param="_cursor", sites=[principal.site_id] if identified else None,
         identified=identified)
     bundle = fhir.searchset(
         [fhir.observation(_facts(stored, row, identified)) for stored, row in rows],
         self_url=_page_url(request, query.cursor),
         next_url=_page_url(request, next_cursor) if next_cursor else None)
-    record_event(db, request, principal, "fhir.observation", Outcome.allowed,
-                 detail=f"{filters_detail(query)} {len(rows)} observations")
+    access.allowed(detail=f"{filters_detail(query)} {len(rows)} observations")
     return JSONResponse(bundle, media_type=FHIR_MEDIA_TYPE)

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from app.dashboard.assets import HASH_DIGITS, Assets, assets_of
-from app.dashboard.endpoints import FRONTEND_DIR
+from app.dashboard.pages import FRONTEND_DIR
 
 
 def _frontend(root: Path, api_js: str = "export const x = 1;\n") -> Path:

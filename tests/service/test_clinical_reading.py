@@ -159,8 +159,11 @@ def test_ratings_are_versioned_audited_and_checked(app: FastAPI, client: TestCli
     wrong_item = client.put(f"{base}/3.17", headers=h, json={"score": 1})
     assert wrong_item.status_code == 422 and "3.15, 4a" in wrong_item.json()["detail"]
     assert client.put(f"{base}/3.15", headers=h, json={"score": 2.5}).status_code == 422
-    outcomes = [e.outcome for e in _events(app, "rating.set")]
-    assert outcomes == [Outcome.allowed] * 4 + [Outcome.denied] * 2
+    events = _events(app, "rating.set")
+    assert [e.outcome for e in events] == [Outcome.allowed] * 4 + [Outcome.denied] * 2
+    # a refusal names the session it concerned, as the allowed events do
+    assert {str(e.session_id) for e in events} == {str(ids["v3_right_postural"])}
+    assert "3.15, 4a" in events[4].detail
     listed = {r["item"]: r for r in client.get(base, headers=h).json()["ratings"]}
     assert listed["3.15"]["score"] == 3
     assert [v["score"] for v in listed["3.15"]["versions"]] == [2, 3]

@@ -6,7 +6,7 @@ import re
 from fastapi.testclient import TestClient
 
 from app.dashboard.assets import assets_of
-from app.dashboard.endpoints import FRONTEND_DIR, IMMUTABLE
+from app.dashboard.pages import FRONTEND_DIR, IMMUTABLE
 
 
 def test_pages_name_versioned_files_served_as_immutable(client: TestClient) -> None:
