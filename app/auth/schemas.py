@@ -3,7 +3,7 @@ from __future__ import annotations
 import uuid
 from typing import Literal
 
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 
 
 class Token(BaseModel):
@@ -20,3 +20,16 @@ class Me(BaseModel):
     site_id: uuid.UUID
     site_name: str
     name: str
+
+
+class StationMe(BaseModel):
+    """Who the station key belongs to."""
+
+    service: Literal["tremor"] = Field("tremor", description="always 'tremor': the URL is "
+                                                             "this service")
+    station_id: str = Field(description="the manifests' station_id: every bundle this "
+                                        "station uploads must carry it")
+    name: str
+    site_id: uuid.UUID
+    site_name: str
+    max_upload_bytes: int = Field(description="the largest archive a (tus) upload may have")

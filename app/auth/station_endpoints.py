@@ -8,31 +8,17 @@ station must carry, its site, and the largest upload the service takes. Users ge
 """
 from __future__ import annotations
 
-import uuid
-from typing import Annotated, Literal
+from typing import Annotated
 
 from fastapi import APIRouter, Depends
-from pydantic import BaseModel, Field
 
 from app.api.deps import STATION, Principal, SettingsDep, allow
+from app.auth.schemas import StationMe
 from app.core.errors import PROBLEM_RESPONSES
 
 router = APIRouter(prefix="/stations", tags=["stations"], responses=PROBLEM_RESPONSES)
 
 StationCaller = Annotated[Principal, Depends(allow(STATION))]
-
-
-class StationMe(BaseModel):
-    """Who the station key belongs to."""
-
-    service: Literal["tremor"] = Field("tremor", description="always 'tremor': the URL is "
-                                                             "this service")
-    station_id: str = Field(description="the manifests' station_id: every bundle this "
-                                        "station uploads must carry it")
-    name: str
-    site_id: uuid.UUID
-    site_name: str
-    max_upload_bytes: int = Field(description="the largest archive a (tus) upload may have")
 
 
 @router.get("/me", response_model=StationMe)

@@ -11,12 +11,10 @@ from __future__ import annotations
 
 import hashlib
 import uuid
-from datetime import date, datetime
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Header, Request, Response
 from fastapi.concurrency import run_in_threadpool
-from pydantic import BaseModel
 from sqlalchemy.orm import Session
 from starlette.requests import ClientDisconnect
 
@@ -33,9 +31,10 @@ from app.core.errors import (
     problem_responses,
 )
 from app.ingest import tus
+from app.ingest.schemas import SessionAccepted, SessionOut, StoredFileOut
 from app.ingest.service import ingest_bundle, storage_full
 from app.ingest.streaming import MultipartError, ThreadedSink, TooLarge, spool_multipart_file
-from app.models import Patient, RecordingSession, Role, SessionStatus
+from app.models import Patient, RecordingSession, Role
 from app.patients import repository
 from app.store.scratch import Scratch
 
@@ -55,46 +54,6 @@ MULTIPART_OVERHEAD_BYTES = 64 << 10
 Uploader = Annotated[Principal, Depends(allow(STATION, audit_action="session.upload"))]
 # Researchers read sessions pseudonymised through /api/v1/research only.
 Reader = Annotated[AuditedAccess, audited("session.read", STATION, Role.clinician)]
-
-
-class SessionAccepted(BaseModel):
-    """Answer to an upload: the session's id and status."""
-
-    id: uuid.UUID
-    status: SessionStatus
-    duplicate: bool = False
-    #: The recording's identity (manifest and every listed file's SHA-256).
-    content_sha256: str | None = None
-
-
-class StoredFileOut(BaseModel):
-    role: str
-    sha256: str
-    size_bytes: int
-
-
-class SessionOut(BaseModel):
-    """A session's state. Researchers get dates only and no hospital id."""
-
-    id: uuid.UUID
-    status: SessionStatus
-    error: str | None = None
-    #: Pipeline stage while processing (decode, flow, spectra, accelerometer, alignment, store).
-    stage: str | None = None
-    progress_pct: float | None = None
-    patient_id: uuid.UUID
-    patient_pseudonym: str
-    patient_external_id: str | None = None  # clinicians and the uploading station
-    acquired_at: datetime | None = None  # clinicians and the uploading station
-    acquired_on: date
-    limb: str
-    pose: str
-    clothing: str | None = None
-    bundle_sha256: str
-    content_sha256: str | None = None
-    bundle_size_bytes: int
-    uploaded_on: date
-    files: list[StoredFileOut] = []
 
 
 def session_view(session: RecordingSession, principal: Principal, db: Session) -> SessionOut:

@@ -2,13 +2,17 @@
 
 - Audit events are written through :func:`app.api.deps.audited` (the route is handed an
   :class:`~app.audit.service.AuditedAccess`), never by calling the audit log's writers.
+- Request and response models live in the package's ``schemas.py``.
 """
 from __future__ import annotations
 
 import ast
+import importlib
+import inspect
 from pathlib import Path
 
 import pytest
+from pydantic import BaseModel
 
 APP_DIR = Path(__file__).resolve().parents[2] / "app"
 ENDPOINT_MODULES = sorted(p for p in APP_DIR.rglob("*.py")
@@ -58,3 +62,11 @@ def test_there_are_endpoint_modules() -> None:
 @pytest.mark.parametrize("path", ENDPOINT_MODULES, ids=module_name)
 def test_endpoints_audit_only_through_audited(path: Path) -> None:
     assert hand_written_audit(path.read_text(encoding="utf-8")) == []
+
+
+@pytest.mark.parametrize("path", ENDPOINT_MODULES, ids=module_name)
+def test_endpoints_define_no_schema(path: Path) -> None:
+    module = importlib.import_module(module_name(path))
+    defined_here = [name for name, obj in inspect.getmembers(module, inspect.isclass)
+                    if obj.__module__ == module.__name__ and issubclass(obj, BaseModel)]
+    assert defined_here == [], f"move {defined_here} to the package's schemas.py"

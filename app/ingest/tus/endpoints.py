@@ -22,17 +22,17 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
-from pydantic import BaseModel
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 from starlette.requests import ClientDisconnect
 
 from app.analysis.io.manifest import SHA256_RE
-from app.api.deps import STATION, Principal, SessionDep, SettingsDep, allow
-from app.audit.service import record_event
+from app.api.deps import STATION, Principal, SessionDep, SettingsDep, allow, audited
+from app.audit.service import AuditedAccess
 from app.core.config import Settings
 from app.core.db import after_commit
 from app.core.errors import PROBLEM_RESPONSES, ErrorItem, problem_response
+from app.ingest.schemas import UploadOut
 from app.ingest.service import BundleRejected, ingest_bundle, storage_full
 from app.ingest.streaming import ThreadedSink, TooLarge, spool_body
 from app.ingest.tus.protocol import (
@@ -59,7 +59,7 @@ from app.ingest.tus.state import (
     remove_upload,
 )
 from app.ingest.tus.upload import PartWriter, assemble, upload_headers
-from app.models import Outcome, RecordingSession, SessionStatus, Upload
+from app.models import RecordingSession, SessionStatus, Upload
 from app.store import ObjectStore, open_store
 from app.store.scratch import Scratch
 
@@ -67,25 +67,10 @@ log = logging.getLogger(__name__)
 router = APIRouter(prefix="/uploads", tags=["uploads"], responses=PROBLEM_RESPONSES)
 
 StationUploader = Annotated[Principal, Depends(allow(STATION))]
+#: A creation is audited when it names a session already stored (or is refused).
+UploadCreator = Annotated[AuditedAccess, audited("session.upload", STATION)]
 #: Declared after the principal, so that credentials are checked first (401/403).
 TusResumable = Annotated[None, Depends(require_tus_resumable)]
-
-
-class UploadOut(BaseModel):
-    """``GET /uploads/{id}``: progress and outcome of a resumable upload."""
-
-    id: str
-    length: int
-    offset: int
-    complete: bool
-    metadata: dict[str, str]
-    sha256: str | None = None
-    session_id: uuid.UUID | None = None
-    session_status: SessionStatus | None = None
-    duplicate: bool | None = None
-    #: The stored session's content identity, once there is one.
-    content_sha256: str | None = None
-    errors: list[ErrorItem] | None = None
 
 
 def _session_status(db: Session, upload: Upload) -> SessionStatus | None:
@@ -153,8 +138,8 @@ def _upload_length(request: Request, settings: Settings) -> int:
 
 @router.post("/", status_code=201)
 @router.post("", status_code=201, include_in_schema=False)
-def upload_create(request: Request, db: SessionDep, settings: SettingsDep,
-                  principal: StationUploader, _tus: TusResumable) -> Response:
+def upload_create(request: Request, settings: SettingsDep, access: UploadCreator,
+                  _tus: TusResumable) -> Response:
     """Create an upload (tus ``creation``): ``Upload-Length`` bytes, ``Upload-Metadata``.
 
     With ``sha256`` in the metadata naming a bundle this station already uploaded, the
@@ -162,6 +147,7 @@ def upload_create(request: Request, db: SessionDep, settings: SettingsDep,
     session in ``Tremor-Session-Id``, ``Tremor-Duplicate: true``): nothing is sent
     again. The claim only ever reveals the station's own sessions.
     """
+    db, principal = access.db, access.principal
     length = _upload_length(request, settings)
     header = request.headers.get("upload-metadata", "")
     metadata = parse_metadata(header)
@@ -175,9 +161,8 @@ def upload_create(request: Request, db: SessionDep, settings: SettingsDep,
                if existing is not None else {})
     upload = create_upload(db, principal.id, length, header.strip(), metadata, **outcome)
     if existing is not None:
-        record_event(db, request, principal, "session.upload", Outcome.allowed,
-                     patient_id=existing.patient_id, session_id=existing.id,
-                     detail="duplicate upload announced by its sha256 (tus creation)")
+        access.allowed(patient_id=existing.patient_id, session_id=existing.id,
+                       detail="duplicate upload announced by its sha256 (tus creation)")
     location = f"{request.url.path.rstrip('/')}/{upload.id}"
     headers = upload_headers(upload)
     if existing is not None:
