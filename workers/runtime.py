@@ -22,7 +22,7 @@ from app.core.config import Settings, get_settings
 from app.core.db import make_engine, make_sessionmaker
 from app.pipeline.broker import publish
 from app.pipeline.config import PipelineSettings, get_pipeline_settings
-from app.pipeline.delivery import Outcome, deliver
+from app.pipeline.delivery import DeliveryOutcome, deliver
 from app.pipeline.requests import fail_unfinished, sweep
 from app.store import open_store
 from workers.celery_app import celery_app
@@ -50,7 +50,7 @@ class WorkerRuntime:
         return self._factory
 
     def deliver(self, session_id: uuid.UUID, request_id: uuid.UUID | None, *, owner: str,
-                reclaim_owner: str | None) -> Outcome | None:
+                reclaim_owner: str | None) -> DeliveryOutcome | None:
         return deliver(self.factory, session_id, request_id, store=open_store(self.core),
                        settings=self.settings, owner=owner, reclaim_owner=reclaim_owner,
                        stop=self.stopping)

@@ -42,7 +42,7 @@ from app.analysis.methods.context import (
     window_facts,
 )
 from app.analysis.quality import compression_warning
-from app.analysis.recording import TRACKED, SessionRecording
+from app.analysis.recording import TRACKED, Recording
 from app.analysis.report import AnalysisParameters, Methods, Report, SessionFacts
 from app.analysis.windows import plan_windows
 
@@ -69,7 +69,7 @@ __all__ = ["ALGORITHM_VERSION", "analyze_accelerometer", "analyze_accelerometer_
 ALGORITHM_VERSION = "poff-2.1.0"
 
 
-def _session_facts(rec: SessionRecording, limb: LimbAtFrames) -> SessionFacts:
+def _session_facts(rec: Recording, limb: LimbAtFrames) -> SessionFacts:
     m, v = rec.manifest, rec.video
     z = limb.wrist_m[:, 2]
     acc = rec.accelerometer
@@ -85,7 +85,7 @@ def _session_facts(rec: SessionRecording, limb: LimbAtFrames) -> SessionFacts:
     )
 
 
-def _session_warnings(rec: SessionRecording, limb: LimbAtFrames, runs: dict[str, MethodRun]
+def _session_warnings(rec: Recording, limb: LimbAtFrames, runs: dict[str, MethodRun]
                       ) -> list[str]:
     """The session's own warnings after the methods': the video's compression, no usable
     window of the clinical method, a wrist the skeleton rarely tracked."""
@@ -104,7 +104,7 @@ def _session_warnings(rec: SessionRecording, limb: LimbAtFrames, runs: dict[str,
     return warnings
 
 
-def _report(rec: SessionRecording, limb: LimbAtFrames, params: AnalysisParameters,
+def _report(rec: Recording, limb: LimbAtFrames, params: AnalysisParameters,
             runs: dict[str, MethodRun], warnings: list[str]) -> Report:
     """The report of the methods' runs (in run order: their warnings in that order)."""
     timings: dict[str, float] = {}
@@ -125,7 +125,7 @@ def _report(rec: SessionRecording, limb: LimbAtFrames, params: AnalysisParameter
                   timings_s={k: round(v, 3) for k, v in timings.items()})
 
 
-def analyze_session(rec: SessionRecording, params: AnalysisParameters | None = None,
+def analyze_session(rec: Recording, params: AnalysisParameters | None = None,
                     progress: Progress | None = None) -> Report:
     """Analyse one read session: every method that applies, per window and summarised.
 

@@ -9,7 +9,7 @@ import numpy as np
 from app.analysis.errors import InvalidRecording, Problem
 from app.analysis.io.body import interpolate_joint, limb_joints
 from app.analysis.io.calibration import joints_to_color_px, nominal_extrinsics_notes
-from app.analysis.recording import SessionRecording
+from app.analysis.recording import Recording
 
 #: Where a hand joint is missing the hand is taken to reach this far past the wrist
 #: (share of the forearm length).
@@ -53,7 +53,7 @@ class LimbAtFrames:
     side: str
 
 
-def _joint_at_frames(rec: SessionRecording, name: str, times_s: np.ndarray
+def _joint_at_frames(rec: Recording, name: str, times_s: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     track = rec.skeleton.joint(name)
     bad = ~np.isfinite(track.position_m).all(axis=1)
@@ -69,7 +69,7 @@ def _joint_at_frames(rec: SessionRecording, name: str, times_s: np.ndarray
     return pos, px, state
 
 
-def projection_notes(rec: SessionRecording) -> list[str]:
+def projection_notes(rec: Recording) -> list[str]:
     """The nominal-extrinsics warning when a long-layout limb joint had to be projected
     (the wide layout always is, and its reader says so; an Azure Kinect capture carries
     its extrinsics)."""
@@ -85,7 +85,7 @@ def projection_notes(rec: SessionRecording) -> list[str]:
     return []
 
 
-def limb_at_frames(rec: SessionRecording) -> LimbAtFrames:
+def limb_at_frames(rec: Recording) -> LimbAtFrames:
     """Elbow, wrist (and hand) of the manifest's limb at the color frame times.
 
     Raises :class:`InvalidRecording` when a joint is missing or holds NaN positions, and
@@ -118,7 +118,7 @@ def limb_at_frames(rec: SessionRecording) -> LimbAtFrames:
                         hand_px, _body_track(rec, elbow_name, wrist_name), side)
 
 
-def _body_track(rec: SessionRecording, elbow_name: str, wrist_name: str) -> BodyTrack:
+def _body_track(rec: Recording, elbow_name: str, wrist_name: str) -> BodyTrack:
     """Elbow and wrist at the wrist's body frames (the elbow interpolated only where a
     layout gives it other frames)."""
     wrist = rec.skeleton.joint(wrist_name)

@@ -141,7 +141,7 @@ class AccelRecording:
 
 
 @dataclass(frozen=True)
-class SessionRecording:
+class Recording:
     """Everything in one bundle, read and typed."""
 
     root: Path

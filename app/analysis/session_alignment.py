@@ -40,7 +40,7 @@ from app.analysis.shake_alignment import align_on_shake, drift_on_track, image_a
 
 if TYPE_CHECKING:
     from app.analysis.limb import LimbAtFrames
-    from app.analysis.recording import SessionRecording
+    from app.analysis.recording import Recording
 
 __all__ = ["align_session", "image_direction"]
 
@@ -54,7 +54,7 @@ def image_direction(axis_camera: Sequence[float] | np.ndarray) -> np.ndarray:
     return np.array([a[0], -a[1]])
 
 
-def align_session(rec: SessionRecording, limb: LimbAtFrames, axis_camera: np.ndarray,
+def align_session(rec: Recording, limb: LimbAtFrames, axis_camera: np.ndarray,
                   poff_segments: list[tuple[np.ndarray, np.ndarray]], *,
                   band_hz: tuple[float, float] = DEFAULT_BAND_HZ,
                   shake_window_s: float = DEFAULT_SHAKE_WINDOW_S,

@@ -12,7 +12,7 @@ from pydantic import BaseModel
 from app.models import SessionStatus
 
 
-class SessionSummary(BaseModel):
+class SessionBrief(BaseModel):
     id: uuid.UUID
     acquired_at: datetime | None = None  # clinicians
     acquired_on: date  # everyone
@@ -36,4 +36,4 @@ class PatientOut(BaseModel):
 
 
 class PatientDetail(PatientOut):
-    sessions: list[SessionSummary]
+    sessions: list[SessionBrief]

@@ -4,7 +4,7 @@ from __future__ import annotations
 from datetime import UTC, datetime
 
 from app.models import Patient, RecordingSession
-from app.patients.schemas import PatientDetail, PatientOut, SessionSummary
+from app.patients.schemas import PatientDetail, PatientOut, SessionBrief
 
 
 def _day(value: datetime):
@@ -23,8 +23,8 @@ def patient_view(patient: Patient, session_count: int, last: datetime | None, *,
     )
 
 
-def session_view(session: RecordingSession, *, identified: bool) -> SessionSummary:
-    return SessionSummary(
+def session_view(session: RecordingSession, *, identified: bool) -> SessionBrief:
+    return SessionBrief(
         id=session.id, acquired_at=session.acquired_at if identified else None,
         acquired_on=_day(session.acquired_at), limb=session.limb, pose=session.pose,
         clothing=session.clothing, status=session.status, error=session.error,

@@ -5,7 +5,7 @@ thread pool of :mod:`app.pipeline.inprocess`): the same code path whether the cl
 has one machine or many. A delivery resolves its request, claims it
 (:meth:`app.pipeline.run.Run.claim`), materialises the stored bundle, analyses it
 with progress, and ends the run: stored, failed with a reason, or released. It
-returns an :class:`Outcome` for every expected ending and raises only transient
+returns a :class:`DeliveryOutcome` for every expected ending and raises only transient
 errors (database or broker connection, wrapped in :class:`Transient`), which the
 executor retries with :func:`backoff_s`.
 """
@@ -55,7 +55,7 @@ _REFUSED = {ClaimKind.finished: OutcomeKind.duplicate, ClaimKind.busy_same: Outc
 
 
 @dataclass(frozen=True)
-class Outcome:
+class DeliveryOutcome:
     kind: OutcomeKind
     request_id: uuid.UUID
     retry_after_s: float = 0.0
@@ -82,7 +82,7 @@ def deliver(
     owner: str,
     reclaim_owner: str | None = None,
     stop: threading.Event | None = None,
-) -> Outcome | None:
+) -> DeliveryOutcome | None:
     """Run one delivery to its end (module docstring); ``None``: the session is gone.
 
     ``request_id`` ``None`` means the session's upload request (found or created, so
@@ -99,18 +99,18 @@ that exits mid-run (``SystemExit``, how a Celery prefork child meets SIGTERM).
     run = Run.claim(factory, request_id, owner, settings, reclaim_owner=reclaim_owner, stop=stop)
     if not run.held:
         log.info("request %s: %s", request_id, run.verdict.kind.value)
-        return Outcome(_REFUSED[run.verdict.kind], request_id,
+        return DeliveryOutcome(_REFUSED[run.verdict.kind], request_id,
                        retry_after_s=run.verdict.retry_after_s)
     with run:
         try:
             return _analyse_and_store(run, store)
         except LeaseLost as exc:
             log.error("request %s: %s; stopping without storing", request_id, exc)
-            return Outcome(OutcomeKind.lease_lost, request_id, error=str(exc))
+            return DeliveryOutcome(OutcomeKind.lease_lost, request_id, error=str(exc))
         except Interrupted as exc:
             log.warning("request %s: %s; lease released", request_id, exc)
             run.release(unsent=True)
-            return Outcome(OutcomeKind.interrupted, request_id, error=str(exc))
+            return DeliveryOutcome(OutcomeKind.interrupted, request_id, error=str(exc))
         except SystemExit:  # a pool process told to exit (SIGTERM): give the lease back
             log.warning("request %s: process exiting; lease released", request_id)
             run.release(unsent=True)
@@ -120,17 +120,17 @@ that exits mid-run (``SystemExit``, how a Celery prefork child meets SIGTERM).
                       f"{str(exc).strip() or type(exc).__name__}")
             log.info("request %s failed: %s", request_id, reason)
             run.fail(reason)
-            return Outcome(OutcomeKind.failed, request_id, error=reason)
+            return DeliveryOutcome(OutcomeKind.failed, request_id, error=reason)
         except Exception as exc:
             if is_transient(exc):
                 _release_quietly(run)
                 raise Transient(exc, owner) from exc
             reason = _unexpected_reason(exc, settings)
             run.fail(reason)
-            return Outcome(OutcomeKind.failed, request_id, error=reason)
+            return DeliveryOutcome(OutcomeKind.failed, request_id, error=reason)
 
 
-def _analyse_and_store(run: Run, store: ObjectStore) -> Outcome:
+def _analyse_and_store(run: Run, store: ObjectStore) -> DeliveryOutcome:
     t0 = time.perf_counter()
     params = AnalysisParameters.model_validate(run.verdict.parameters or {})
     work = run.settings.work_dir
@@ -150,7 +150,7 @@ def _analyse_and_store(run: Run, store: ObjectStore) -> Outcome:
     })
     log.info("request %s: run %d stored (%d windows) in %.1f s", run.request_id,
              stored.run_number, stored.n_windows, time.perf_counter() - t0)
-    return Outcome(OutcomeKind.done, run.request_id, run_number=stored.run_number)
+    return DeliveryOutcome(OutcomeKind.done, run.request_id, run_number=stored.run_number)
 
 
 def _analyse(bundle: Path, params: AnalysisParameters, run: Run) -> Report:

@@ -22,7 +22,7 @@ from app.core.db import make_engine, make_sessionmaker
 from app.pipeline import handoff
 from app.pipeline.config import PipelineSettings
 from app.pipeline.delivery import (
-    Outcome,
+    DeliveryOutcome,
     OutcomeKind,
     Transient,
     attempt_owner,
@@ -49,11 +49,12 @@ class InProcessExecutor:
 
     # -- sending ------------------------------------------------------------------
     def send(self, session_id: uuid.UUID, request_id: uuid.UUID | None = None
-             ) -> Future[Outcome | None]:
+             ) -> Future[DeliveryOutcome | None]:
         """Queue one delivery (the in-process counterpart of a Celery message)."""
         return self._pool.submit(self._deliver, session_id, request_id)
 
-    def _deliver(self, session_id: uuid.UUID, request_id: uuid.UUID | None) -> Outcome | None:
+    def _deliver(self, session_id: uuid.UUID, request_id: uuid.UUID | None
+                 ) -> DeliveryOutcome | None:
         reclaim: str | None = None
         retries = 0
         while not self._stop.is_set():

@@ -130,7 +130,7 @@ from app.analysis.recording import (  # noqa: E402
     CameraIntrinsics,
     ColorVideo,
     JointTrack,
-    SessionRecording,
+    Recording,
     Skeleton,
 )
 
@@ -154,7 +154,7 @@ def _track(name: str, times_s: np.ndarray, xyz: np.ndarray) -> JointTrack:
 
 
 def _recording(seconds=10.0, body_shift_s=0.0, wrist_motion_m=None,
-               joints=("ElbowRight", "WristRight"), accel_rate_hz=None) -> SessionRecording:
+               joints=("ElbowRight", "WristRight"), accel_rate_hz=None) -> Recording:
     t = np.arange(int(seconds * 30)) / 30.0
     tb = t + body_shift_s
     elbow = np.tile([0.0, 0.0, 3.0], (t.size, 1))
@@ -167,7 +167,7 @@ def _recording(seconds=10.0, body_shift_s=0.0, wrist_motion_m=None,
     if accel_rate_hz:
         ta = np.arange(int(seconds * accel_rate_hz)) / accel_rate_hz
         accel = AccelRecording(ta, np.tile([0, 0, 9.81], (ta.size, 1)), "csv")
-    return SessionRecording(
+    return Recording(
         root=Path("/nonexistent"), manifest=_manifest(),
         video=ColorVideo(Path("/nonexistent/color.mp4"), t, (t * 1e6).astype(np.int64), 960, 540,
                          "avc1"),

@@ -4,7 +4,7 @@
   extracted upload: it returns **every** problem found, each as a
   :class:`~app.analysis.errors.Problem` (path in the bundle, specific message).
 * :func:`load_session` runs the same checks and returns the typed
-  :class:`~app.analysis.recording.SessionRecording`, or raises
+  :class:`~app.analysis.recording.Recording`, or raises
   :class:`~app.analysis.errors.InvalidRecording` with all the problems.
 * :func:`open_bundle` accepts a bundle directory or a ``.zip``/``.tar``/``.tar.gz``
   archive (extracted safely into a temporary directory removed on exit).
@@ -50,7 +50,7 @@ from app.analysis.recording import (
     AccelRecording,
     Calibration,
     ColorVideo,
-    SessionRecording,
+    Recording,
     Skeleton,
 )
 
@@ -331,8 +331,8 @@ def check_bundle(root: Path, *, expected_station_id: str | None = None,
     return _inspect(Path(root), expected_station_id, verify_hashes, known_digests).problems
 
 
-def load_session(root: Path, *, verify_hashes: bool = True) -> SessionRecording:
-    """Read a bundle directory into a :class:`SessionRecording` after :func:`check_bundle`.
+def load_session(root: Path, *, verify_hashes: bool = True) -> Recording:
+    """Read a bundle directory into a :class:`Recording` after :func:`check_bundle`.
 
     Raises :class:`InvalidRecording` listing every problem when the bundle is not valid.
     """
@@ -341,7 +341,7 @@ def load_session(root: Path, *, verify_hashes: bool = True) -> SessionRecording:
     if found.problems:
         raise InvalidRecording(found.problems)
     assert found.manifest and found.video and found.calibration and found.skeleton
-    return SessionRecording(root=root, manifest=found.manifest, video=found.video,
+    return Recording(root=root, manifest=found.manifest, video=found.video,
                             calibration=found.calibration, skeleton=found.skeleton,
                             accelerometer=found.accelerometer, depth_dir=found.depth_dir,
                             notes=found.notes)
@@ -493,8 +493,8 @@ def _extract_tar(archive: Path, dest: Path, label: str) -> None:
 
 
 @contextmanager
-def open_bundle(path: Path | str, *, verify_hashes: bool = True) -> Iterator[SessionRecording]:
-    """Open a bundle directory or archive as a :class:`SessionRecording`.
+def open_bundle(path: Path | str, *, verify_hashes: bool = True) -> Iterator[Recording]:
+    """Open a bundle directory or archive as a :class:`Recording`.
 
     An archive is extracted into a private temporary directory, removed on exit (the
     recording's paths are valid only inside the ``with`` block). Raises

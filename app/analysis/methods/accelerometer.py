@@ -35,7 +35,7 @@ from app.analysis.methods.context import (
     no_progress,
 )
 from app.analysis.methods.registry import MethodSpec, Stage
-from app.analysis.recording import AccelRecording, SessionRecording
+from app.analysis.recording import AccelRecording, Recording
 from app.analysis.report import Alignment, AnalysisParameters, MethodResult
 from app.analysis.window_metrics import WindowMetrics
 from app.analysis.windows import WindowSpan
@@ -46,7 +46,7 @@ MIN_ALIGNMENT_NCC = 0.5
 UNCOVERED = "the accelerometer record does not cover this window"
 
 
-def check(rec: SessionRecording) -> None:
+def check(rec: Recording) -> None:
     """The reader's checks of the accelerometer, for recordings built in memory."""
     acc = rec.accelerometer
     if acc is None:

@@ -10,7 +10,7 @@ import numpy as np
 
 from app.analysis.detection import Detection
 from app.analysis.limb import LimbAtFrames
-from app.analysis.recording import SessionRecording
+from app.analysis.recording import Recording
 from app.analysis.report import Alignment, AnalysisParameters, MethodResult, WindowResult
 from app.analysis.window_metrics import WindowMetrics
 from app.analysis.windows import WindowSpan, wrist_travel_mm
@@ -103,7 +103,7 @@ class SessionContext:
     """What a method is given: the recording, its limb and windows, the parameters, the
     progress callback, and the runs of the methods that ran before it (``run_of``)."""
 
-    rec: SessionRecording
+    rec: Recording
     limb: LimbAtFrames
     windows: tuple[WindowFacts, ...]
     params: AnalysisParameters

@@ -11,7 +11,7 @@ import numpy as np
 from app.analysis.methods.chain import analyse_windows
 from app.analysis.methods.context import MethodRun, SessionContext, WindowSignal
 from app.analysis.methods.registry import MethodSpec, Stage
-from app.analysis.recording import SessionRecording
+from app.analysis.recording import Recording
 from app.analysis.windows import WindowSpan
 
 NAME = "marker"
@@ -98,7 +98,7 @@ def run(ctx: SessionContext) -> MethodRun:
                      timings_s={NAME: time.perf_counter() - t_start})
 
 
-def _marker_depth(rec: SessionRecording, track, wrist_z_m: np.ndarray):
+def _marker_depth(rec: Recording, track, wrist_z_m: np.ndarray):
     """The marker's depth per tracked frame from the bundle's depth frames (a
     :class:`~app.analysis.marker.MarkerDepth`), or None without depth frames."""
     if track is None or rec.depth_dir is None or rec.calibration.depth is None:

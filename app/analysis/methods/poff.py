@@ -43,7 +43,7 @@ from app.analysis.methods.context import (
 )
 from app.analysis.methods.registry import MethodSpec, Stage
 from app.analysis.quality import motion_codec_caveat
-from app.analysis.recording import SessionRecording
+from app.analysis.recording import Recording
 from app.analysis.report import AnalysisParameters
 from app.analysis.tracking import PointTracker, RigidFit, fit_rigid_limb, place_forearm_points
 from app.analysis.windows import Roi, WindowSpan, forearm_roi
@@ -180,7 +180,7 @@ def _track(w: _PoffWindow, fit: RigidFit, fs_hz: float, band_hz: tuple[float, fl
     return WristTrack(fit, reg_px, REGISTERED)
 
 
-def _frames(rec: SessionRecording, windows: list[_PoffWindow], mode: str, lo: int, hi: int
+def _frames(rec: Recording, windows: list[_PoffWindow], mode: str, lo: int, hi: int
             ) -> tuple[Iterator[np.ndarray], Roi | None]:
     """The gray frames ``lo..hi``: whole (``full``), or only the union of the windows' ROIs
     (partial JPEG decode for MJPEG), with that union."""
@@ -216,7 +216,7 @@ def _advance(active: list[_PoffWindow], flow: DenseFlow, prev: np.ndarray, gray:
         w.tracker.advance(field, roi.origin_px)
 
 
-def track_forearm(rec: SessionRecording, limb: LimbAtFrames, spans: list[WindowSpan],
+def track_forearm(rec: Recording, limb: LimbAtFrames, spans: list[WindowSpan],
                   mode: str = "roi", flow_method: str = "farneback",
                   progress: Progress = no_progress, band_hz: tuple[float, float] = (1.0, 10.0),
                   register: bool = True) -> dict[int, WristTrack]:
@@ -274,7 +274,7 @@ def wrist_mm(limb: LimbAtFrames, span: WindowSpan, wrist_px: np.ndarray, fx: flo
     return np.asarray(wrist_px, float) * depth_mm / fx
 
 
-def _wrist_amplitude_mm(rec: SessionRecording, limb: LimbAtFrames, span: WindowSpan,
+def _wrist_amplitude_mm(rec: Recording, limb: LimbAtFrames, span: WindowSpan,
                         track: WristTrack | None, band_hz: tuple[float, float]) -> float:
     """A window's wrist amplitude by one flow's rigid fit (the flow's own track, which
     is what the probe compares): sqrt(2) x the RMS of its
@@ -292,7 +292,7 @@ def _wrist_amplitude_mm(rec: SessionRecording, limb: LimbAtFrames, span: WindowS
     return float(np.sqrt(2.0 * np.mean(x_mm ** 2)))
 
 
-def track_with_probe(rec: SessionRecording, limb: LimbAtFrames, still: list[WindowSpan],
+def track_with_probe(rec: Recording, limb: LimbAtFrames, still: list[WindowSpan],
                      params: AnalysisParameters, progress: Progress
                      ) -> tuple[dict[int, WristTrack], str]:
     """Track the forearm with the requested flow; a Farneback request also runs DIS on

@@ -23,7 +23,7 @@ from pydantic import AfterValidator
 
 if TYPE_CHECKING:  # pragma: no cover
     from app.analysis.methods.context import MethodRun, SessionContext
-    from app.analysis.recording import SessionRecording
+    from app.analysis.recording import Recording
 
 #: A line dash: Plotly's names (``solid``, ``dot``, ``dash``, ``longdash``, ``dashdot``,
 #: ``longdashdot``) or a dash length list in pixels (``"5px,10px,2px,2px"``).
@@ -79,7 +79,7 @@ class MethodSpec:
     fhir_device: str
     run: Callable[[SessionContext], MethodRun]
     applies: Callable[[SessionContext], bool] | None = None
-    check: Callable[[SessionRecording], None] | None = None
+    check: Callable[[Recording], None] | None = None
     stages: tuple[Stage, ...] = ()
     legend: str | None = None
     faint: bool = False
