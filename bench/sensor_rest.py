@@ -115,7 +115,7 @@ def bootstrap_ms2(rng: np.random.Generator, noise: RestNoise, n: int) -> np.ndar
     pool = np.concatenate(noise.stretches)
     offsets = np.cumsum([0] + [x.shape[0] for x in noise.stretches])
     starts = np.concatenate([np.arange(o, o + x.shape[0] - block + 1)
-                             for o, x in zip(offsets, noise.stretches, strict=False)])
+                             for o, x in zip(offsets[:-1], noise.stretches, strict=True)])
     picks = rng.choice(starts, size=-(-n // block))
     index = (picks[:, None] + np.arange(block)[None, :]).ravel()[:n]
     return pool[index]

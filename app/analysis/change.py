@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import pairwise
 
 __all__ = ["Z95", "RatioChange", "DetectableChange", "log_standard_error", "amplitude_ratio",
            "minimal_detectable_change", "MDC_MIN_SESSIONS"]
@@ -119,6 +120,6 @@ def minimal_detectable_change(series_mm: Sequence[float]) -> DetectableChange | 
     if not all(_positive(v) for v in series_mm):
         raise ValueError("peak-to-peak values must be finite and > 0")
     logs = [math.log(v) for v in series_mm]
-    squares = [(b - a) ** 2 for a, b in zip(logs, logs[1:], strict=False)]
+    squares = [(b - a) ** 2 for a, b in pairwise(logs)]
     mdc_log = Z95 * math.sqrt(sum(squares) / len(squares))
     return DetectableChange(math.exp(mdc_log), len(series_mm))

@@ -144,6 +144,7 @@ def _relative(target: PurePosixPath, here: PurePosixPath) -> str:
     """``target`` as a relative module specifier from the directory ``here``."""
     up = len(here.parts)
     common = 0
+    # the common leading directories: the shorter path ends the comparison
     for a, b in zip(here.parts, target.parent.parts, strict=False):
         if a != b:
             break

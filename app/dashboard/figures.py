@@ -340,7 +340,7 @@ def comparison_psd_figure(sessions: Sequence[tuple[str, Report | None]]) -> go.F
     figure = go.Figure()
     powers: list[float] = []
     main = clinical()
-    for (label, report), (colour, dash) in zip(sessions, COMPARISON_STYLES, strict=False):
+    for (label, report), (colour, dash) in zip(sessions, COMPARISON_STYLES, strict=True):
         result = report.methods.clinical if report is not None else None
         psd = method_psd(result) if result is not None else None
         if result is None or psd is None:

@@ -25,6 +25,7 @@ from app.analysis.io.video import (
     roi_fast_path,
 )
 from app.analysis.phantom import SimulationParams, _video
+from tests.conftest import require_service
 
 SMALL = SimulationParams(seconds=6.0, width=320, height=180, distance_m=2.0, peak_to_peak_mm=12.0,
                          freq_hz=5.5, shake_s=0.0, accelerometer=False, seed=9)
@@ -89,13 +90,13 @@ def test_mjpeg_roi_matches_the_reference_decodes(mjpeg_phantom):
     fast = list(iter_gray_roi_frames(path, ROI, 3, 15))
     assert len(fast) == 12 and fast[0].shape == (y1 - y0, x1 - x0) and fast[0].dtype == np.uint8
     # pixel-identical to libjpeg-turbo's full gray decode of the same packets
-    for got, packet in zip(fast, _packets(path, 15)[3:], strict=False):
+    for got, packet in zip(fast, _packets(path, 15)[3:], strict=True):
         np.testing.assert_array_equal(got, cv2.imdecode(packet, cv2.IMREAD_GRAYSCALE)[y0:y1, x0:x1])
     # within 1 grey level of FFmpeg's luma (another inverse DCT), the path before
-    for got, ref in zip(fast, iter_gray_frames(path, 3, 15), strict=False):
+    for got, ref in zip(fast, iter_gray_frames(path, 3, 15), strict=True):
         assert np.abs(got.astype(int) - ref[y0:y1, x0:x1]).max() <= 1
     slow = list(iter_gray_roi_frames(path, ROI, 3, 15, fast=False))
-    assert all(np.abs(a.astype(int) - b).max() <= 1 for a, b in zip(fast, slow, strict=False))
+    assert all(np.abs(a.astype(int) - b).max() <= 1 for a, b in zip(fast, slow, strict=True))
 
 
 def test_roi_frames_bounds_and_end_of_video(mjpeg_phantom):
@@ -124,7 +125,7 @@ def test_other_codecs_keep_the_ffmpeg_path(tmp_path):
     got = list(iter_gray_roi_frames(path, (1, 2, 40, 30)))
     ref = [g[2:30, 1:40] for g in iter_gray_frames(path)]
     assert len(got) == 5
-    for a, b in zip(got, ref, strict=False):
+    for a, b in zip(got, ref, strict=True):
         np.testing.assert_array_equal(a, b)
 
 
@@ -142,7 +143,8 @@ def test_poff_result_unchanged_by_the_fast_path(mjpeg_phantom, monkeypatch):
 
 
 # --------------------------------------------------------------------------- restart markers
-KINECT_SAMPLE = Path("/work/shared/samples/azure_kinect/recording.mkv")
+#: The real Azure Kinect recording, under the shared samples.
+KINECT_SAMPLE = Path("azure_kinect") / "recording.mkv"
 S420, S422 = cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_422
 
 
@@ -251,11 +253,13 @@ def test_restart_band_refuses_what_it_does_not_expect():
         decode_jpeg_gray_band(good, 10, 10)
 
 
-@pytest.mark.skipif(not KINECT_SAMPLE.is_file(), reason="Azure Kinect sample not present")
-def test_azure_kinect_mjpeg_restart_band():
+def test_azure_kinect_mjpeg_restart_band(samples_dir: Path):
     """The real Kinect's MJPEG: 1280x720 4:2:2, DRI 450 MCUs (80 a row, not row-aligned:
     a restart falls at column 0 every 8 intervals, 360 rows)."""
-    cap = cv2.VideoCapture(str(KINECT_SAMPLE), cv2.CAP_FFMPEG)
+    sample = samples_dir / KINECT_SAMPLE
+    if not sample.is_file():
+        require_service("Azure Kinect sample", f"{sample} not found")
+    cap = cv2.VideoCapture(str(sample), cv2.CAP_FFMPEG)
     assert cap.set(cv2.CAP_PROP_FORMAT, -1)
     ok, packet = cap.read()
     cap.release()
@@ -291,7 +295,7 @@ def test_phantom_restart_markers_change_no_pixel(tmp_path):
             for frame in frames:
                 sink.write(frame)
     with_rst, without = _packets(paths[True], 4), _packets(paths[False], 4)
-    for a, b in zip(with_rst, without, strict=False):
+    for a, b in zip(with_rst, without, strict=True):
         assert jpeg_restart_interval(a) == 7 and jpeg_restart_interval(b) is None  # 104/16 -> 7
         assert len(_markers(a)) == 5 - 1 and not _markers(b)  # 72 rows: 5 MCU rows
         np.testing.assert_array_equal(cv2.imdecode(a, cv2.IMREAD_GRAYSCALE),

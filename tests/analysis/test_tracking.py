@@ -1,6 +1,8 @@
 """Point tracking and the rigid-limb fit on exactly known sub-pixel rotation."""
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 import pytest
 
@@ -41,7 +43,7 @@ def test_tracker_recovers_subpixel_rotation_at_the_wrist():
     frames = [tex.frame(shape, a, tuple(elbow), noise=1.0, rng=rng) for a in angle]
     tracker = PointTracker(place_forearm_points(elbow, wrist, "right", n_along=12, n_across=3))
     flow = DenseFlow("dis")
-    for prev, nxt in zip(frames, frames[1:], strict=False):
+    for prev, nxt in pairwise(frames):
         tracker.advance(flow(prev, nxt))
     fit = fit_rigid_limb(tracker.perpendicular_px(), tracker.points.along)
     truth = length * (np.sin(angle) - np.sin(angle[0]))

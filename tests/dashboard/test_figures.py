@@ -197,7 +197,7 @@ def test_amplitude_trend_is_peak_to_peak_with_clinical_bands():
     assert labels == ["1 slight<br>< 1 cm", "2 mild<br>1-3 cm", "3 moderate<br>3-10 cm",
                       "4 severe<br>> 10 cm"]
     # annotations on a log axis are placed in log10 units, inside their band
-    for shape, note in zip(fig.layout.shapes, fig.layout.annotations, strict=False):
+    for shape, note in zip(fig.layout.shapes, fig.layout.annotations, strict=True):
         assert math.log10(shape.y0) < note.y < math.log10(shape.y1)
 
 
