@@ -144,7 +144,7 @@ def poff_fps(bundle: Path, mode: str, flow: str) -> tuple[float, int, dict]:
     }
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None) -> int:  # noqa: C901 - one branch per option
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--width", type=int, default=1920)

@@ -293,65 +293,83 @@ def _zip_entry_count(f: BinaryIO) -> int | None:
     return int(endrec[zipfile._ECD_ENTRIES_TOTAL])  # type: ignore[attr-defined]
 
 
+_ZIP_METHODS = (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED, zipfile.ZIP_BZIP2, zipfile.ZIP_LZMA)
+
+
+def _refuse_too_many_zip_entries(raw: BinaryIO, ex: _Extractor) -> None:
+    """Abort before reading a zip whose central directory counts too many entries."""
+    count = _zip_entry_count(raw)
+    if count is not None and count > ex.limits.max_entries:
+        ex.problem("", f"archive has {count} entries, above the limit of "
+                       f"{ex.limits.max_entries} (max_entries)")
+        raise _Abort
+
+
+def _zip_plan(zf: zipfile.ZipFile, ex: _Extractor) -> list[tuple[str, zipfile.ZipInfo]]:
+    """Phase 1: every header checked, nothing written; the regular files to copy."""
+    plan: list[tuple[str, zipfile.ZipInfo]] = []
+    for info in zf.infolist():
+        ex.count_entry()
+        special = _special_kind_zip(info)
+        if special:
+            ex.problem(info.filename, special)
+            continue
+        name = ex.check_name(info.filename, info.is_dir())
+        if name is None or info.is_dir():
+            continue
+        if info.compress_type not in _ZIP_METHODS:
+            ex.problem(name, f"unsupported zip compression method {info.compress_type}")
+            continue
+        if ex.declare(name, info.file_size, info.compress_size):
+            plan.append((name, info))
+    if not any("compression ratio" in p.message for p in ex.result.problems):
+        # many small entries, each under the floor, can still make a bomb together
+        ex.check_stream_ratio("", ex.declared_bytes, ex.compressed_bytes)
+    return plan
+
+
+def _copy_zip_entry(raw: BinaryIO, zf: zipfile.ZipFile, info: zipfile.ZipInfo, name: str,
+                    fd: int, ex: _Extractor) -> str | None:
+    """Phase 2, one entry: a large stored file copied as a byte range of the archive
+    (hashed later), any other decompressed and hashed on the way (its SHA-256)."""
+    if info.compress_type == zipfile.ZIP_STORED and info.file_size > CHUNK_BYTES:
+        raw.seek(info.header_offset)
+        header = _ZIP_LOCAL_HEADER.unpack(raw.read(_ZIP_LOCAL_HEADER.size))
+        if header[0] != _ZIP_LOCAL_MAGIC:
+            ex.problem(name, "corrupt zip: bad local file header")
+            raise _Abort
+        data_at = info.header_offset + _ZIP_LOCAL_HEADER.size + header[9] + header[10]
+        _copy_range(raw.fileno(), fd, data_at, info.file_size)
+        return None
+    digest = hashlib.sha256()
+    with zf.open(info) as src:
+        while chunk := src.read(CHUNK_BYTES):
+            _write_all(fd, chunk, digest)
+    return digest.hexdigest()
+
+
 def _extract_zip(path: Path, ex: _Extractor) -> None:
     with open(path, "rb") as raw:
-        count = _zip_entry_count(raw)
-        if count is not None and count > ex.limits.max_entries:
-            ex.problem("", f"archive has {count} entries, above the limit of "
-                           f"{ex.limits.max_entries} (max_entries)")
-            raise _Abort
+        _refuse_too_many_zip_entries(raw, ex)
         try:
             zf = zipfile.ZipFile(raw)
         except (zipfile.BadZipFile, OSError, ValueError) as exc:
             ex.problem("", f"not a readable zip archive: {exc}")
             raise _Abort from None
         with zf:
-            plan: list[tuple[str, zipfile.ZipInfo]] = []
-            for info in zf.infolist():  # phase 1: every header, nothing written
-                ex.count_entry()
-                special = _special_kind_zip(info)
-                if special:
-                    ex.problem(info.filename, special)
-                    continue
-                name = ex.check_name(info.filename, info.is_dir())
-                if name is None or info.is_dir():
-                    continue
-                if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED,
-                                              zipfile.ZIP_BZIP2, zipfile.ZIP_LZMA):
-                    ex.problem(name, f"unsupported zip compression method {info.compress_type}")
-                    continue
-                if ex.declare(name, info.file_size, info.compress_size):
-                    plan.append((name, info))
-            if not any("compression ratio" in p.message for p in ex.result.problems):
-                # many small entries, each under the floor, can still make a bomb together
-                ex.check_stream_ratio("", ex.declared_bytes, ex.compressed_bytes)
+            plan = _zip_plan(zf, ex)
             if ex.result.problems:
                 return
-            for name, info in plan:  # phase 2: copy
+            for name, info in plan:
                 fd = ex.open_target(name)
-                digest = None
                 try:
-                    if info.compress_type == zipfile.ZIP_STORED and info.file_size > CHUNK_BYTES:
-                        raw.seek(info.header_offset)
-                        header = _ZIP_LOCAL_HEADER.unpack(raw.read(_ZIP_LOCAL_HEADER.size))
-                        if header[0] != _ZIP_LOCAL_MAGIC:
-                            ex.problem(name, "corrupt zip: bad local file header")
-                            raise _Abort
-                        data_at = (info.header_offset + _ZIP_LOCAL_HEADER.size
-                                   + header[9] + header[10])
-                        _copy_range(raw.fileno(), fd, data_at, info.file_size)
-                    else:
-                        digest = hashlib.sha256()
-                        with zf.open(info) as src:
-                            while chunk := src.read(CHUNK_BYTES):
-                                _write_all(fd, chunk, digest)
+                    sha256 = _copy_zip_entry(raw, zf, info, name, fd, ex)
                 except (zipfile.BadZipFile, EOFError, NotImplementedError, RuntimeError) as exc:
                     ex.problem(name, f"corrupt zip entry: {exc}")
                     raise _Abort from None
                 finally:
                     os.close(fd)
-                ex.result.files.append(ExtractedFile(
-                    name, info.file_size, digest.hexdigest() if digest is not None else None))
+                ex.result.files.append(ExtractedFile(name, info.file_size, sha256))
 
 
 class _CountingReader:
@@ -376,52 +394,70 @@ def _refuse_too_many_members(fd: int, ex: _Extractor) -> None:
         raise _Abort
 
 
+def _tar_target(member: tarfile.TarInfo, ex: _Extractor) -> str | None:
+    """The checked name to write ``member`` to; ``None`` for an entry written nowhere (a
+    directory, a refused entry, or any entry once a problem was found: headers are
+    still read to report every problem)."""
+    if normalise_entry_name(member.name) == "" and member.isdir():
+        return None  # the "./" root entry
+    special = _special_kind_tar(member)
+    if special:
+        ex.problem(member.name, special)
+        return None
+    name = ex.check_name(member.name, member.isdir())
+    if name is None or member.isdir():
+        return None
+    if not ex.declare(name, member.size, None) or ex.result.problems:
+        return None
+    return name
+
+
+def _copy_tar_gz_entry(tf: tarfile.TarFile, member: tarfile.TarInfo, name: str, fd: int,
+                       ex: _Extractor, counter: _CountingReader) -> str:
+    """One entry of a compressed stream, decompressed and hashed on the way (its
+    SHA-256), the stream's compression ratio checked as it grows."""
+    src = tf.extractfile(member)
+    assert src is not None
+    digest = hashlib.sha256()
+    written = 0
+    while chunk := src.read(CHUNK_BYTES):
+        _write_all(fd, chunk, digest)
+        written += len(chunk)
+        ex.check_stream_ratio(name, member.offset_data + written, counter.bytes_read)
+    return digest.hexdigest()
+
+
+def _open_tar(raw: BinaryIO, counter: _CountingReader, ex: _Extractor,
+              compressed: bool) -> tarfile.TarFile:
+    try:
+        return (tarfile.open(fileobj=counter, mode="r|gz") if compressed  # type: ignore[call-overload]
+                else tarfile.open(fileobj=raw, mode="r:"))
+    except (tarfile.TarError, OSError, EOFError) as exc:
+        ex.problem("", f"not a readable {'tar.gz' if compressed else 'tar'} archive: {exc}")
+        raise _Abort from None
+
+
 def _extract_tar(path: Path, ex: _Extractor, compressed: bool) -> None:
     with open(path, "rb") as raw:
         counter = _CountingReader(raw)
-        try:
-            tf = (tarfile.open(fileobj=counter, mode="r|gz") if compressed  # type: ignore[call-overload]
-                  else tarfile.open(fileobj=raw, mode="r:"))
-        except (tarfile.TarError, OSError, EOFError) as exc:
-            ex.problem("", f"not a readable {'tar.gz' if compressed else 'tar'} archive: {exc}")
-            raise _Abort from None
+        tf = _open_tar(raw, counter, ex, compressed)
         if not compressed:
             _refuse_too_many_members(raw.fileno(), ex)
         try:
-            while True:
-                member = tf.next()
-                if member is None:
-                    break
+            while (member := tf.next()) is not None:
                 if not compressed:
                     cast(Any, tf).members.clear()  # random-access mode keeps every header: don't
                 ex.count_entry()
                 if compressed:  # the stream so far, headers and skipped data included
                     ex.check_stream_ratio(member.name, member.offset, counter.bytes_read)
-                if normalise_entry_name(member.name) == "" and member.isdir():
-                    continue  # the "./" root entry
-                special = _special_kind_tar(member)
-                if special:
-                    ex.problem(member.name, special)
+                name = _tar_target(member, ex)
+                if name is None:
                     continue
-                name = ex.check_name(member.name, member.isdir())
-                if name is None or member.isdir():
-                    continue
-                if not ex.declare(name, member.size, None) or ex.result.problems:
-                    continue  # keep reading headers to report every problem, write nothing
                 fd = ex.open_target(name)
                 sha256 = None
                 try:
                     if compressed:
-                        src = tf.extractfile(member)
-                        assert src is not None
-                        digest = hashlib.sha256()
-                        written = 0
-                        while chunk := src.read(CHUNK_BYTES):
-                            _write_all(fd, chunk, digest)
-                            written += len(chunk)
-                            ex.check_stream_ratio(name, member.offset_data + written,
-                                                  counter.bytes_read)
-                        sha256 = digest.hexdigest()
+                        sha256 = _copy_tar_gz_entry(tf, member, name, fd, ex, counter)
                     else:  # the file is exactly this range of the archive
                         _copy_range(raw.fileno(), fd, member.offset_data, member.size)
                 finally:

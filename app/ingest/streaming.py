@@ -184,6 +184,66 @@ def multipart_boundary(content_type: str | None) -> bytes:
     return boundary
 
 
+class _FieldCollector:
+    """The parser's callbacks: the data of form field ``field`` queued in ``pending`` (as
+    views, no copy), other fields counted and dropped."""
+
+    def __init__(self, field: str, max_bytes: int):
+        self.field, self.max_bytes = field, max_bytes
+        self.part = _Part(headers={})
+        self.found = self.ended = False
+        self.filename: str | None = None
+        self.size = self.other = 0
+        self.pending: list[memoryview] = []
+        self._header_field = bytearray()
+        self._header_value = bytearray()
+
+    def on_part_begin(self) -> None:
+        self.part = _Part(headers={})
+
+    def on_header_field(self, data: bytes, start: int, end: int) -> None:
+        self._header_field.extend(data[start:end])
+
+    def on_header_value(self, data: bytes, start: int, end: int) -> None:
+        self._header_value.extend(data[start:end])
+        if len(self._header_value) > MAX_PART_HEADER_BYTES:
+            raise MultipartError("a multipart part header is too long")
+
+    def on_header_end(self) -> None:
+        self.part.headers[bytes(self._header_field).lower()] = bytes(self._header_value)
+        self._header_field.clear()
+        self._header_value.clear()
+
+    def on_headers_finished(self) -> None:
+        part = self.part
+        _, params = parse_options_header(part.headers.get(b"content-disposition", b""))
+        name = params.get(b"name")
+        part.name = name.decode("utf-8", "replace") if name is not None else None
+        filename = params.get(b"filename")
+        part.filename = filename.decode("utf-8", "replace") if filename is not None else None
+        if part.name == self.field:
+            if self.found:
+                raise MultipartError(f"multipart field {self.field!r} appears more than once")
+            self.found = True
+            self.filename = part.filename
+
+    def on_part_data(self, data: bytes, start: int, end: int) -> None:
+        n = end - start
+        if self.part.name == self.field:
+            self.size += n
+            if self.size > self.max_bytes:
+                raise TooLarge(self.max_bytes)
+            self.pending.append(memoryview(data)[start:end])
+        else:
+            self.other += n
+            if self.other > MAX_OTHER_FIELD_BYTES:
+                raise MultipartError(f"form fields other than {self.field!r} exceed "
+                                     f"{MAX_OTHER_FIELD_BYTES} bytes")
+
+    def on_end(self) -> None:
+        self.ended = True
+
+
 async def spool_multipart_file(
     chunks: AsyncIterator[bytes], content_type: str | None, field: str,
     sink: ThreadedSink, max_bytes: int,
@@ -196,83 +256,26 @@ async def spool_multipart_file(
     :class:`TooLarge` as soon as the file passes ``max_bytes``.
     """
     boundary = multipart_boundary(content_type)
-    state: dict[str, object] = {"part": None, "found": False, "size": 0, "other": 0,
-                                "ended": False, "filename": None}
-    pending: list[memoryview] = []
-    header_field = bytearray()
-    header_value = bytearray()
-
-    def on_part_begin() -> None:
-        state["part"] = _Part(headers={})
-
-    def on_header_field(data: bytes, start: int, end: int) -> None:
-        header_field.extend(data[start:end])
-
-    def on_header_value(data: bytes, start: int, end: int) -> None:
-        header_value.extend(data[start:end])
-        if len(header_value) > MAX_PART_HEADER_BYTES:
-            raise MultipartError("a multipart part header is too long")
-
-    def on_header_end() -> None:
-        part = state["part"]
-        assert isinstance(part, _Part)
-        part.headers[bytes(header_field).lower()] = bytes(header_value)
-        header_field.clear()
-        header_value.clear()
-
-    def on_headers_finished() -> None:
-        part = state["part"]
-        assert isinstance(part, _Part)
-        _, params = parse_options_header(part.headers.get(b"content-disposition", b""))
-        name = params.get(b"name")
-        part.name = name.decode("utf-8", "replace") if name is not None else None
-        filename = params.get(b"filename")
-        part.filename = filename.decode("utf-8", "replace") if filename is not None else None
-        if part.name == field:
-            if state["found"]:
-                raise MultipartError(f"multipart field {field!r} appears more than once")
-            state["found"] = True
-            state["filename"] = part.filename
-
-    def on_part_data(data: bytes, start: int, end: int) -> None:
-        part = state["part"]
-        assert isinstance(part, _Part)
-        n = end - start
-        if part.name == field:
-            size = int(state["size"]) + n  # type: ignore[call-overload]
-            if size > max_bytes:
-                raise TooLarge(max_bytes)
-            state["size"] = size
-            pending.append(memoryview(data)[start:end])  # a view: no copy
-        else:
-            other = int(state["other"]) + n  # type: ignore[call-overload]
-            if other > MAX_OTHER_FIELD_BYTES:
-                raise MultipartError(f"form fields other than {field!r} exceed "
-                                     f"{MAX_OTHER_FIELD_BYTES} bytes")
-            state["other"] = other
-
-    def on_end() -> None:
-        state["ended"] = True
-
+    collector = _FieldCollector(field, max_bytes)
     parser = MultipartParser(boundary, {
-        "on_end": on_end,
-        "on_part_begin": on_part_begin, "on_header_field": on_header_field,
-        "on_header_value": on_header_value, "on_header_end": on_header_end,
-        "on_headers_finished": on_headers_finished, "on_part_data": on_part_data,
+        "on_end": collector.on_end, "on_part_begin": collector.on_part_begin,
+        "on_header_field": collector.on_header_field,
+        "on_header_value": collector.on_header_value, "on_header_end": collector.on_header_end,
+        "on_headers_finished": collector.on_headers_finished,
+        "on_part_data": collector.on_part_data,
     })
     try:
         async for chunk in chunks:
             parser.write(chunk)
-            for piece in pending:
+            for piece in collector.pending:
                 await sink.feed(piece)
-            pending.clear()
+            collector.pending.clear()
         parser.finalize()
     except MultipartParseError as exc:
         raise MultipartError(f"malformed multipart body: {exc}") from exc
-    if not state["found"]:
+    if not collector.found:
         raise MultipartError(f"multipart field {field!r} (the bundle archive) is missing")
-    if not state["ended"]:
+    if not collector.ended:
         raise MultipartError("the multipart body ended before its closing boundary")
     await sink.flush()
-    filename = state.get("filename")
-    return filename if isinstance(filename, str) else None
+    return collector.filename

@@ -102,7 +102,9 @@ def _arm_m(side: str, t_s: float) -> dict[str, np.ndarray]:
             f"Hand{side}": np.array([0.23 * s, -0.14 + wobble, 2.38])}
 
 
-def make_bundle(root: Path, *, n_frames: int = 20, width: int = 64, height: int = 48,
+# one branch per optional part of a bundle (accelerometer, depth, body format, video)
+def make_bundle(root: Path, *, n_frames: int = 20, width: int = 64,  # noqa: C901
+                height: int = 48,
                 fourcc: str = "MJPG", video_name: str = "kinect/color.avi",
                 limb: str = "right_forearm", station_id: str = STATION_ID,
                 body_format: str = "long", accel: str | None = None,

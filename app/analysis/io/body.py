@@ -176,8 +176,9 @@ def _long_fast(rows: list[list[str]], col: dict[str, int], n_cols: int) -> _Pars
     return samples, frames
 
 
-def _long_slow(numbered: list[tuple[int, list[str]]], col: dict[str, int], n_cols: int,
-               name: str) -> _Parsed:
+# one check per rule of the long format, each reporting its own problem: a flat sequence
+def _long_slow(numbered: list[tuple[int, list[str]]], col: dict[str, int],  # noqa: C901
+               n_cols: int, name: str) -> _Parsed:
     """Row-by-row parse that reports each broken rule (a few per kind), then raises."""
     found = ProblemList(name)
     samples: dict[tuple[str, str], list[tuple[float, ...]]] = {}
