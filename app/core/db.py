@@ -82,6 +82,13 @@ def after_rollback(session: Session, hook: Hook) -> None:
     session.info.setdefault(_AFTER_ROLLBACK, []).append(hook)
 
 
+def awaits_rollback(session: Session) -> bool:
+    """Whether a hook waits for this session's rollback: its transaction made something
+    outside the database (objects in the store) that a rollback must discard. A fault
+    injected at commit can single out such a transaction with it."""
+    return bool(session.info.get(_AFTER_ROLLBACK))
+
+
 def after_transaction(session: Session, hook: Hook) -> None:
     """Run ``hook()`` after the transaction ends, committed or rolled back."""
     session.info.setdefault(_AFTER_TRANSACTION, []).append(hook)

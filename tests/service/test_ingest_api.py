@@ -264,13 +264,13 @@ def test_commit_failure_leaves_nothing(ingest_app: FastAPI, actors, tmp_path: Pa
                                        monkeypatch) -> None:
     from sqlalchemy.orm import Session
 
-    from app.core.db import _AFTER_ROLLBACK
+    from app.core.db import awaits_rollback
 
     real_commit = Session.commit
 
     def commit_fails(self):
         # only the upload's transaction: the one that registered a clean-up on rollback
-        if self.info.get(_AFTER_ROLLBACK):
+        if awaits_rollback(self):
             raise OperationalError("COMMIT", {}, Exception("connection lost at commit"))
         return real_commit(self)
 
@@ -311,37 +311,62 @@ def test_who_reads_a_session_and_every_read_is_audited(
     assert outcomes.count("denied") == 4  # admin, researcher (roles), no credentials, expired
 
 
+def _lock_waiters(engine) -> int:
+    """Backends of this database waiting for a lock another transaction holds."""
+    from sqlalchemy import text
+
+    with engine.connect() as conn:
+        return conn.scalar(text("SELECT count(*) FROM pg_stat_activity WHERE "
+                                "datname = current_database() AND wait_event_type = 'Lock'"))
+
+
+@pytest.mark.parametrize("database_url", [pytest.param("postgresql", marks=pytest.mark.postgres)],
+                         indirect=True)
 def test_a_parallel_duplicate_caught_by_the_unique_constraint_is_a_duplicate(
-        ingest_app: FastAPI, ingest_client: TestClient, actors, tmp_path: Path,
-        monkeypatch) -> None:
-    """Two uploads of one bundle at once: the second one's duplicate check ran before the
-    first committed, so its insert hits ``bundle_sha256``'s unique constraint."""
-    import app.ingest.service as service
+        ingest_app: FastAPI, actors, tmp_path: Path) -> None:
+    """Two uploads of one bundle at once: the second one's duplicate check runs while the
+    first is not yet committed, so its insert waits on ``bundle_sha256``'s unique index
+    and fails once the first commits; it answers the first one's session."""
+    import threading
+    import time
 
-    data = bundle(tmp_path)
-    first = post_bundle(ingest_client, actors.headers("station"), data)
-    files = data_files(ingest_app.state.settings.data_dir)
-    real_find = service._find_duplicate
-    calls: list[int] = []
+    from app.core.db import session_scope
+    from app.ingest.service import ingest_bundle
+    from app.models import Station
 
-    def not_yet_committed(db, sha256):
-        calls.append(1)
-        return None if len(calls) == 1 else real_find(db, sha256)
+    archive = tmp_path / "b.zip"
+    archive.write_bytes(bundle(tmp_path))
+    factory, settings = ingest_app.state.sessionmaker, ingest_app.state.settings
+    second: dict[str, object] = {}
 
-    real_same = service._same_recording
-    content_calls: list[int] = []
+    def upload_again() -> None:
+        try:
+            with session_scope(factory) as db:
+                station = db.get(Station, actors.station.id)
+                assert station is not None
+                session, duplicate = ingest_bundle(db, station, archive, settings=settings)
+                second.update(id=session.id, duplicate=duplicate)
+        except BaseException as exc:  # reported by the main thread
+            second["error"] = exc
 
-    def content_not_yet_committed(db, station, content):
-        content_calls.append(1)
-        return None if len(content_calls) == 1 else real_same(db, station, content)
-
-    monkeypatch.setattr(service, "_find_duplicate", not_yet_committed)
-    monkeypatch.setattr(service, "_same_recording", content_not_yet_committed)
-    second = post_bundle(ingest_client, actors.headers("station"), data)
-    assert len(calls) == 2  # the check, then the re-read after the IntegrityError
-    assert second.status_code == 200
-    assert second.json() == {"id": first.json()["id"], "status": "queued", "duplicate": True,
-                             "content_sha256": first.json()["content_sha256"]}
-    with ingest_app.state.sessionmaker() as s:
-        assert row_counts(s) == {"patients": 1, "sessions": 1, "stored_files": 5}
-    assert data_files(ingest_app.state.settings.data_dir) == files
+    with session_scope(factory) as db:
+        station = db.get(Station, actors.station.id)
+        assert station is not None
+        first, duplicate = ingest_bundle(db, station, archive, settings=settings)
+        assert not duplicate
+        files = data_files(settings.data_dir)
+        racer = threading.Thread(target=upload_again)
+        racer.start()
+        deadline = time.monotonic() + 60
+        while _lock_waiters(ingest_app.state.engine) == 0:  # the second insert waits on ours
+            assert racer.is_alive() and time.monotonic() < deadline, second
+            time.sleep(0.05)
+    racer.join(60)
+    assert not racer.is_alive() and "error" not in second, second
+    assert second == {"id": first.id, "duplicate": True}
+    with session_scope(factory) as db:
+        assert row_counts(db) == {"patients": 1, "sessions": 1, "stored_files": 5}
+        events = db.scalars(select(AuditEvent).where(AuditEvent.action == "session.upload")
+                            .order_by(AuditEvent.at)).all()
+    assert [e.detail for e in events][-1] == "duplicate upload: same recording (parallel upload)"
+    assert data_files(settings.data_dir) == files
