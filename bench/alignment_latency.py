@@ -58,6 +58,7 @@ def case(out: Path, latency_s: float, freq_hz: float, pp_mm: float, distance_m: 
     from app.analysis.phantom import SimulationParams, simulate_bundle
     from app.analysis.phantom._params import TREMOR_AM_RATIO, TREMOR_FM_DEPTH_HZ
     from app.analysis.session_alignment import align_session
+    from app.analysis.shake_alignment import MAX_OFFSET_ERROR_S, offset_bound_s
 
     sim = simulate_bundle(out, SimulationParams(
         seconds=seconds, width=width, height=height, freq_hz=freq_hz, peak_to_peak_mm=pp_mm,
@@ -71,18 +72,54 @@ def case(out: Path, latency_s: float, freq_hz: float, pp_mm: float, distance_m: 
         limb = limb_at_frames(rec)
         normal = forearm_normal_m(limb.elbow_m, limb.wrist_m, limb.side)
         try:
-            a, notes = align_session(rec, limb, normal, [])
+            # the bound is applied below, so that a refused offset's error is seen too
+            a, notes = align_session(rec, limb, normal, [], max_offset_error_s=math.inf)
         except (AlignmentNotLocked, AnalysisError) as exc:
             row.update(served=False, reason=str(exc), align_s=round(time.perf_counter() - t0, 2))
             return row
-    row.update(served=True, align_s=round(time.perf_counter() - t0, 2),
+    assert a.offset_sd_s is not None
+    bound_ok = offset_bound_s(a.offset_sd_s) <= MAX_OFFSET_ERROR_S
+    row.update(served=bound_ok, align_s=round(time.perf_counter() - t0, 2),
+               reason=None if bound_ok else (
+                   f"95 % bound {1e3 * offset_bound_s(a.offset_sd_s):.1f} ms > "
+                   f"{1e3 * MAX_OFFSET_ERROR_S:g} ms"),
                offset_error_ms=round(1e3 * (a.offset_s - truth["accelerometer"]["offset_s"]), 2),
                latency_error_ms=(None if a.skeleton_lag_s is None
                                  else round(1e3 * (a.skeleton_lag_s - latency_s), 1)),
+               offset_sd_ms=None if a.offset_sd_s is None else round(1e3 * a.offset_sd_s, 2),
                ncc_peak=round(a.ncc_peak, 3),
                coarse_margin=None if a.coarse_margin is None else round(a.coarse_margin, 2),
                notes=notes)
     return row
+
+
+def _line(label: str, mine: list[dict]) -> str:
+    served = [r for r in mine if r["served"]]
+    checked = [r for r in mine if "offset_sd_ms" in r]  # reached the bound: error known
+    lo, hi = wilson(len(served), len(mine))
+    errs = sorted(abs(r["offset_error_ms"]) for r in served)
+    worst = errs[-1] if errs else math.nan
+    med = errs[len(errs) // 2] if errs else math.nan
+    within = sum(e <= 5.0 for e in errs)
+    covered = sum(abs(r["offset_error_ms"]) <= 1.96 * r["offset_sd_ms"] for r in checked)
+    by_bound = sum(not r["served"] for r in checked)
+    worst_refused = max((abs(r["offset_error_ms"]) for r in checked if not r["served"]),
+                        default=math.nan)
+    return (f"| {label} | {len(mine)} | {len(served)} | {100 * lo:.0f}-{100 * hi:.0f} % "
+            f"| {within} | {worst:.2f} | {med:.2f} | {len(mine) - len(checked)} | {by_bound} "
+            f"({worst_refused:.2f}) | {covered} of {len(checked)} |")
+
+
+def table(rows: list[dict], latencies_ms: list[float]) -> None:
+    """The markdown table of ``rows``: per latency and pooled."""
+    print("| skeleton latency ms | sessions | aligned | 95 % CI aligned | served within 5 ms "
+          "| worst \\|offset error\\| ms | median \\|offset error\\| ms | refused: no clear match "
+          "| refused: 95 % bound > 5 ms (worst error ms) | error within 1.96 sd |")
+    print("|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|")
+    for latency_ms in latencies_ms:
+        mine = [r for r in rows if r["latency_ms"] == round(latency_ms, 1)]
+        print(_line(f"{latency_ms:g}", mine))
+    print(_line("all", rows))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -92,33 +129,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--height", type=int, default=360)
     ap.add_argument("--seconds", type=float, default=14.0)
     ap.add_argument("--seed-base", type=int, default=1000,
-                    help="case k's phantom seed is seed-base + k (another base: other sessions)")
+                    help="session n's phantom seed is seed-base + n (another base: other sessions)")
+    ap.add_argument("--sessions-per-latency", type=int, default=25,
+                    help="independent sessions per latency, each its own seed")
     ap.add_argument("--json", type=Path, help="write the rows here too")
+    ap.add_argument("--table", type=Path, nargs="+",
+                    help="only print the table of these --json files, pooled")
     args = ap.parse_args(argv)
+    if args.table:
+        table([r for p in args.table for r in json.loads(p.read_text())], args.latency_ms)
+        return 0
     rows: list[dict] = []
     with tempfile.TemporaryDirectory(prefix="bench_alignment_latency_") as tmp:
-        for latency_ms in args.latency_ms:
-            for k, (f, pp, d) in enumerate(CASES):
-                rows.append(case(Path(tmp) / f"{latency_ms:g}_{k}", latency_ms * 1e-3, f, pp, d,
-                                 args.seed_base + k, args.width, args.height, args.seconds))
+        for i in range(args.sessions_per_latency):
+            for m, latency_ms in enumerate(args.latency_ms):
+                n = i * len(args.latency_ms) + m  # session n: its own seed and shake
+                f, pp, d = CASES[i % len(CASES)]
+                rows.append(case(Path(tmp) / f"{n}", latency_ms * 1e-3, f, pp, d,
+                                 args.seed_base + n, args.width, args.height, args.seconds))
+                rows[-1]["resolution"] = f"{args.width}x{args.height}"
                 print(json.dumps(rows[-1]), flush=True)
-    print("| skeleton latency ms | sessions | aligned | 95 % CI | worst |offset error| ms "
-          "| median |latency error| ms |")
-    print("|---:|---:|---:|---|---:|---:|")
-    for latency_ms in args.latency_ms:
-        mine = [r for r in rows if r["latency_ms"] == round(latency_ms, 1)]
-        served = [r for r in mine if r["served"]]
-        lo, hi = wilson(len(served), len(mine))
-        worst = max((abs(r["offset_error_ms"]) for r in served), default=math.nan)
-        lat = sorted(abs(r["latency_error_ms"]) for r in served
-                     if r["latency_error_ms"] is not None)
-        med = lat[len(lat) // 2] if lat else math.nan
-        print(f"| {latency_ms:g} | {len(mine)} | {len(served)} | {100 * lo:.0f}-{100 * hi:.0f} % "
-              f"| {worst:.2f} | {med:.1f} |")
-    served = [r for r in rows if r["served"]]
-    lo, hi = wilson(len(served), len(rows))
-    print(f"all: {len(served)} of {len(rows)} aligned (95 % CI {100 * lo:.0f}-{100 * hi:.0f} %), "
-          f"{sum(abs(r['offset_error_ms']) <= 5.0 for r in served)} served within 5 ms")
+    table(rows, args.latency_ms)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1) + "\n")
     return 0

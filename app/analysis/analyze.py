@@ -66,6 +66,9 @@ __all__ = ["ALGORITHM_VERSION", "analyze_accelerometer", "analyze_accelerometer_
 #: reports the forearm's rigid registration where it and the flow agree on a tremor.
 #: 2.1.0: a session's detection limits are the peak-to-peak called ``tremor`` with
 #: probability 0.95 (0.9 under 2.0.0), so the limits read higher; verdicts are unchanged.
+#: The shake's offset carries its standard error (``offset_sd_s``) and is refused where
+#: its 95 % bound exceeds 5 ms; close lobes of the shake's waveform match are told apart
+#: by the shake's envelope.
 ALGORITHM_VERSION = "poff-2.1.0"
 
 

@@ -308,6 +308,11 @@ class Alignment(_Model):
     skeleton_lag_note: str | None = Field(
         None, description="why the skeleton's latency is unknown (its match of the shake is "
                           "not clear), None when it is measured")
+    offset_sd_s: float | None = Field(
+        None, description="the offset's standard error, s (delete-one-block jackknife of the "
+                          "shake's fine match, reference color); an offset whose 95 % bound "
+                          "exceeds 5 ms is refused, not reported; None in reports of earlier "
+                          "versions")
     shake_s: list[float] | None = Field(
         None, description="the color-frame times (first, last, s) of the shake's samples that "
                           "set the offset (reference color)")

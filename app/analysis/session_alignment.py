@@ -36,7 +36,13 @@ from app.analysis.filters import DEFAULT_BAND_HZ
 from app.analysis.flow import DenseFlow
 from app.analysis.io.video import iter_gray_roi_frames
 from app.analysis.report import Alignment
-from app.analysis.shake_alignment import align_on_shake, drift_on_track, image_axis, skeleton_lag
+from app.analysis.shake_alignment import (
+    MAX_OFFSET_ERROR_S,
+    align_on_shake,
+    drift_on_track,
+    image_axis,
+    skeleton_lag,
+)
 
 if TYPE_CHECKING:
     from app.analysis.limb import LimbAtFrames
@@ -58,13 +64,15 @@ def align_session(rec: Recording, limb: LimbAtFrames, axis_camera: np.ndarray,
                   poff_segments: list[tuple[np.ndarray, np.ndarray]], *,
                   band_hz: tuple[float, float] = DEFAULT_BAND_HZ,
                   shake_window_s: float = DEFAULT_SHAKE_WINDOW_S,
-                  flow: DenseFlow | None = None) -> tuple[Alignment, list[str]]:
+                  flow: DenseFlow | None = None,
+                  max_offset_error_s: float = MAX_OFFSET_ERROR_S) -> tuple[Alignment, list[str]]:
     """The session's clock alignment (module docstring) and the notes it leaves for the
     report's warnings.
 
     ``axis_camera``: the forearm normal the accelerometer is to be measured along (camera
     space); ``poff_segments``: POFF's stationary windows ``(times_s, displacement_mm)``
-    along it, for the drift.
+    along it, for the drift; ``max_offset_error_s``: as for
+    :func:`~app.analysis.shake_alignment.align_on_shake`.
 
     Raises :class:`~app.analysis.alignment.AlignmentNotLocked` (the shake's match is not
     clear: its message says why), :class:`~app.analysis.errors.InvalidRecording` (the
@@ -84,7 +92,7 @@ def align_session(rec: Recording, limb: LimbAtFrames, axis_camera: np.ndarray,
                     rec.video.height)
     frames = iter_gray_roi_frames(rec.video.path, (roi.x0, roi.y0, roi.x1, roi.y1), 0, n)
     color = color_motion(frames, times[:n], roi, flow)
-    shake = align_on_shake(color, acc, band_hz=band_hz)
+    shake = align_on_shake(color, acc, band_hz=band_hz, max_offset_error_s=max_offset_error_s)
 
     body = limb.body
     skeleton = skeleton_lag(body.times_s, body.wrist_m, acc, shake, band_hz=band_hz)
@@ -106,6 +114,7 @@ def align_session(rec: Recording, limb: LimbAtFrames, axis_camera: np.ndarray,
         coarse_margin=shake.coarse.margin,
         skeleton_lag_s=None if skeleton.lag_s is None else round(skeleton.lag_s, 6),
         skeleton_lag_note=skeleton.reason,
+        offset_sd_s=round(shake.offset_sd_s, 6),
         shake_s=[round(shake.shake_s[0], 4), round(shake.shake_s[1], 4)],
         axis_camera=np.round(normal, 6).tolist(), axis_sensor=np.round(axis, 6).tolist())
     return alignment, notes

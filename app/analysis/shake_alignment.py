@@ -55,6 +55,7 @@ from app.analysis.alignment import (
     BURST_BLOCK_S,
     BURST_ENERGY_RATIO,
     ENVELOPE_CUTOFF_HZ,
+    LOCK_SIGMAS,
     MIN_DRIFT_SPAN_S,
     AlignmentNotLocked,
     CoarseLock,
@@ -62,6 +63,7 @@ from app.analysis.alignment import (
     coarse_lag,
     curve_lock,
     envelope,
+    fisher_z,
     kinect_acceleration,
     parabola_vertex,
     pieces_frequency_hz,
@@ -77,13 +79,17 @@ __all__ = [
     "FINE_HALF_WIDTH_S",
     "MAX_SKELETON_LAG_S",
     "MAX_TREMOR_SHARE",
+    "MAX_OFFSET_ERROR_S",
     "MIN_FINE_NCC",
     "SKELETON_LEAD_S",
     "ShakeAlignment",
     "SkeletonLag",
     "align_on_shake",
     "drift_on_track",
+    "envelope_pick",
     "image_axis",
+    "jackknife_lag_sd",
+    "offset_bound_s",
     "skeleton_lag",
     "tremor_share",
 ]
@@ -118,6 +124,18 @@ MAX_TREMOR_SHARE = 0.1
 #: Welch segment for the tremor's frequency in the accelerometer record, s (median
 #: averaging, so the few segments holding the shake do not set the peak).
 TREMOR_SEGMENT_S = 4.0
+#: Blocks the fine lag's standard error is measured on, s (delete-one-block jackknife,
+#: :func:`jackknife_lag_sd`): a block holds a full period of the shake's lowest
+#: frequency (2 Hz, ``app/analysis/phantom/_motion.py``; real shakes carry 2-8 Hz) and
+#: the correlated span of 4-6 s gives 8-12 blocks, enough for the spread. First
+#: principles, not tuned.
+JACKKNIFE_BLOCK_S = 0.5
+#: The largest error a served offset may carry, s (issue 20's goal: every served offset
+#: within 5 ms of the truth) ...
+MAX_OFFSET_ERROR_S = 5e-3
+#: ... at this many standard errors of the fine lag (two-sided 95 %): an offset whose
+#: 95 % bound exceeds :data:`MAX_OFFSET_ERROR_S` is refused, not served.
+OFFSET_BOUND_SIGMAS = 1.96
 #: Seconds kept beyond the shake's burst blocks on each side (the band-pass's ringing and
 #: the shake's own rise and fall) and cut at the color track's ends (the spline's and
 #: band-pass's edges).
@@ -136,7 +154,8 @@ class ShakeAlignment:
     the sensor frame at the fine lag; ``tremor_hz``: the record's tremor peak;
     ``tremor_share``: the tremor's variance over the shake's (:func:`tremor_share`), and
     ``tremor_stopped``: whether the tremor's band was stopped out of the fine match (when
-    the share reaches :data:`MAX_TREMOR_SHARE`).
+    the share reaches :data:`MAX_TREMOR_SHARE`); ``offset_sd_s``: the fine lag's
+    standard error (:func:`jackknife_lag_sd`).
     """
 
     offset_s: float
@@ -151,6 +170,7 @@ class ShakeAlignment:
     tremor_hz: float
     tremor_share: float = float("nan")
     tremor_stopped: bool = True
+    offset_sd_s: float = float("nan")
 
     @property
     def shake_centre_s(self) -> float:
@@ -230,6 +250,91 @@ def _free_ncc_curve(k: np.ndarray, t_k: np.ndarray, spline: CubicSpline, lags_s:
     return out
 
 
+def jackknife_lag_sd(k: np.ndarray, t_k: np.ndarray, spline: CubicSpline, lag_s: float,
+                     fs_hz: float, block_s: float = JACKKNIFE_BLOCK_S) -> float:
+    """Standard error of the fine lag, s, by the delete-one-block jackknife.
+
+    ``k`` (n, p) at times ``t_k`` is cut into consecutive blocks of ``block_s``; with
+    each block left out in turn, the rotation-free NCC (:func:`_free_ncc`) is evaluated
+    on the 200 Hz grid within 3 samples of ``lag_s`` and its peak placed by the same
+    parabola; the spread of those lags, ``sqrt((m - 1) / m * sum (lag_i - mean)^2)``
+    over ``m`` blocks, is the lag's standard error. It measures what the samples
+    themselves say about the lag's scatter, whatever the noise's colour (the flow's
+    errors are neither white nor independent of the motion). ``inf`` with fewer than
+    3 blocks."""
+    n_block = max(1, round(block_s * fs_hz))
+    m = k.shape[0] // n_block
+    if m < 3:
+        return float("inf")
+    k = k[: m * n_block]
+    lags = lag_s + np.arange(-3, 4) / fs_hz
+    a = np.stack([spline(t_k[: m * n_block] + lag) for lag in lags])
+    a = np.where(np.isfinite(a), a, 0.0)
+    kb = k.reshape(m, n_block, -1)
+    ab = a.reshape(lags.size, m, n_block, -1)
+    h_b = np.einsum("lbni,bnj->lbij", ab, kb)
+    kk_b = np.sum(kb * kb, axis=(1, 2))
+    aa_b = np.sum(ab * ab, axis=(2, 3))
+    h, kk, aa = h_b.sum(axis=1), kk_b.sum(), aa_b.sum(axis=1)
+    out = np.empty(m)
+    for b in range(m):
+        hd = h - h_b[:, b]
+        den = np.sqrt((kk - kk_b[b]) * (aa - aa_b[:, b]))
+        ncc = np.linalg.svd(hd, compute_uv=False).sum(axis=1) / np.where(den > 0, den, np.inf)
+        j = int(np.argmax(ncc))
+        out[b] = lags[j] + parabola_vertex(ncc, j)[0] / fs_hz
+    return float(math.sqrt((m - 1) / m * float(np.sum((out - out.mean()) ** 2))))
+
+
+def offset_bound_s(sd_s: float) -> float:
+    """The 95 % bound of an offset whose standard error is ``sd_s``, s."""
+    return OFFSET_BOUND_SIGMAS * sd_s
+
+
+def _envelope_ncc(env_k: np.ndarray, t_k: np.ndarray, env_spline: CubicSpline, lag_s: float
+                  ) -> float:
+    """Mean-removed NCC of the template envelope ``env_k`` (times ``t_k``) with the
+    accelerometer's envelope (its spline) at ``t_k + lag_s``."""
+    e = env_spline(t_k + lag_s)
+    ok = np.isfinite(e)
+    if ok.sum() < 2:
+        return 0.0
+    x, e = env_k[ok] - env_k[ok].mean(), e[ok] - e[ok].mean()
+    den = math.sqrt(float(x @ x) * float(e @ e))
+    return float(x @ e) / den if den > 0 else 0.0
+
+
+def envelope_pick(ncc: np.ndarray, lags_s: np.ndarray, required: float, env_k: np.ndarray,
+                  t_k: np.ndarray, env_spline: CubicSpline) -> tuple[int | None, str]:
+    """Which of the fine curve's close peaks the shake's envelope decides for.
+
+    The candidates are the fine curve's local maxima that are not clearly below its best
+    (within ``required`` in Fisher's z, the fine lock's margin): lobes a periodic part
+    (the tremor, or the ringing of the stop-bands) repeats. The envelope of the shake's
+    broadband acceleration has no carrier to repeat: its NCC (``env_k`` at times ``t_k``
+    against ``env_spline``, the coarse match's signals) is evaluated at each candidate's
+    lag, and the candidate whose envelope match stands :data:`~app.analysis.alignment.
+    LOCK_SIGMAS` standard errors (Fisher's z, ``N_eff = 2 x ENVELOPE_CUTOFF_HZ x
+    seconds``) above every other one's is chosen. Returns its index into ``ncc`` (or
+    ``None``) and the words for the reason."""
+    best = float(np.max(ncc))
+    interior = np.flatnonzero((ncc[1:-1] >= ncc[:-2]) & (ncc[1:-1] >= ncc[2:])) + 1
+    cands = [int(i) for i in interior if fisher_z(best) - fisher_z(float(ncc[i])) < required]
+    if len(cands) < 2:
+        return None, "no second lobe to tell apart"
+    env = np.array([_envelope_ncc(env_k, t_k, env_spline, float(lags_s[i])) for i in cands])
+    n_env = 2.0 * ENVELOPE_CUTOFF_HZ * float(t_k[-1] - t_k[0])
+    need = LOCK_SIGMAS * math.sqrt(2.0 / max(n_env - 3.0, 1.0))
+    order = np.argsort(env)[::-1]
+    gap = fisher_z(float(env[order[0]])) - fisher_z(float(env[order[1]]))
+    words = ", ".join(f"{env[i]:.3f} at {lags_s[cands[i]]:.3f} s" for i in range(len(cands)))
+    if gap >= need:
+        return cands[int(order[0])], (f"the shake's envelope decides (NCC {words}; apart by "
+                                       f"{gap:.2f} in Fisher's z, at least {need:.2f})")
+    return None, (f"nor does the shake's envelope tell the lobes apart (NCC {words}; apart by "
+                  f"{gap:.2f} in Fisher's z, at least {need:.2f} is needed)")
+
+
 def _burst_span(t: np.ndarray, x: np.ndarray, fs_hz: float) -> tuple[float, float] | None:
     """First and last time of the burst blocks of ``x`` (n, p) and their neighbours, plus
     :data:`EDGE_S` (the rule of :func:`~app.analysis.alignment.burst_free`); ``None``
@@ -249,7 +354,8 @@ def _burst_span(t: np.ndarray, x: np.ndarray, fs_hz: float) -> tuple[float, floa
 
 def align_on_shake(color: ColorMotion, accel: AccelRecording, *,
                    band_hz: tuple[float, float] = DEFAULT_BAND_HZ, order: int = DEFAULT_ORDER,
-                   fs_hz: float = ACCEL_RATE_HZ) -> ShakeAlignment:
+                   fs_hz: float = ACCEL_RATE_HZ,
+                   max_offset_error_s: float = MAX_OFFSET_ERROR_S) -> ShakeAlignment:
     """Offset of the accelerometer clock by the shake the color frames show (steps 1-2 of
     the module docstring); ``drift_ppm`` is ``None`` (:func:`drift_on_track` adds it).
 
@@ -259,11 +365,15 @@ def align_on_shake(color: ColorMotion, accel: AccelRecording, *,
         color_motion`), on the color frames' own times.
     accel : the accelerometer recording (m/s², gravity included, its own clock).
 
+    max_offset_error_s : the largest 95 % bound (:func:`offset_bound_s`) an offset
+        may carry; ``inf`` only for benchmarks that score the bound itself.
+
     Raises
     ------
     AlignmentNotLocked
-        The coarse or the fine match is not clear, or the fine match is poor: the
-        message says which and why. No offset is given.
+        The coarse or the fine match is not clear, the fine match is poor, or the
+        offset's 95 % bound exceeds ``max_offset_error_s``: the message says which and
+        why. No offset is given.
     InvalidRecording
         The accelerometer record is shorter than the shake window, or the color track
         too short to correlate.
@@ -281,9 +391,10 @@ def align_on_shake(color: ColorMotion, accel: AccelRecording, *,
         raise InvalidRecording(f"the color frames' shake window holds {tk[-1] - tk[0]:.3g} s; "
                                f"at least {2 + 2 * EDGE_S:g} s are needed to align")
     tk, k, k_band = tk[inner], k[inner], k_band[inner]
+    env_k, env_a = envelope(k, fs_hz), envelope(a, fs_hz)
+    env_spline = CubicSpline(ta, env_a, extrapolate=False)
     try:
-        coarse = coarse_lag(envelope(k, fs_hz), float(tk[0]), envelope(a, fs_hz), float(ta[0]),
-                            fs_hz)
+        coarse = coarse_lag(env_k, float(tk[0]), env_a, float(ta[0]), fs_hz)
     except InvalidSignal as exc:
         raise AlignmentNotLocked(f"no shake to match: {exc}") from exc
     if not coarse.locked:
@@ -313,19 +424,35 @@ def align_on_shake(color: ColorMotion, accel: AccelRecording, *,
     n_eff = 2.0 * (band_hz[1] - band_hz[0]) * (t_fine[-1] - t_fine[0])
     fine = curve_lock(ncc, j, lag, lambda i: float(lags[i]), n_eff,
                       edge=f"the fine search (± {FINE_HALF_WIDTH_S:g} s of the coarse lag)")
+    if not fine.locked and j not in (0, lags.size - 1):
+        # close lobes: the broadband envelope, which cannot slip by a cycle, may decide
+        pick, words = envelope_pick(ncc, lags, fine.required_margin, env_k, tk, env_spline)
+        if pick is None:
+            raise AlignmentNotLocked(f"the shake's waveform does not match at one clear lag: "
+                                     f"{fine.reason}; {words}")
+        j = pick
+        delta, peak = parabola_vertex(ncc, j)
+        lag = float(lags[j] + delta / fs_hz)
+        fine = replace(fine, lag_s=lag, peak=float(ncc[j]), reason=None)
     if not fine.locked:
         raise AlignmentNotLocked(f"the shake's waveform does not match at one clear lag: "
                                  f"{fine.reason}")
     if not peak >= MIN_FINE_NCC:
         raise AlignmentNotLocked(f"the shake's waveform matches poorly (NCC peak {peak:.2f}, "
                                  f"at least {MIN_FINE_NCC:.2f} is needed)")
+    sd = jackknife_lag_sd(k_fine, t_fine, spline, lag, fs_hz)
+    if not offset_bound_s(sd) <= max_offset_error_s:
+        raise AlignmentNotLocked(
+            f"the shake's lag is not known to {1e3 * max_offset_error_s:g} ms: its standard "
+            f"error is {1e3 * sd:.1f} ms (jackknife over {JACKKNIFE_BLOCK_S:g} s blocks of the "
+            f"shake), so its 95 % bound is {1e3 * offset_bound_s(sd):.1f} ms")
     a_at = spline(t_fine + lag)
     image_to_sensor = procrustes(k_fine, np.where(np.isfinite(a_at), a_at, 0.0))
     return ShakeAlignment(offset_s=lag, drift_ppm=None, ncc_peak=float(peak), lag_s=lags,
                           ncc=ncc, coarse=coarse, fine=fine,
                           shake_s=(float(t_fine[0]), float(t_fine[-1])),
                           image_to_sensor=image_to_sensor, tremor_hz=tremor_hz,
-                          tremor_share=share, tremor_stopped=stopped)
+                          tremor_share=share, tremor_stopped=stopped, offset_sd_s=sd)
 
 
 def image_axis(alignment: ShakeAlignment, axis_px: Sequence[float] | np.ndarray) -> np.ndarray:

@@ -3,16 +3,19 @@ image-plane path at the color frames' times), a skeleton that lags, an accelerom
 its own clock with a known offset and drift."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from scipy.interpolate import CubicSpline
 
 from app.analysis.alignment import AlignmentNotLocked
 from app.analysis.color_motion import ColorMotion, color_motion
 from app.analysis.shake_alignment import (
     align_on_shake,
     drift_on_track,
+    envelope_pick,
     image_axis,
     skeleton_lag,
 )
@@ -146,3 +149,54 @@ def test_color_motion_sums_the_mean_flow_of_a_moving_texture():
     assert np.corrcoef(u, shift - shift[0])[0, 1] > 0.99
     assert abs(float(np.ptp(u)) / float(np.ptp(shift)) - 1.0) < 0.15
     assert np.max(np.abs(motion.position_px[:, 1])) < 0.5
+
+
+def _offsets(noise_px: float, seeds: int) -> tuple[np.ndarray, np.ndarray]:
+    m, acc = _session(seconds=20.0)
+    found = [align_on_shake(_color(m, noise_px=noise_px, seed=seed), acc,
+                            max_offset_error_s=math.inf) for seed in range(seeds)]
+    return (np.array([f.offset_s for f in found]), np.array([f.offset_sd_s for f in found]))
+
+
+def test_the_offsets_standard_error_follows_the_scatter_of_the_offset():
+    # the same shake seen through independent flow noise: the jackknife's standard error
+    # is the scatter the offsets show (0.7-2 x their rms error), and grows with the noise
+    rms, sd = {}, {}
+    for noise_px in (0.03, 0.1):
+        offsets, sds = _offsets(noise_px, 12)
+        rms[noise_px] = float(np.sqrt(np.mean((offsets - OFFSET_S) ** 2)))
+        sd[noise_px] = float(np.median(sds))
+        assert 0.7 <= sd[noise_px] / rms[noise_px] <= 2.0, (noise_px, sd, rms)
+    assert sd[0.1] > 1.2 * sd[0.03]
+
+
+def test_an_offset_whose_bound_exceeds_the_limit_is_refused_not_served():
+    m, acc = _session(seconds=20.0)
+    color = _color(m, noise_px=0.1, seed=1)
+    served = align_on_shake(color, acc)  # the 5 ms default: a bound of about 1 ms passes
+    assert 0.0 < 1.96 * served.offset_sd_s < 5e-3
+    limit = 0.5 * 1.96 * served.offset_sd_s
+    with pytest.raises(AlignmentNotLocked, match="95 % bound"):
+        align_on_shake(color, acc, max_offset_error_s=limit)
+
+
+def _bump(t: np.ndarray, centre_s: float) -> np.ndarray:
+    return np.exp(-0.5 * ((t - centre_s) / 0.4) ** 2)
+
+
+def test_the_shakes_envelope_picks_the_lobe_the_waveform_cannot():
+    # two fine peaks a period apart, nearly equal; the envelope of the shake (a burst at
+    # 3 s in the color frames, at 3 s + 2.37 s in the accelerometer) decides for 2.37 s
+    lags = 2.2 + np.arange(0, 101) / 200.0
+    ncc = 0.85 - 8.0 * np.minimum((lags - 2.37) ** 2, (lags - 2.57) ** 2 + 0.0012)
+    t_k = np.arange(0.0, 10.0, 1 / 200.0)
+    t_a = np.arange(-1.0, 20.0, 1 / 200.0)
+    spline = CubicSpline(t_a, _bump(t_a, 3.0 + 2.37), extrapolate=False)
+    pick, words = envelope_pick(ncc, lags, 0.37, _bump(t_k, 3.0), t_k, spline)
+    assert pick is not None and lags[pick] == pytest.approx(2.37, abs=0.006)
+    assert "envelope decides" in words
+    # a flat envelope (no burst) tells nothing: no pick, and the reason says so
+    rng = np.random.default_rng(0)
+    flat = CubicSpline(t_a, 1.0 + 0.01 * rng.standard_normal(t_a.size), extrapolate=False)
+    pick, words = envelope_pick(ncc, lags, 0.37, _bump(t_k, 3.0), t_k, flat)
+    assert pick is None and "nor does the shake's envelope" in words
