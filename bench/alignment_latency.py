@@ -1,24 +1,32 @@
 """The session's clock alignment (:func:`app.analysis.session_alignment.align_session`)
 on phantoms whose skeleton lags and whose tremor wanders.
 
-    OMP_NUM_THREADS=1 nice .venv/bin/python bench/alignment_latency.py --latency-ms 150
-    ... --latency-ms 0 67 150 250 --json /tmp/latency.json    # all four (about 12 min)
+    OMP_NUM_THREADS=1 nice -n 10 .venv/bin/python bench/alignment_latency.py --seed-base 3000
+    ... --sessions-per-latency 25 --json /tmp/latency.json    # 100 sessions
+    ... --width 480 --height 270 --seed-base 4000 --sessions-per-latency 4
+    ... --table /tmp/latency.json       # the table again, from saved rows
 
-Per skeleton latency, :data:`CASES` phantoms (640x360 MJPEG, 14 s, the default 3 s
-shake at 0.5 s, accelerometer offset 2.37 s and 40 ppm drift): tremor frequency, peak-to-
-peak and elbow distance from :data:`CASES`, each with a frequency wander of
-±:data:`~app.analysis.phantom._params.TREMOR_FM_DEPTH_HZ` Hz and an amplitude wander
-of :data:`~app.analysis.phantom._params.TREMOR_AM_RATIO` x (the magnitudes the phantom's
-sources give for real tremor), one seed per case (``--seed-base`` + case index: another
-base renders other sessions of the same grid). Each bundle is read and aligned as
-the analysis does (the forearm normal over the whole record; no POFF windows, so no drift:
-40 ppm over 14 s moves the clock by 0.6 ms, inside the goal).
+Independent sessions: session ``n`` (the ``i``-th at the ``m``-th latency, ``n = 4 i +
+m``) is its own phantom, seed ``--seed-base + n``, so its shake, tremor wander, texture,
+noise and frame jitter are its own; its tremor frequency, peak-to-peak and elbow distance
+are :data:`CASES` ``[i mod 10]``. Phantoms: MJPEG, 14 s, the default 3 s shake at 0.5 s,
+accelerometer offset 2.37 s and 40 ppm drift, a frequency wander of
+±:data:`~app.analysis.phantom._params.TREMOR_FM_DEPTH_HZ` Hz and an amplitude wander of
+:data:`~app.analysis.phantom._params.TREMOR_AM_RATIO` x (the magnitudes the phantom's
+sources give for real tremor). Each bundle is read and aligned as the analysis does (the
+forearm normal over the record; no POFF windows, so no drift: 40 ppm over 14 s moves the
+clock by 0.6 ms, inside the goal), with the offset's 95 % bound applied here rather than
+inside the alignment so that a refused offset's error is seen too (the rule is the
+analysis's: :func:`~app.analysis.shake_alignment.offset_bound_s` against
+:data:`~app.analysis.shake_alignment.MAX_OFFSET_ERROR_S`).
 
-Per case: whether the alignment served an offset, its error against the phantom's truth,
-the skeleton latency measured against the truth, the fine NCC peak and the coarse margin;
-per latency: the share of sessions aligned with its 95 % Wilson interval and the worst
-|offset error| among the served ones. Goal (issue 20): >= 95 % aligned, every served
-offset within 5 ms.
+Per session: whether an offset is served (and if not, why), its error against the
+phantom's truth, its standard error, the skeleton latency measured against the truth,
+the fine NCC peak and the coarse margin. Per latency and pooled: the share aligned with
+its 95 % Wilson interval, the served offsets within 5 ms, the worst and median |error|,
+the refusals by reason, and how many errors lie within 1.96 standard errors (the
+bound's own calibration). Goal (issue 20): >= 95 % aligned, every served offset within
+5 ms; 100 % observed bounds the share at 95 % only from 73 sessions on.
 """
 from __future__ import annotations
 

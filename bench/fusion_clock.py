@@ -143,8 +143,8 @@ def video_session(tmp: Path, cond: tuple, noise_g: np.ndarray) -> dict[float, li
                 if o.signal is not None:
                     t = o.signal.times_s - o.signal.times_s[0]
                     out[err_ms].append((_rms(t, o.signal.displacement_mm), None))
-                else:
-                    out[err_ms].append((None, o.error or "no signal"))
+                elif o.error is not None:  # a window not stationary has neither
+                    out[err_ms].append((None, o.error))
     return out
 
 
@@ -170,7 +170,7 @@ def video_table(n_sessions: int) -> None:
     for e, items in per.items():
         fused = [(r[0], b) for r, b in items if r[0] is not None]
         changes = [abs(a / b - 1.0) for a, b in fused if b is not None and b > 0]
-        why = Counter(" ".join(str(r[1]).split()[:6]) for r, _ in items if r[0] is None)
+        why = Counter(" ".join(str(r[1]).split()[:9]) for r, _ in items if r[0] is None)
         print(f"| {e:g} | {len(items)} | {len(items) - len(fused)} | {len(fused)} | "
               f"{sum(c > 0.05 for c in changes)} | "
               f"{100 * max(changes, default=0.0):.1f} | "

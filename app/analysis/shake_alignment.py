@@ -25,7 +25,12 @@ tremor periods. Here nothing periodic and nothing from the skeleton sets the off
    :data:`FINE_HALF_WIDTH_S` of the coarse lag (the envelope's resolution cell), on the
    200 Hz grid with a parabola through the peak. This curve too must hold one clear
    peak, with ``N_eff`` twice the band's width times the seconds correlated, and a peak
-   NCC of at least :data:`MIN_FINE_NCC`: else no offset is given.
+   NCC of at least :data:`MIN_FINE_NCC`: else no offset is given. Where the peak is
+   not clear only because other lobes come close (a period the tremor or the
+   stop-bands repeat), the shake's envelope, which has no carrier to repeat, decides
+   between them (:func:`envelope_pick`) or the match is refused.
+   The lag's standard error comes from the samples themselves (:func:`jackknife_lag_sd`);
+   an offset whose 95 % bound exceeds :data:`MAX_OFFSET_ERROR_S` is refused.
 3. **Drift** (:func:`drift_on_track`): for sessions of at least
    :data:`~app.analysis.alignment.MIN_DRIFT_SPAN_S`, from the lag of an early and a late
    part of a lag-free track (POFF's windows), each searched within half a tremor period

@@ -42,6 +42,30 @@ def test_the_offset_holds_whatever_the_skeleton_lags(tmp_path, latency_s, freq_h
     assert a.shake_s is not None and a.shake_s[0] < 2.0 < a.shake_s[1]
     assert a.axis_sensor is not None and np.linalg.norm(a.axis_sensor) == pytest.approx(1.0)
     assert a.axis_camera == pytest.approx(np.round(normal, 6).tolist())
+    assert a.offset_sd_s is not None and 0.0 < 1.96 * a.offset_sd_s <= 5e-3
+
+
+def test_the_browser_tests_small_phantom_aligns_by_the_shakes_envelope(tmp_path):
+    # the dashboard's first visit (480x270 H.264, 10 s, 14 mm at 5.8 Hz, a 2 s shake): its
+    # waveform match holds two lobes a fifth of a second apart (NCC 0.85 and 0.78), which
+    # the shake's envelope tells apart; the envelope rule was made on this phantom
+    from datetime import UTC, datetime
+
+    from app.dashboard.demo import DemoVisit, phantom_params
+
+    visit = DemoVisit(days_ago=42, limb_side="right", freq_hz=5.8, peak_to_peak_mm=14.0,
+                      seconds=10.0)
+    params = phantom_params(visit, station_id="st", external_id="MRN-1001", seed=1000,
+                            acquired_at=datetime(2026, 12, 1, tzinfo=UTC), width_px=480,
+                            height_px=270)
+    sim = simulate_bundle(tmp_path, params)
+    truth = json.loads((tmp_path / "truth.json").read_text())
+    with open_bundle(sim.bundle_dir) as rec:
+        limb = limb_at_frames(rec)
+        a, _ = align_session(rec, limb, forearm_normal_m(limb.elbow_m, limb.wrist_m, limb.side),
+                             [])
+    assert a.offset_s == pytest.approx(truth["accelerometer"]["offset_s"], abs=5e-3)
+    assert a.offset_sd_s is not None and 1.96 * a.offset_sd_s <= 5e-3
 
 
 def test_a_session_without_a_shake_gives_no_offset(tmp_path):
