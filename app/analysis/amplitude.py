@@ -29,8 +29,9 @@ from app.analysis.errors import InvalidSignal
 from app.analysis.filters import DEFAULT_BAND_HZ, DEFAULT_ORDER, bandpass_gain
 from app.analysis.spectra import fixed_frequency_fit
 
-__all__ = ["AmplitudeInterval", "AmplitudeMetrics", "amplitude_metrics", "measurement_sd",
-           "median_interval", "poff_scale_sd", "single_interval"]
+__all__ = ["AmplitudeInterval", "AmplitudeMetrics", "amplitude_metrics", "exposure_correction_sd",
+           "exposure_response", "measurement_sd", "median_interval", "poff_scale_sd",
+           "single_interval"]
 
 #: Below this band-pass gain the correction would amplify noise more than tenfold.
 MIN_GAIN = 0.1
@@ -146,13 +147,52 @@ def measurement_sd(peak_over_floor_db: float | None,
     return math.sqrt(tone_factor / (2.0 * excess))
 
 
+def exposure_response(frequency_hz: float, exposure_s: float) -> float:
+    """``sinc(f T) = sin(π f T) / (π f T)``: the share of a sinusoid's amplitude at
+    ``frequency_hz`` that a frame exposed uniformly over ``exposure_s`` shows (the frame
+    holds the motion's mean over its exposure). 1 for no exposure."""
+    if exposure_s <= 0 or not math.isfinite(frequency_hz):
+        return 1.0
+    return float(np.sinc(frequency_hz * exposure_s))
+
+
 def exposure_loss(frequency_hz: float, exposure_max_s: float) -> float:
     """``1 - sinc(f T)``: the share of a sinusoid's amplitude at ``frequency_hz`` that a
-    frame exposed over ``exposure_max_s`` at most hides (the frame shows the motion's mean
-    over its exposure; the exposure itself is not in the recording)."""
-    if exposure_max_s <= 0 or not math.isfinite(frequency_hz):
-        return 0.0
-    return float(1.0 - np.sinc(frequency_hz * exposure_max_s))
+    frame exposed over ``exposure_max_s`` at most hides (the bound used when the
+    recording does not say how long its frames were exposed)."""
+    return 1.0 - exposure_response(frequency_hz, exposure_max_s)
+
+
+#: Relative standard deviation of an exposure the recording states (the Kinect v2 SDK's
+#: ``ColorCameraSettings.ExposureTime``, a manual exposure set on an Azure Kinect): the
+#: stated value is the sensor's integration setting, and no calibration of it against the
+#: shutter's effective box length (its rise and fall, a rolling shutter's rows) is
+#: available, so a tenth is taken (first principles, not fitted). At 1/30 s and 7 Hz it
+#: moves the correction by 1.8 % (:func:`exposure_correction_sd`).
+EXPOSURE_REL_SD = 0.10
+
+
+def exposure_correction_sd(frequency_hz: float, exposure_s: float,
+                           exposure_rel_sd: float = EXPOSURE_REL_SD) -> float:
+    """Relative standard deviation of ``1 / sinc(f T)`` when ``T`` is known to a
+    relative ``exposure_rel_sd``: ``|d ln sinc(x) / d ln x| = |1 - π x cot(π x)|`` at
+    ``x = f T`` (about ``(π x)² / 3`` for small ``x``), times ``exposure_rel_sd``."""
+    x = frequency_hz * exposure_s if math.isfinite(frequency_hz) else 0.0
+    if x <= 0.0 or x >= 1.0:
+        return 0.0 if x <= 0.0 else math.inf
+    px = math.pi * x
+    return abs(1.0 - px / math.tan(px)) * exposure_rel_sd
+
+
+def _exposure_terms(scale_sd: float, frequency_hz: float | None, exposure_max_s: float,
+                    exposure_s: float | None) -> tuple[float, float]:
+    """The scale's sd with a stated exposure's correction uncertainty, and the share an
+    unstated exposure can have hidden (0 when stated)."""
+    if not frequency_hz:
+        return scale_sd, 0.0
+    if exposure_s is not None:
+        return math.hypot(scale_sd, exposure_correction_sd(frequency_hz, exposure_s)), 0.0
+    return scale_sd, exposure_loss(frequency_hz, exposure_max_s)
 
 
 def _t_quantile(dof: float) -> float:
@@ -164,7 +204,8 @@ def _t_quantile(dof: float) -> float:
 def median_interval(values_mm: list[float], window_sds: list[float | None],
                     n_independent: float, scale_sd: float = 0.0,
                     frequency_hz: float | None = None,
-                    exposure_max_s: float = 0.0) -> AmplitudeInterval | None:
+                    exposure_max_s: float = 0.0,
+                    exposure_s: float | None = None) -> AmplitudeInterval | None:
     """95 % interval of the median of windows' peak-to-peaks.
 
     On the log scale (the errors are relative), three parts add in quadrature:
@@ -176,9 +217,11 @@ def median_interval(values_mm: list[float], window_sds: list[float | None],
       at ``n - 1`` degrees of freedom) and their median own measurement error
       (:func:`measurement_sd`; normal quantile);
     * ``scale_sd``: the relative standard deviation of the mm scale (depth, flow gain);
-    * the exposure: the upper bound is raised by ``1 / (1 - loss)``
-      (:func:`exposure_loss`), the motion a frame can have hidden, since the recording
-      does not say how long its frames were exposed.
+    * the exposure: where the recording states it (``exposure_s``, the values already
+      divided by its :func:`exposure_response`), the correction's own uncertainty
+      (:func:`exposure_correction_sd`) joins ``scale_sd``; where it does not, the upper
+      bound is raised by ``1 / (1 - loss)`` (:func:`exposure_loss` at
+      ``exposure_max_s``), the motion a frame can have hidden.
 
     None when there is no positive value.
     """
@@ -199,8 +242,8 @@ def median_interval(values_mm: list[float], window_sds: list[float | None],
     else:
         window_sd = MEDIAN_SE_FACTOR * own_sd / math.sqrt(n) if vals.size > 1 else own_sd
         window_half = Z_95 * window_sd
+    scale_sd, loss = _exposure_terms(scale_sd, frequency_hz, exposure_max_s, exposure_s)
     half = math.hypot(window_half, Z_95 * scale_sd)
-    loss = exposure_loss(frequency_hz, exposure_max_s) if frequency_hz else 0.0
     return AmplitudeInterval(low_mm=med * math.exp(-half),
                              high_mm=med * math.exp(half) / (1.0 - loss),
                              window_sd=window_sd, scale_sd=scale_sd, exposure_loss=loss)
@@ -208,14 +251,15 @@ def median_interval(values_mm: list[float], window_sds: list[float | None],
 
 def single_interval(value_mm: float, window_sd: float | None, scale_sd: float = 0.0,
                     frequency_hz: float | None = None,
-                    exposure_max_s: float = 0.0) -> AmplitudeInterval | None:
+                    exposure_max_s: float = 0.0,
+                    exposure_s: float | None = None) -> AmplitudeInterval | None:
     """95 % interval of one window's peak-to-peak: its own measurement error
     (:func:`measurement_sd`) with the scale's and the exposure's (as
     :func:`median_interval`). None without a measurement error or a positive value."""
     if window_sd is None or not value_mm > 0:
         return None
+    scale_sd, loss = _exposure_terms(scale_sd, frequency_hz, exposure_max_s, exposure_s)
     half = Z_95 * math.hypot(window_sd, scale_sd)
-    loss = exposure_loss(frequency_hz, exposure_max_s) if frequency_hz else 0.0
     return AmplitudeInterval(low_mm=value_mm * math.exp(-half),
                              high_mm=value_mm * math.exp(half) / (1.0 - loss),
                              window_sd=window_sd, scale_sd=scale_sd, exposure_loss=loss)

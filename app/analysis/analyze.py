@@ -69,6 +69,9 @@ __all__ = ["ALGORITHM_VERSION", "analyze_accelerometer", "analyze_accelerometer_
 #: The shake's offset carries its standard error (``offset_sd_s``) and is refused where
 #: its 95 % bound exceeds 5 ms; close lobes of the shake's waveform match are told apart
 #: by the shake's envelope.
+#: Where the manifest states the color frames' exposure (``color_exposure_us``)
+#: POFF divides each window's amplitudes and PSD by the exposure's ``sinc(f T)`` and its
+#: interval carries the exposure's uncertainty (without it the amplitudes read as under 2.0.0).
 ALGORITHM_VERSION = "poff-2.1.0"
 
 

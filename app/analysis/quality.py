@@ -255,7 +255,8 @@ def advice_for(reasons: list[str]) -> str:
 
 
 def summarize(windows: list[WindowResult], absence_caveat: str | None = None, *,
-              scale_sd: float = 0.0, exposure_max_s: float = 0.0) -> MethodSummary:
+              scale_sd: float = 0.0, exposure_max_s: float = 0.0,
+              exposure_s: float | None = None) -> MethodSummary:
     """A method over its windows (see :class:`~app.analysis.report.MethodSummary`): the
     verdict (:func:`~app.analysis.verdict.method_verdict`, ``absence_caveat`` passed
     on) with its detection limits; for a ``tremor`` the median frequency and
@@ -269,7 +270,9 @@ def summarize(windows: list[WindowResult], absence_caveat: str | None = None, *,
     :func:`~app.analysis.amplitude.single_interval`) take the windows' spread and own
     measurement error, ``scale_sd`` (the method's relative mm-scale standard deviation:
     for POFF the depth's and the flow gain's) and ``exposure_max_s`` (the longest a video
-    frame can have been exposed: 0 for sensors that sample the motion itself)."""
+    frame can have been exposed: 0 for sensors that sample the motion itself), or
+    ``exposure_s`` where the recording states the exposure (the windows' amplitudes
+    already corrected for it; its uncertainty joins the scale's)."""
     verdict = method_verdict(windows, absence_caveat)
     good = [w for w in windows if w.usable and w.dominant_frequency_hz is not None]
     tremor = verdict.verdict == "tremor"
@@ -285,11 +288,12 @@ def summarize(windows: list[WindowResult], absence_caveat: str | None = None, *,
         n_independent = verdict.usable_s / window_s if window_s > 0 else 1.0
         own = [measurement_sd(w.quality.peak_over_floor_db) for w in amp]
         f_med = _median(freq)
-        ci = median_interval(pp, own, n_independent, scale_sd, f_med, exposure_max_s)
+        ci = median_interval(pp, own, n_independent, scale_sd, f_med, exposure_max_s,
+                             exposure_s)
         top = int(np.argmax(pp))
         pp_max = pp[top]
         ci_max = single_interval(pp_max, own[top], scale_sd, amp[top].dominant_frequency_hz,
-                                 exposure_max_s)
+                                 exposure_max_s, exposure_s)
     return MethodSummary(
         verdict=verdict.verdict,
         verdict_reasons=verdict.reasons,

@@ -27,14 +27,14 @@ POFF, the Kinect baseline and the accelerometer ground truth each produce a raw
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Literal
 
 import numpy as np
 from scipy import signal
 
-from app.analysis.amplitude import amplitude_metrics
+from app.analysis.amplitude import amplitude_metrics, exposure_response
 from app.analysis.detection import Detection, NoTremorPeak, detect_tone
 from app.analysis.errors import InvalidSignal
 from app.analysis.filters import (
@@ -60,7 +60,8 @@ from app.analysis.spectra import (
 )
 
 __all__ = ["DEFAULT_ESTIMATOR", "MIN_TRIMMED_SAMPLES", "PSD_STEP_HZ", "DisplacementPsd",
-           "WindowMetrics", "analyse_window", "band_power_mm2", "displacement_psd"]
+           "WindowMetrics", "analyse_window", "band_power_mm2", "displacement_psd",
+           "undo_exposure"]
 
 Estimator = Literal["lsq", "burg"]
 
@@ -343,3 +344,17 @@ def analyse_window(
         band_gain=amp.band_gain,
         detection=detection,
     )
+
+
+def undo_exposure(m: WindowMetrics, exposure_s: float) -> WindowMetrics:
+    """A window's metrics with a stated frame exposure ``exposure_s`` undone: a frame
+    shows the motion's mean over its exposure, ``sinc(f T)`` of a sinusoid at ``f``
+    (:func:`~app.analysis.amplitude.exposure_response`), so the peak-to-peak and the RMS
+    are divided by it at the dominant frequency and the PSD by its square at each
+    frequency. ``filtered`` stays what the frames show."""
+    if exposure_s <= 0:
+        return m
+    gain = exposure_response(m.dominant_frequency_hz, exposure_s)
+    psd_gain = np.sinc(np.asarray(m.psd_frequency_hz, float) * exposure_s) ** 2
+    return replace(m, peak_to_peak_mm=m.peak_to_peak_mm / gain, rms_mm=m.rms_mm / gain,
+                   psd_power=np.asarray(m.psd_power, float) / psd_gain)

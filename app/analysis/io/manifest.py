@@ -170,6 +170,13 @@ class Manifest(_Strict):
     accelerometer: AccelerometerPart | None = None
     #: A marker on the wrist that the color video shows (``None``: no marker).
     marker: MarkerPart | None = None
+    #: How long each color frame was exposed, µs (this service's extension; ``None``:
+    #: not stated). The Kinect v2 SDK gives it per frame
+    #: (``ColorFrame.ColorCameraSettings.ExposureTime``): the session's median; on an
+    #: Azure Kinect the manual exposure set for the recording (``k4arecorder
+    #: --exposure-control``; its Matroska tags carry none). At most 1/15 s, the longest
+    #: frame interval (the Kinect v2's low-light rate).
+    color_exposure_us: float | None = Field(None, gt=0, le=1e6 / 15)
     files: dict[str, str] = Field(max_length=MAX_MANIFEST_FILES)
 
     @model_validator(mode="after")

@@ -33,7 +33,7 @@ from app.analysis.report import (
     WindowResult,
 )
 from app.analysis.tracking import resample_uniform
-from app.analysis.window_metrics import WindowMetrics, analyse_window
+from app.analysis.window_metrics import WindowMetrics, analyse_window, undo_exposure
 from app.analysis.windows import WindowSpan
 
 #: Frequencies kept in the report's PSDs (the band of interest and some context).
@@ -114,7 +114,7 @@ class _Step:
 def _chain(windows: Sequence[WindowFacts], measure: Callable[[WindowFacts], _Step],
            quality: Callable[[WindowFacts, _Step], WindowQuality],
            absence_caveat: str | None = None, scale_sd: float = 0.0,
-           exposure_max_s: float = 0.0) -> Windows:
+           exposure_max_s: float = 0.0, exposure_s: float | None = None) -> Windows:
     outcomes, pieces = [], []
     for f in windows:
         step = measure(f)
@@ -126,21 +126,24 @@ def _chain(windows: Sequence[WindowFacts], measure: Callable[[WindowFacts], _Ste
             metrics=m, detection=step.detection, error=step.error))
     results = [o.result for o in outcomes]
     summary = summarize(results, absence_caveat, scale_sd=scale_sd,
-                        exposure_max_s=exposure_max_s)
+                        exposure_max_s=exposure_max_s, exposure_s=exposure_s)
     return (MethodResult(windows=results, summary=summary, trace=stitch(pieces)),
             tuple(outcomes))
 
 
 def analyse_windows(ctx: SessionContext, signal_of: Callable[[WindowSpan], WindowSignal],
                     fs_hz: float, absence_caveat: str | None = None, scale_sd: float = 0.0,
-                    exposure_max_s: float = 0.0) -> Windows:
+                    exposure_max_s: float = 0.0, exposure_s: float | None = None) -> Windows:
     """A camera-clock method over the session's windows: ``signal_of(span)`` gives the
     displacement of each stationary window (or raises ``ValueError`` or
     :class:`AnalysisError` with the reason), resampled at ``fs_hz`` and analysed.
     ``absence_caveat``: why this method cannot tell that a tremor is absent; ``scale_sd``
     and ``exposure_max_s``: the mm scale's relative uncertainty and the longest exposure
     a frame can have had, for the amplitude's interval (see
-    :func:`~app.analysis.quality.summarize`)."""
+    :func:`~app.analysis.quality.summarize`); ``exposure_s``: the frames' exposure where
+    the recording states it, undone in each window's amplitudes and PSD
+    (:func:`~app.analysis.window_metrics.undo_exposure`) with its uncertainty carried
+    into the interval instead of ``exposure_max_s``'s bound."""
     params, limb = ctx.params, ctx.limb
 
     def measure(f: WindowFacts) -> _Step:
@@ -150,6 +153,8 @@ def analyse_windows(ctx: SessionContext, signal_of: Callable[[WindowSpan], Windo
         try:
             signal = signal_of(f.span)
             m, t_first = spectral(signal, fs_hz, params)
+            if exposure_s is not None:
+                m = undo_exposure(m, exposure_s)
         except NoTremorPeak as exc:
             return _Step(signal, detection=exc.detection, no_peak=str(exc))
         except (ValueError, AnalysisError) as exc:
@@ -170,7 +175,8 @@ def analyse_windows(ctx: SessionContext, signal_of: Callable[[WindowSpan], Windo
             q = q.model_copy(update={"displacement": signal.displacement})
         return q
 
-    return _chain(ctx.windows, measure, quality, absence_caveat, scale_sd, exposure_max_s)
+    return _chain(ctx.windows, measure, quality, absence_caveat, scale_sd, exposure_max_s,
+                  exposure_s)
 
 
 def analyse_record_windows(windows: Sequence[WindowFacts],

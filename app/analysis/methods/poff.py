@@ -15,8 +15,11 @@ pixels to mm by the window's median wrist depth over ``fx`` (:func:`wrist_mm`, w
 window's displacement is produced). A Farneback request is checked against DIS on one
 probe window (:func:`track_with_probe`). The summary's amplitude interval carries the
 depth's and the gain's uncertainty (the registration's, or the flow's where a window
-reports the flow) and the longest exposure a frame can have had
-(:func:`app.analysis.amplitude.poff_scale_sd`).
+reports the flow) (:func:`app.analysis.amplitude.poff_scale_sd`). A frame shows the
+motion's mean over its exposure (``sinc(f T)`` of a sinusoid): where the manifest states
+the exposure (``color_exposure_us``) each window's amplitudes are divided by it and its
+uncertainty joins the interval; where it does not, the interval's upper bound allows for
+the longest exposure a frame can have had (one frame interval).
 """
 from __future__ import annotations
 
@@ -178,6 +181,15 @@ def _track(w: _PoffWindow, fit: RigidFit, fs_hz: float, band_hz: tuple[float, fl
                           f"flow: the registration differs from it by {diff:.3f} px RMS "
                           f"(flow {flow_rms:.3f} px RMS)")
     return WristTrack(fit, reg_px, REGISTERED)
+
+
+def stated_exposure_s(rec: Recording) -> float | None:
+    """The color frames' exposure the manifest states (``color_exposure_us``), s, at most
+    the median frame interval; None when it states none."""
+    us = rec.manifest.color_exposure_us
+    if us is None:
+        return None
+    return min(us * 1e-6, 1.0 / float(rec.video.fps))
 
 
 def _frames(rec: Recording, windows: list[_PoffWindow], mode: str, lo: int, hi: int
@@ -406,7 +418,8 @@ def run(ctx: SessionContext) -> MethodRun:
     result, windows = analyse_windows(ctx, signal_of, ctx.fs_hz,
                                       absence_caveat=motion_codec_caveat(rec.video),
                                       scale_sd=poff_scale_sd(depth_m, gain_sd),
-                                      exposure_max_s=1.0 / float(rec.video.fps))
+                                      exposure_max_s=1.0 / float(rec.video.fps),
+                                      exposure_s=stated_exposure_s(rec))
     progress("spectra", 1.0)
     return MethodRun(result, windows, flow_used="dis" if flow_used == "dis" else "farneback",
                      timings_s={"flow": flow_s, "spectra": time.perf_counter() - t0})

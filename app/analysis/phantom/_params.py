@@ -140,6 +140,10 @@ class SimulationParams(BaseModel):
         description="shutter time: every frame integrates the moving arm over it (motion "
                     "blur). The Kinect v2's auto-exposure is about 10 ms in a lit room and "
                     "grows to 1/30 s in low light (then 1/15 s at 15 fps)")
+    state_exposure: bool = Field(
+        True, description="write exposure_s into the manifest (color_exposure_us), as a "
+                          "Kinect v2 station reads it from the SDK; False: a recording "
+                          "that does not say how long its frames were exposed")
     blur_subframes: int | None = Field(
         3, ge=1, le=64,
         description="sub-frame renders averaged over the exposure (midpoint rule); None: "

@@ -228,6 +228,8 @@ def _manifest(params: SimulationParams, video_rel: str) -> dict:
         m["accelerometer"] = part
     if params.marker:
         m["marker"] = {"color": "green"}
+    if params.state_exposure and params.exposure_s > 0:
+        m["color_exposure_us"] = round(params.exposure_s * 1e6, 1)
     return m
 
 
