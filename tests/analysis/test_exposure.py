@@ -153,15 +153,18 @@ def test_poff_undoes_the_exposure_the_manifest_states(tmp_path):
     manifest = json.loads((unstated / "manifest.json").read_text())
     assert manifest.pop("color_exposure_us") == pytest.approx(T * 1e6, rel=1e-5)
     (unstated / "manifest.json").write_text(json.dumps(manifest))
-    with_t = analyze_bundle(bundle).methods.poff
-    without = analyze_bundle(unstated).methods.poff
+    report, report0 = analyze_bundle(bundle), analyze_bundle(unstated)
+    with_t, without = report.methods.poff, report0.methods.poff
+    assert not any("state its frames' exposure" in w for w in report.warnings)
+    assert any("does not state its frames' exposure" in w and "% below the motion" in w
+               for w in report0.warnings), report0.warnings
     pairs = [(a, b) for a, b in zip(with_t.windows, without.windows, strict=True)
              if a.peak_to_peak_mm is not None]
     assert pairs
     for a, b in pairs:
         assert a.dominant_frequency_hz == b.dominant_frequency_hz
         assert a.peak_to_peak_mm * exposure_response(a.dominant_frequency_hz, T) == \
-            pytest.approx(b.peak_to_peak_mm, rel=1e-9)
+            pytest.approx(b.peak_to_peak_mm, rel=1e-5)  # the report rounds
     s, s0 = with_t.summary, without.summary
     assert s.verdict == s0.verdict == "tremor"
     assert s.peak_to_peak_mm > s0.peak_to_peak_mm

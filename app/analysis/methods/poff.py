@@ -29,7 +29,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from app.analysis.amplitude import FLOW_GAIN_SD, REGISTRATION_GAIN_SD, poff_scale_sd
+from app.analysis.amplitude import (
+    FLOW_GAIN_SD,
+    REGISTRATION_GAIN_SD,
+    exposure_loss,
+    poff_scale_sd,
+)
 from app.analysis.detection import NoTremorPeak
 from app.analysis.errors import AnalysisError, InvalidSignal
 from app.analysis.filters import bandpass, trim_edges
@@ -190,6 +195,20 @@ def stated_exposure_s(rec: Recording) -> float | None:
     if us is None:
         return None
     return min(us * 1e-6, 1.0 / float(rec.video.fps))
+
+
+def unstated_exposure_note(rec: Recording, frequency_hz: float | None) -> str | None:
+    """What an exposure the manifest does not state can have hidden of a tremor at
+    ``frequency_hz`` (at most one frame interval), None when it is stated, there is no
+    tremor frequency or it hides under 1 %."""
+    if rec.manifest.color_exposure_us is not None or frequency_hz is None:
+        return None
+    loss = exposure_loss(frequency_hz, 1.0 / float(rec.video.fps))
+    if not loss >= 0.01:
+        return None
+    return (f"the recording does not state its frames' exposure (color_exposure_us): "
+            f"{NAME.upper()}'s peak-to-peak is what the frames show, up to "
+            f"{100 * loss:.0f} % below the motion at {frequency_hz:.1f} Hz")
 
 
 def _frames(rec: Recording, windows: list[_PoffWindow], mode: str, lo: int, hi: int
@@ -421,8 +440,10 @@ def run(ctx: SessionContext) -> MethodRun:
                                       exposure_max_s=1.0 / float(rec.video.fps),
                                       exposure_s=stated_exposure_s(rec))
     progress("spectra", 1.0)
+    note = unstated_exposure_note(rec, result.summary.dominant_frequency_hz)
     return MethodRun(result, windows, flow_used="dis" if flow_used == "dis" else "farneback",
-                     timings_s={"flow": flow_s, "spectra": time.perf_counter() - t0})
+                     timings_s={"flow": flow_s, "spectra": time.perf_counter() - t0},
+                     warnings=() if note is None else (note,))
 
 
 METHOD = MethodSpec(
