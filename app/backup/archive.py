@@ -19,6 +19,8 @@ SHA-256), so every file the dump refers to is copied; files of sessions that com
 after the snapshot may be copied too, harmlessly. Each file is hashed while it is
 copied and a mismatch aborts the backup. The backup is written to ``DEST.partial``
 and renamed to ``DEST`` only when complete: nothing half-written carries the name.
+Every folder of a backup is ``0700`` and every file ``0600`` (set explicitly, not left
+to the umask): a backup holds every patient's data.
 
 Restore verifies the whole backup first (table checksums, every file's SHA-256), then
 loads every row into an empty database at the same schema revision in one
@@ -44,6 +46,9 @@ from app.models import Base
 from app.store import CreatedObjects, ObjectStore, StoreError
 from app.store.scratch import Scratch
 
+#: A backup holds every patient's data: readable by its owner only, whatever the umask.
+DIR_MODE, FILE_MODE = 0o700, 0o600
+
 FORMAT = "tremor-backup"
 FORMAT_VERSION = 1
 MANIFEST = "backup.json"
@@ -64,6 +69,17 @@ class Summary:
     bytes: int
 
 
+def _private_dir(path: Path) -> None:
+    """Make the folder ``path`` (and missing parents inside the backup) ``0700``."""
+    path.mkdir(mode=DIR_MODE, parents=True, exist_ok=True)
+    os.chmod(path, DIR_MODE)  # mkdir's mode is masked by the umask
+
+
+def _private_opener(path: str, flags: int) -> int:
+    """``open(..., opener=)`` creating the new file ``0600`` (never more, whatever the umask)."""
+    return os.open(path, flags | os.O_EXCL, FILE_MODE)
+
+
 def _revision(connection) -> str | None:
     return connection.execute(text("SELECT version_num FROM alembic_version")).scalar()
 
@@ -82,7 +98,8 @@ def _dump_tables(engine: Engine, db_dir: Path) -> tuple[str | None, dict[str, di
             key = [c for c in table.primary_key.columns] or list(table.columns)
             result = connection.execution_options(stream_results=True).execute(
                 select(table).order_by(*key))
-            with open(db_dir / f"{table.name}.jsonl", "w", encoding="utf-8") as out:
+            with open(db_dir / f"{table.name}.jsonl", "w", encoding="utf-8",
+                      opener=_private_opener) as out:
                 for row in result.mappings():
                     line = row_line(row)
                     out.write(line)
@@ -114,9 +131,9 @@ def _objects_from_store(store: ObjectStore, dst_dir: Path) -> tuple[int, int]:
     count = total = 0
     for name, _ in store.objects():
         target = dst_dir / name[:2] / name[2:]
-        target.parent.mkdir(parents=True, exist_ok=True)
+        _private_dir(target.parent)
         try:
-            total += store.get_file(name, target)
+            total += store.get_file(name, target, mode=FILE_MODE)
         except StoreError as exc:
             raise BackupError(f"{exc} (run `tremor check`)") from exc
         count += 1
@@ -149,15 +166,17 @@ def backup(engine: Engine, store: ObjectStore, dest: Path) -> Summary:
     partial = dest.with_name(dest.name + ".partial")
     if partial.exists():
         shutil.rmtree(partial)
-    (partial / "db").mkdir(parents=True)
-    (partial / "objects").mkdir()
+    _private_dir(partial)
+    _private_dir(partial / "db")
+    _private_dir(partial / "objects")
     try:
         revision, tables = _dump_tables(engine, partial / "db")
         count, total = _objects_from_store(store, partial / "objects")
         manifest = {"format": FORMAT, "format_version": FORMAT_VERSION,
                     "created_at": datetime.now(UTC).isoformat(), "schema_revision": revision,
                     "tables": tables, "objects": {"count": count, "bytes": total}}
-        (partial / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+        with open(partial / MANIFEST, "w", encoding="utf-8", opener=_private_opener) as out:
+            out.write(json.dumps(manifest, indent=2) + "\n")
         partial.rename(dest)
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)

@@ -17,6 +17,7 @@ bucket, credentials or permissions: one line saying which, at start-up),
 from __future__ import annotations
 
 import hashlib
+import os
 from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -138,12 +139,14 @@ class ObjectStore(ABC):
         """Keys under ``objects/`` not named as an object (for ``tremor check``)."""
         return []
 
-    def get_file(self, sha256: str, dest: Path) -> int:
-        """Copy object ``sha256`` into the new file ``dest``, verified on read; its size.
-        On :class:`DamagedObject` or :class:`MissingObject` ``dest`` is removed."""
+    def get_file(self, sha256: str, dest: Path, *, mode: int = 0o600) -> int:
+        """Copy object ``sha256`` into the new file ``dest`` (created with ``mode``),
+        verified on read; its size. On :class:`DamagedObject` or :class:`MissingObject`
+        ``dest`` is removed."""
         size = 0
+        fd = os.open(dest, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode)  # not ours if it exists
         try:
-            with open(dest, "xb") as out:
+            with open(fd, "wb") as out:
                 for chunk in verified_chunks(self, sha256):
                     out.write(chunk)
                     size += len(chunk)

@@ -35,13 +35,24 @@ from tests.service.conftest import (
 from tests.service.ingest_helpers import pack, phantom_bundle_dir
 
 
-def _tremor(database_url: str, data_dir: Path, *args: str) -> subprocess.CompletedProcess:
+def _tremor(database_url: str, data_dir: Path, *args: str, umask: int | None = None,
+            store: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    """The CLI in a process of its own; ``store``: settings of an S3 store (else the folder)."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("TREMOR_")}
     env.update({"TREMOR_ENV": "test", "TREMOR_SECRET_KEY": TEST_SECRET,
                 "TREMOR_RESEARCH_KEY": TEST_RESEARCH_KEY,
                 "TREMOR_DATABASE_URL": database_url, "TREMOR_DATA_DIR": str(data_dir)})
+    env.update({f"TREMOR_{k.upper()}": v for k, v in (store or {}).items()})
     return subprocess.run([sys.executable, "-m", "app.cli", *args], cwd=REPO_DIR, env=env,
-                          capture_output=True, text=True, timeout=300)
+                          capture_output=True, text=True, timeout=300,
+                          preexec_fn=None if umask is None else (lambda: os.umask(umask)))
+
+
+def _modes(root: Path) -> tuple[set[int], set[int]]:
+    """The permission bits of every folder (``root`` included) and of every file under it."""
+    paths = [root, *root.rglob("*")]
+    return ({p.stat().st_mode & 0o777 for p in paths if p.is_dir()},
+            {p.stat().st_mode & 0o777 for p in paths if p.is_file()})
 
 
 def _all_rows(database_url: str) -> dict[str, list[str]]:
@@ -93,9 +104,12 @@ def test_backup_of_a_live_service_restores_identically(
     data_dir = ingest_app.state.settings.data_dir
 
     dest = tmp_path / "backup"
-    made = _tremor(database_url, data_dir, "backup", str(dest))
+    made = _tremor(database_url, data_dir, "backup", str(dest), umask=0)
     assert made.returncode == 0, made.stderr
     assert (dest / "backup.json").is_file() and not (tmp_path / "backup.partial").exists()
+    # patients' data: owner-only, even under a umask that would leave it world-writable
+    assert _modes(dest) == ({0o700}, {0o600})
+    assert len(list((dest / "objects").rglob("*"))) > 2
     assert _tremor(database_url, data_dir, "backup", str(dest)).returncode == 1  # not over it
 
     restored_dir = tmp_path / "restored-data"
@@ -154,3 +168,64 @@ def test_a_damaged_backup_is_refused_before_anything_is_loaded(
     assert refused.returncode == 1 and "checksum" in refused.stderr
     upgrade_head(other_database)
     assert all(not rows for rows in _all_rows(other_database).values())
+
+
+@pytest.mark.postgres
+def test_backup_check_and_restore_cover_an_s3_store(
+        database_url: str, clean_db, actors: Actors, s3_server, other_database: str,
+        tmp_path: Path) -> None:
+    """On the real SeaweedFS: the backup lists the bucket's objects and verifies each by
+    SHA-256, a restore puts them into an empty bucket prefix, ``check`` reads them back."""
+    from tests.service.ingest_helpers import make_ingest_app
+
+    if database_url.startswith("sqlite"):
+        pytest.skip("the S3 layout is tested on PostgreSQL")
+    source = s3_server.settings_env("tremor", f"backup-src-{uuid.uuid4().hex[:8]}")
+    target = s3_server.settings_env("tremor", f"backup-dst-{uuid.uuid4().hex[:8]}")
+    app = make_ingest_app(database_url, tmp_path / "data", **source)
+    try:
+        with TestClient(app) as client:
+            _analysed_session(app, client, actors, tmp_path)
+    finally:
+        app.state.engine.dispose()
+    client = s3_server.client()
+
+    def objects(settings: dict[str, str]) -> dict[str, str]:
+        """key under ``objects/`` -> SHA-256 of its bytes, read straight from the bucket."""
+        prefix = settings["store_url"].split("/", 3)[3] + "/objects/"
+        keys = [o["Key"] for o in client.list_objects_v2(Bucket="tremor", Prefix=prefix)
+                .get("Contents", [])]
+        return {k[len(prefix):]: hashlib.sha256(client.get_object(Bucket="tremor", Key=k)[
+            "Body"].read()).hexdigest() for k in keys}
+
+    stored = objects(source)
+    assert stored and all(k.replace("/", "") == v for k, v in stored.items())
+    assert _tremor(database_url, tmp_path / "d1", "check", store=source).returncode == 0
+
+    dest = tmp_path / "backup"
+    made = _tremor(database_url, tmp_path / "d1", "backup", str(dest), store=source)
+    assert made.returncode == 0, made.stderr
+    assert f"{len(stored)} files" in made.stdout
+    assert {str(p.relative_to(dest / "objects")) for p in (dest / "objects").rglob("*")
+            if p.is_file()} == set(stored)
+    assert _modes(dest) == ({0o700}, {0o600})
+
+    assert objects(target) == {}  # an empty store
+    loaded = _tremor(other_database, tmp_path / "d2", "restore", str(dest), store=target)
+    assert loaded.returncode == 0, loaded.stderr
+    assert objects(target) == stored
+    assert _all_rows(other_database) == _all_rows(database_url)
+    checked = _tremor(other_database, tmp_path / "d2", "check", store=target)
+    assert checked.returncode == 0, checked.stdout + checked.stderr
+    assert not list((tmp_path / "d2").rglob("*.restore"))  # the scratch is emptied
+
+    # an object damaged in the bucket: check names it, a backup refuses to copy it
+    key = sorted(stored)[0]
+    prefix = target["store_url"].split("/", 3)[3]
+    client.put_object(Bucket="tremor", Key=f"{prefix}/objects/{key}", Body=b"not the bytes")
+    checked = _tremor(other_database, tmp_path / "d2", "check", store=target)
+    assert checked.returncode == 1 and key.split("/")[1] in checked.stdout
+    refused = _tremor(other_database, tmp_path / "d2", "backup", str(tmp_path / "b2"),
+                      store=target)
+    assert refused.returncode == 1 and "damaged" in refused.stderr
+    assert not (tmp_path / "b2").exists() and not (tmp_path / "b2.partial").exists()
