@@ -8,9 +8,14 @@ test. HAProxy spreads the tus PATCHes round-robin over both; one replica is kill
 (SIGKILL) in the middle of a PATCH and the station resumes through the proxy on the
 other, to the identical bundle.
 
+Then, behind the same proxy, the object store is stopped in the middle of a second upload:
+the PATCH through the proxy and a one-request upload answer 503 with ``Retry-After``,
+no row and no scratch file is left half-stored (each replica's private folder is read
+from inside its namespace), and once the store is back the station resumes through the
+proxy at the offset the database holds.
+
 Not covered here: the worker host killed mid-analysis on this layout (the lease and
-re-delivery are tested in ``tests/pipeline/test_workers.py`` against a local store), and
-the store stopped (tested in-process in ``test_ingest_s3.py``).
+re-delivery are tested in ``tests/pipeline/test_workers.py`` against a local store).
 """
 from __future__ import annotations
 
@@ -98,6 +103,15 @@ class Replica:
                              capture_output=True, text=True).stdout
         return bool(out.strip())
 
+    def files(self) -> list[str]:
+        """Every file in this host's private data folder, listed from inside its namespace."""
+        import psutil
+
+        host = psutil.Process(self.proc.pid).children(recursive=True)[0].pid
+        out = subprocess.run(["nsenter", "-t", str(host), "-m", "find", str(self.data),
+                              "-type", "f"], capture_output=True, text=True, check=True)
+        return sorted(out.stdout.split())
+
     def requests_served(self, method: str) -> int:
         return self.log.read_text(errors="replace").count(f'"{method} /api/v1/uploads/')
 
@@ -167,7 +181,7 @@ def test_a_replica_killed_mid_upload_loses_nothing_and_the_other_finishes(
     from app.core.migrate import upgrade_head
     from tests.service.conftest import TEST_RESEARCH_KEY, TEST_SECRET
 
-    for tool in ("haproxy", "unshare", "ss"):
+    for tool in ("haproxy", "unshare", "ss", "nsenter"):
         if shutil.which(tool) is None:
             require_service(tool, "not installed (Debian: haproxy, util-linux, iproute2)")
     if os.geteuid() != 0:
@@ -238,6 +252,9 @@ def test_a_replica_killed_mid_upload_loses_nothing_and_the_other_finishes(
         served = {rep.name: rep.requests_served("PATCH") for rep in replicas}
         assert all(n >= 1 for n in served.values()), served
         assert survivor.proc.poll() is None
+
+        _store_stopped_through_the_proxy(http, base, st, s3_server, prefix, [survivor],
+                                         database_url, tmp_path)
     finally:
         if proxy is not None:
             os.killpg(proxy.pid, signal.SIGTERM)
@@ -264,3 +281,64 @@ def test_a_replica_killed_mid_upload_loses_nothing_and_the_other_finishes(
     out = materialise_bundle(store, [StoredEntry(*row) for row in rows], tmp_path / "w")
     assert {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()} == {
         row.role for row in rows}
+
+
+def _row_counts(database_url: str) -> dict[str, int]:
+    from app.core.db import make_engine, make_sessionmaker
+    from tests.service.ingest_helpers import row_counts
+
+    engine = make_engine(database_url)
+    try:
+        with make_sessionmaker(engine)() as db:
+            return row_counts(db)
+    finally:
+        engine.dispose()
+
+
+def _keys(s3_server, prefix: str) -> list[str]:
+    page = s3_server.client().list_objects_v2(Bucket="tremor", Prefix=prefix + "/")
+    assert not page.get("IsTruncated")
+    return sorted(item["Key"] for item in page.get("Contents", []))
+
+
+def _store_stopped_through_the_proxy(http, base: str, st: dict, s3_server, prefix: str,
+                                     replicas: list[Replica], database_url: str,
+                                     tmp_path: Path) -> None:
+    """The object store stopped mid-upload: 503 + Retry-After through the proxy, nothing
+    half-stored on any live host, and the upload resumes through the proxy once it returns."""
+    bundle = pack(phantom_bundle_dir(tmp_path / "bundle-2", external_id="MRN-0043", seed=1))
+    r = http.post(base + "/api/v1/uploads/", timeout=30,
+                  headers=st | TUS | {"Upload-Length": str(len(bundle))})
+    assert r.status_code == 201, r.text
+    path = urlsplit(r.headers["Location"]).path
+    half = len(bundle) // 2
+    octets = {"Content-Type": "application/offset+octet-stream"}
+    r = http.patch(base + path, data=bundle[:half], timeout=30,
+                   headers=st | TUS | octets | {"Upload-Offset": "0"})
+    assert r.status_code == 204, r.text
+    before, keys = _row_counts(database_url), _keys(s3_server, prefix)
+    s3_server.stop()
+    try:
+        for _ in range(2):  # a PATCH and its retry
+            r = http.patch(base + path, data=bundle[half:], timeout=60,
+                           headers=st | TUS | octets | {"Upload-Offset": str(half)})
+            assert r.status_code == 503, r.text
+            assert int(r.headers["Retry-After"]) > 0
+            assert "object store is unavailable" in r.json()["detail"]
+        r = http.post(base + "/api/v1/sessions", headers=st, timeout=60,
+                      files={"bundle": ("b.zip", bundle, "application/zip")})
+        assert r.status_code == 503 and int(r.headers["Retry-After"]) > 0, r.text
+        head = http.head(base + path, headers=st | TUS, timeout=30)
+        assert head.headers["Upload-Offset"] == str(half)
+        assert _row_counts(database_url) == before  # nothing half-stored in the database
+        assert all(rep.files() == [] for rep in replicas)  # nor on any host's disk
+    finally:
+        s3_server.start()
+    assert _keys(s3_server, prefix) == keys  # nor in the bucket
+    r = http.patch(base + path, data=bundle[half:], timeout=60,
+                   headers=st | TUS | octets | {"Upload-Offset": str(half)})
+    assert r.status_code == 204, r.text
+    assert r.headers["Tremor-Bundle-Sha256"] == hashlib.sha256(bundle).hexdigest()
+    assert r.headers["Tremor-Session-Status"] == "queued"
+    after = _row_counts(database_url)
+    assert after["sessions"] == before["sessions"] + 1, (before, after)
