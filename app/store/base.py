@@ -161,6 +161,13 @@ class ObjectStore(ABC):
         """Write an upload part (``uploads/<id>/…``), verified on write against ``sha256``."""
 
     @abstractmethod
+    def open_part(self, key: str, size: int, sha256: str) -> PartStream:
+        """An upload part of ``size`` bytes whose SHA-256 is known before its bytes (a
+        tus chunk with a ``sha256`` ``Upload-Checksum``), written as the bytes arrive:
+        no whole part in memory. Verified on write against ``sha256`` as
+        :meth:`put_part` is (:meth:`PartStream.close` raises :class:`DamagedObject`)."""
+
+    @abstractmethod
     def part_chunks(self, key: str) -> Iterator[bytes]:
         """The bytes of an upload part."""
 
@@ -173,6 +180,24 @@ class ObjectStore(ABC):
     def check(self) -> None:
         """Write, read back and delete a probe: raises :class:`StoreMisconfigured` (one
         line naming what is wrong) or :class:`StoreUnavailable`."""
+
+
+class PartStream(ABC):
+    """An upload part being written (:meth:`ObjectStore.open_part`), from one thread.
+
+    ``write`` takes the bytes in order (it may block while the store catches up);
+    ``close`` stores the part once exactly ``size`` bytes were written, and raises what
+    went wrong (:class:`StoreUnavailable`, :class:`DamagedObject`, ...); ``abort``
+    drops it: nothing of it is kept. After either, the stream is finished."""
+
+    @abstractmethod
+    def write(self, data: bytes | memoryview) -> None: ...
+
+    @abstractmethod
+    def close(self) -> None: ...
+
+    @abstractmethod
+    def abort(self) -> None: ...
 
 
 def verified_chunks(store: ObjectStore, sha256: str) -> Iterator[bytes]:

@@ -30,6 +30,7 @@ from app.store.base import (
     DamagedObject,
     MissingObject,
     ObjectStore,
+    PartStream,
     StoreMisconfigured,
     check_name,
     object_key,
@@ -172,6 +173,12 @@ class LocalStore(ObjectStore):
             tmp.unlink(missing_ok=True)
             raise
 
+    def open_part(self, key: str, size: int, sha256: str) -> PartStream:
+        # Trusted as put_part trusts: the caller hashes the same bytes as they arrive.
+        path = self._part_path(key)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return _LocalPartStream(path, size)
+
     def part_chunks(self, key: str) -> Iterator[bytes]:
         path = self._part_path(key)
         if not path.is_file():
@@ -196,3 +203,33 @@ class LocalStore(ObjectStore):
                                      f"{exc.strerror or exc}") from exc
         finally:
             probe.unlink(missing_ok=True)
+
+
+class _LocalPartStream(PartStream):
+    """A part written to a hidden temporary file, renamed to its key once complete."""
+
+    def __init__(self, path: Path, size: int):
+        self.path, self.size, self.written = path, size, 0
+        self.tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}")
+        self.file = open(self.tmp, "xb")  # noqa: SIM115 - closed by close() or abort()
+
+    def write(self, data: bytes | memoryview) -> None:
+        self.file.write(data)
+        self.written += len(data)
+
+    def close(self) -> None:
+        try:
+            if self.written != self.size:
+                raise DamagedObject(f"upload part {self.path.name}: {self.written} of "
+                                    f"{self.size} bytes written")
+            self.file.flush()
+            os.fsync(self.file.fileno())
+            self.file.close()
+            os.replace(self.tmp, self.path)
+        except BaseException:
+            self.abort()
+            raise
+
+    def abort(self) -> None:
+        self.file.close()
+        self.tmp.unlink(missing_ok=True)

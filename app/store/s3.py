@@ -37,6 +37,7 @@ from app.store.base import (
     DamagedObject,
     MissingObject,
     ObjectStore,
+    PartStream,
     StoreError,
     StoreMisconfigured,
     StoreUnavailable,
@@ -44,6 +45,7 @@ from app.store.base import (
     object_key,
     part_prefix,
 )
+from app.store.streamed import StreamedPut
 
 #: Larger objects go up in parts (S3 allows 5 GiB in one PUT).
 SINGLE_PUT_MAX_BYTES = 4 << 30
@@ -119,10 +121,16 @@ class S3Store(ObjectStore):
             connect_timeout=min(timeout_s, 5.0), read_timeout=timeout_s,
             max_pool_connections=32,
         )
-        self.client = boto3.session.Session().client(
-            "s3", endpoint_url=endpoint_url, region_name=region or "us-east-1",
-            aws_access_key_id=access_key_id, aws_secret_access_key=secret_access_key,
-            config=config)
+        session = boto3.session.Session()
+        where_and_who = {"endpoint_url": endpoint_url, "region_name": region or "us-east-1",
+                         "aws_access_key_id": access_key_id,
+                         "aws_secret_access_key": secret_access_key}
+        self.client = session.client("s3", config=config, **where_and_who)
+        # A streamed part's body cannot be rewound: its PUT is tried once (the tus client
+        # resends the chunk after a 503).
+        self.stream_client = session.client(
+            "s3", config=config.merge(Config(retries={"total_max_attempts": 1})),
+            **where_and_who)
 
     # -- errors --------------------------------------------------------------------------
     def _call(self, what: str, fn: Callable[..., _T], **kwargs: Any) -> _T:
@@ -292,14 +300,28 @@ class S3Store(ObjectStore):
 
     # -- upload parts --------------------------------------------------------------------
     def put_part(self, key: str, data: bytes | bytearray | memoryview, sha256: str) -> None:
-        from botocore.exceptions import ClientError
-
         if not key.startswith("uploads/"):
             raise ValueError(f"not an upload part key: {key!r}")
+        self._put_part(self.client, key, bytes(data) if isinstance(data, memoryview) else data,
+                       len(data), sha256)
+
+    def open_part(self, key: str, size: int, sha256: str) -> PartStream:
+        if not key.startswith("uploads/"):
+            raise ValueError(f"not an upload part key: {key!r}")
+        if size > SINGLE_PUT_MAX_BYTES:
+            raise ValueError(f"a streamed part holds at most {SINGLE_PUT_MAX_BYTES} bytes")
+
+        def put(body: Any) -> None:
+            self._put_part(self.stream_client, key, body, size, sha256)
+
+        return StreamedPut(put, size, f"upload part {key}")
+
+    def _put_part(self, client: Any, key: str, body: Any, size: int, sha256: str) -> None:
+        from botocore.exceptions import ClientError
+
         try:
-            self._call("put part", self.client.put_object, Key=self._key(key),
-                       Body=bytes(data) if isinstance(data, memoryview) else data,
-                       ContentLength=len(data), ChecksumSHA256=_b64(sha256))
+            self._call("put part", client.put_object, Key=self._key(key), Body=body,
+                       ContentLength=size, ChecksumSHA256=_b64(sha256))
         except ClientError as exc:
             if _code(exc) in ("BadDigest", "XAmzContentSHA256Mismatch", "InvalidDigest"):
                 raise DamagedObject(f"upload part {key} arrived damaged: not stored") from exc

@@ -487,9 +487,10 @@ def _stored_sha(ingest_client: TestClient, headers: dict, loc: str) -> str:
 def test_patches_become_parts_any_replica_can_assemble(
         database_url, ingest_app: FastAPI, actors, bundle_tar, monkeypatch) -> None:
     """Two apps on one database and one store, as two API replicas: the PATCHes
-    alternate between them; each PATCH is cut into parts of at most the segment size,
-    committed with their offsets; the replica that gets the last byte assembles the
-    identical archive; the parts are gone once the session is stored."""
+    alternate between them; a PATCH without a sha256 checksum is cut into parts of at
+    most the segment size, one with it is streamed into one part, each committed with
+    its offset; the replica that gets the last byte assembles the identical archive;
+    the parts are gone once the session is stored."""
     import app.ingest.tus.upload as tus_upload
     from tests.service.ingest_helpers import make_ingest_app
 
@@ -499,17 +500,22 @@ def test_patches_become_parts_any_replica_can_assemble(
     other = make_ingest_app(database_url, ingest_app.state.settings.data_dir)
     with TestClient(ingest_app) as one, TestClient(other) as two:
         loc = _create(one, st, len(data))
-        cuts = [0, 100_000, 650_000, len(data)]
+        cuts = [0, len(data) * 45 // 100, len(data) * 90 // 100, len(data)]
+        assert cuts[1] > 256 << 10  # each PATCH longer than a segment
         for i, (a, b) in enumerate(itertools.pairwise(cuts)):
             client = (one, two)[i % 2]
-            r = _patch(client, loc, st, a, data[a:b], _b64sha(data[a:b]))
+            streamed = i == 1
+            r = _patch(client, loc, st, a, data[a:b], _b64sha(data[a:b]) if streamed else None)
             assert r.status_code == 204, r.text
             if b < len(data):
                 assert (two, one)[i % 2].head(loc, headers=st | TUS).headers[
                     "Upload-Offset"] == str(b)
                 parts = _parts(ingest_app, loc)
                 assert parts[0][0] == 0 and parts[-1][0] + parts[-1][1] == b
-                assert max(size for _, size in parts) <= 256 << 10
+                cut = [size for offset, size in parts if offset < cuts[1]]
+                assert len(cut) == -(-cuts[1] // (256 << 10)) and max(cut) <= 256 << 10
+                if streamed:  # one part, past the segment size
+                    assert parts[-1] == (a, b - a)
                 assert b"".join(p.read_bytes() for p in _part_files(ingest_app, loc)) == data[:b]
         assert r.headers["Tremor-Bundle-Sha256"] == hashlib.sha256(data).hexdigest()
         assert _stored_sha(two, st, loc) == hashlib.sha256(data).hexdigest()

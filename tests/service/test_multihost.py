@@ -36,6 +36,7 @@ import pytest
 
 from app.pipeline.bundle import StoredEntry, materialise_bundle
 from tests.conftest import require_service
+from tests.proxy import free_port, start_haproxy, wait_port
 from tests.service.ingest_helpers import pack, phantom_bundle_dir
 
 pytestmark = [pytest.mark.postgres, pytest.mark.slow]
@@ -45,30 +46,11 @@ TUS = {"Tus-Resumable": "1.0.0"}
 LIFETIME_S = 600
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _wait_port(port: int, proc: subprocess.Popen, log: Path, timeout_s: float = 60) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"exited {proc.returncode}: {log.read_text()[-3000:]}")
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
-            return
-        except OSError:
-            time.sleep(0.2)
-    raise RuntimeError(f"port {port} not up: {log.read_text()[-3000:]}")
-
-
 class Replica:
     """``tremor serve`` in its own mount namespace, its data folder a private tmpfs."""
 
     def __init__(self, name: str, root: Path, env: dict[str, str]):
-        self.name, self.port = name, _free_port()
+        self.name, self.port = name, free_port()
         self.data = root / name
         self.data.mkdir(parents=True)
         self.log = root / f"{name}.log"
@@ -81,7 +63,7 @@ class Replica:
                  "127.0.0.1", "--port", str(self.port)],
                 env=env | {"TREMOR_DATA_DIR": str(self.data)}, stdout=out,
                 stderr=subprocess.STDOUT, start_new_session=True)
-        _wait_port(self.port, self.proc, self.log)
+        wait_port(self.port, self.proc, self.log)
 
     def kill(self) -> None:
         """SIGKILL, as a host that loses power: no shutdown hook runs."""
@@ -114,37 +96,6 @@ class Replica:
 
     def requests_served(self, method: str) -> int:
         return self.log.read_text(errors="replace").count(f'"{method} /api/v1/uploads/')
-
-
-def _haproxy(root: Path, replicas: list[Replica]) -> tuple[subprocess.Popen, int]:
-    port = _free_port()
-    servers = "\n".join(f"    server {r.name} 127.0.0.1:{r.port} check inter 300ms fall 1 rise 2"
-                        for r in replicas)
-    cfg = root / "haproxy.cfg"
-    cfg.write_text(f"""
-defaults
-    mode http
-    option http-server-close
-    option redispatch
-    retries 3
-    timeout connect 2s
-    timeout client 60s
-    timeout server 60s
-frontend tremor
-    bind 127.0.0.1:{port}
-    default_backend api
-backend api
-    balance roundrobin
-    option httpchk GET /api/v1/health
-{servers}
-""")
-    log = root / "haproxy.log"
-    with open(log, "ab") as out:
-        proc = subprocess.Popen(["timeout", "-k", "5", str(LIFETIME_S), "haproxy", "-db",
-                                 "-f", str(cfg)], stdout=out, stderr=subprocess.STDOUT,
-                                start_new_session=True)
-    _wait_port(port, proc, log)
-    return proc, port
 
 
 def _station(database_url: str) -> str:
@@ -205,7 +156,8 @@ def test_a_replica_killed_mid_upload_loses_nothing_and_the_other_finishes(
     proxy = None
     try:
         replicas = [Replica(f"api-{i}", root, env) for i in (1, 2)]
-        proxy, port = _haproxy(root, replicas)
+        proxy, port = start_haproxy(root, {r.name: r.port for r in replicas},
+                                    lifetime_s=LIFETIME_S)
         base = f"http://127.0.0.1:{port}"
         st = {"Authorization": f"Bearer {key}"}
         http = requests.Session()
@@ -319,9 +271,12 @@ def _store_stopped_through_the_proxy(http, base: str, st: dict, s3_server, prefi
     before, keys = _row_counts(database_url), _keys(s3_server, prefix)
     s3_server.stop()
     try:
-        for _ in range(2):  # a PATCH and its retry
-            r = http.patch(base + path, data=bundle[half:], timeout=60,
-                           headers=st | TUS | octets | {"Upload-Offset": str(half)})
+        rest = bundle[half:]
+        checksum = {"Upload-Checksum": "sha256 " + base64.b64encode(
+            hashlib.sha256(rest).digest()).decode()}
+        for extra in ({}, checksum):  # cut into segments; streamed into one part
+            r = http.patch(base + path, data=rest, timeout=60,
+                           headers=st | TUS | octets | extra | {"Upload-Offset": str(half)})
             assert r.status_code == 503, r.text
             assert int(r.headers["Retry-After"]) > 0
             assert "object store is unavailable" in r.json()["detail"]
@@ -335,8 +290,8 @@ def _store_stopped_through_the_proxy(http, base: str, st: dict, s3_server, prefi
     finally:
         s3_server.start()
     assert _keys(s3_server, prefix) == keys  # nor in the bucket
-    r = http.patch(base + path, data=bundle[half:], timeout=60,
-                   headers=st | TUS | octets | {"Upload-Offset": str(half)})
+    r = http.patch(base + path, data=rest, timeout=60,
+                   headers=st | TUS | octets | checksum | {"Upload-Offset": str(half)})
     assert r.status_code == 204, r.text
     assert r.headers["Tremor-Bundle-Sha256"] == hashlib.sha256(bundle).hexdigest()
     assert r.headers["Tremor-Session-Status"] == "queued"

@@ -101,6 +101,55 @@ def test_upload_parts_are_verified_and_removed_together(store: ObjectStore) -> N
     store.delete_parts(upload_id)  # idempotent
 
 
+def test_a_streamed_part_is_stored_whole_or_not_at_all(store: ObjectStore) -> None:
+    """``open_part``: buffers written as they arrive become one part; a part cut short,
+    abandoned, or (S3) not matching its SHA-256 leaves nothing under its key."""
+    upload_id = uuid.uuid4().hex
+    buffers = [bytes([i]) * (3 << 20) for i in range(5)]  # more than the queue holds
+    whole = b"".join(buffers)
+    key = f"uploads/{upload_id}/0"
+    stream = store.open_part(key, len(whole), _sha(whole))
+    for buffer in buffers:
+        stream.write(memoryview(buffer))
+    stream.close()
+    assert b"".join(store.part_chunks(key)) == whole
+
+    short = store.open_part(f"uploads/{upload_id}/short", len(whole), _sha(whole))
+    short.write(buffers[0])
+    with pytest.raises(DamagedObject, match="bytes written"):
+        short.close()
+    abandoned = store.open_part(f"uploads/{upload_id}/abandoned", len(whole), _sha(whole))
+    abandoned.write(buffers[0])
+    abandoned.abort()
+    if isinstance(store, S3Store):  # the store checks the digest against what arrived
+        wrong = store.open_part(f"uploads/{upload_id}/wrong", 5, _sha(b"other"))
+        wrong.write(b"bytes")
+        with pytest.raises(DamagedObject):
+            wrong.close()
+    for name in ("short", "abandoned", "wrong"):
+        with pytest.raises(MissingObject):
+            list(store.part_chunks(f"uploads/{upload_id}/{name}"))
+    with pytest.raises(ValueError):
+        store.open_part("objects/ab/cd", 1, _sha(b"x"))
+    store.delete_parts(upload_id)
+
+
+def test_a_streamed_part_to_an_unreachable_store_fails_the_writer(tmp_path: Path) -> None:
+    import socket
+
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    store = S3Store("tremor", "", endpoint_url=f"http://127.0.0.1:{port}",
+                    access_key_id=ACCESS_KEY, secret_access_key=SECRET_KEY, timeout_s=2)
+    buffer = b"x" * (1 << 20)
+    stream = store.open_part("uploads/u/0", 64 * len(buffer), _sha(b"whatever"))
+    with pytest.raises(StoreUnavailable):  # raised by a write, not left blocked
+        for _ in range(64):
+            stream.write(buffer)
+    stream.abort()
+
+
 def test_start_up_check_names_what_is_wrong_in_one_line(s3_server, tmp_path: Path) -> None:
     def problem(**overrides) -> str | None:
         return check_store(make_test_settings("sqlite://", tmp_path / "d", **(

@@ -58,7 +58,13 @@ from app.ingest.tus.state import (
     record_outcome,
     remove_upload,
 )
-from app.ingest.tus.upload import PartWriter, assemble, upload_headers
+from app.ingest.tus.upload import (
+    PartWriter,
+    StreamedPartWriter,
+    assemble,
+    part_writer,
+    upload_headers,
+)
 from app.models import RecordingSession, SessionStatus, Upload
 from app.store import ObjectStore, open_store
 from app.store.scratch import Scratch
@@ -244,7 +250,10 @@ async def _receive(request: Request, db: Session, store: ObjectStore, upload: Up
     ``Upload-Length``), 460 (checksum mismatch) or 507 (disk full), and
     :class:`~app.store.StoreUnavailable` (503), the chunk discarded in each case."""
     start = upload.offset
-    writer = PartWriter(store, upload.id, start, checksum)
+    length = request.headers.get("content-length")
+    writer = part_writer(store, upload.id, start,
+                         int(length) if length and length.isdigit() else None,
+                         upload.length - start, checksum)
     sink = ThreadedSink(*writer.writers())
     gone = False
     try:
@@ -282,7 +291,7 @@ async def _receive(request: Request, db: Session, store: ObjectStore, upload: Up
     return None if gone else writer.received
 
 
-async def _discard(sink: ThreadedSink, writer: PartWriter) -> None:
+async def _discard(sink: ThreadedSink, writer: PartWriter | StreamedPartWriter) -> None:
     await sink.abandon()
     await run_in_threadpool(writer.discard)
 

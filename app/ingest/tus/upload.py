@@ -1,7 +1,10 @@
-"""One PATCH body into upload parts (:class:`PartWriter`), and a finished upload's parts
+"""One PATCH body into upload parts (:func:`part_writer`), and a finished upload's parts
 back into one archive on this host's scratch (:func:`assemble`).
 
-A PATCH body is cut into segments of at most :data:`SEGMENT_BYTES`; each goes to the
+A body whose size and SHA-256 the client announces (``Content-Length`` and
+``Upload-Checksum: sha256``, as ``tremor upload`` sends every chunk) is streamed into
+one part as it arrives (:class:`StreamedPartWriter`). Any other body is cut into
+segments of at most :data:`SEGMENT_BYTES` (:class:`PartWriter`); each goes to the
 object store as a part of its own, with its SHA-256 (verified by the store on write),
 while the next segment arrives. The parts are committed together once the whole body
 is in and its ``Upload-Checksum`` (if any) matched; a body cut off by the client is
@@ -27,6 +30,8 @@ from app.store.base import DamagedObject
 
 #: The largest part one PATCH writes (the rest of its body goes into further parts).
 SEGMENT_BYTES = 16 << 20
+#: The largest PATCH body streamed into one part (S3 takes at most 5 GiB in one PUT).
+STREAMED_PART_MAX_BYTES = 4 << 30
 
 
 def upload_headers(upload: Upload, offset: int | None = None) -> dict[str, str]:
@@ -129,6 +134,72 @@ class PartWriter:
     @property
     def received(self) -> int:
         return self._position - self.start + self._segment_bytes
+
+
+class StreamedPartWriter:
+    """A PATCH body with a ``sha256`` ``Upload-Checksum`` and a ``Content-Length``: one
+    part whose digest is known before its bytes, so each buffer goes on to the store as
+    it arrives (:meth:`~app.store.base.ObjectStore.open_part`): no segment is held in
+    memory, and the body is hashed once (the checksum, which is also the part's
+    SHA-256; the store verifies it again on write). Same interface as
+    :class:`PartWriter`; a body that ends early is dropped whole (its checksum cannot be
+    verified), as :class:`PartWriter` drops a checksummed one.
+    """
+
+    def __init__(self, store: ObjectStore, upload_id: str, start: int, size: int,
+                 checksum: tuple[str, bytes]):
+        assert checksum[0] == "sha256"
+        self.checksum, self.start = checksum, start
+        self.ref = PartRef(start, size, checksum[1].hex(), new_part_key(upload_id, start))
+        self.chunk_hash = hashlib.sha256()
+        self.parts: list[PartRef] = []
+        self._stream = store.open_part(self.ref.key, size, self.ref.sha256)
+        self._open = True
+        self._received = 0
+
+    def writers(self) -> list[Callable[[bytes | memoryview], None]]:
+        return [self._write, self.chunk_hash.update]
+
+    def _write(self, data: bytes | memoryview) -> None:
+        self._stream.write(data)
+        self._received += len(data)
+
+    def finish(self) -> None:
+        """The body is in: the part stored (blocking); not kept if the checksum differs."""
+        self._open = False
+        try:
+            self._stream.close()
+        except DamagedObject:
+            if not self.mismatch():  # the store's own check failed: the bytes changed
+                raise
+            return
+        if not self.mismatch():
+            self.parts = [self.ref]
+
+    def mismatch(self) -> bool:
+        return self.chunk_hash.digest() != self.checksum[1]
+
+    def discard(self) -> None:
+        if self._open:
+            self._open = False
+            self._stream.abort()
+        self.parts = []
+
+    @property
+    def received(self) -> int:
+        return self._received
+
+
+def part_writer(store: ObjectStore, upload_id: str, start: int, body_bytes: int | None,
+                room_bytes: int, checksum: tuple[str, bytes] | None
+                ) -> PartWriter | StreamedPartWriter:
+    """The writer of one PATCH body: streamed into one part when its size and SHA-256 are
+    announced (``Content-Length``, ``Upload-Checksum: sha256``) and it fits the
+    ``room_bytes`` left in the upload and one part, else cut into segments."""
+    if (checksum is not None and checksum[0] == "sha256" and body_bytes is not None
+            and 0 < body_bytes <= min(room_bytes, STREAMED_PART_MAX_BYTES)):
+        return StreamedPartWriter(store, upload_id, start, body_bytes, checksum)
+    return PartWriter(store, upload_id, start, checksum)
 
 
 def assemble(store: ObjectStore, parts: list[UploadPart], length: int, dest: Path,
