@@ -34,6 +34,7 @@ import argparse
 import http.client
 import json
 import os
+import secrets
 import shutil
 import socket
 import subprocess
@@ -285,6 +286,9 @@ def run_proxy_s3(work: Path, archive: Path, chunk_mb: int, *, database_server: s
         key = add_station(db_url)
         env = {f"TREMOR_{k.upper()}": v for k, v in s3.settings_env("tremor", "bench").items()}
         env["TREMOR_BROKER_URL"] = broker_url  # the replicas only queue the session
+        # a configured database refuses the public development secrets
+        env["TREMOR_SECRET_KEY"] = secrets.token_urlsafe(48)
+        env["TREMOR_RESEARCH_KEY"] = secrets.token_urlsafe(48)
         servers = [Server(work, archive.stat().st_size + MiB, database_url=db_url, key=key,
                           env_extra=env) for _ in range(replicas)]
         proxy, port = start_haproxy(work, {f"api-{i}": srv.port for i, srv in
