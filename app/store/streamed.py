@@ -29,7 +29,14 @@ class Aborted(Exception):
 
 
 class _Body:
-    """The PUT's body: buffers from the queue, returned as views (http.client sends them)."""
+    """The PUT's body: buffers from the queue, returned as views (urllib3 sends them).
+
+    ``read(n)`` returns the rest of the current buffer whatever ``n`` asks (urllib3
+    sends what ``read`` returns, and nothing else reads an unsigned body): one send per
+    buffer instead of one per 16 KiB block, each of which would have this thread wait
+    for the GIL again (up to the 5 ms switch interval while the event loop runs Python),
+    which made a streamed 64 MiB part slower than a buffered one.
+    """
 
     def __init__(self, q: queue.Queue):
         self._q = q
@@ -47,8 +54,7 @@ class _Body:
             if item is _ABORT:
                 raise Aborted("the upload part was abandoned")
             self._view = memoryview(item).cast("B")
-        n = len(self._view) if n is None or n < 0 else n
-        out, self._view = self._view[:n], self._view[n:]
+        out, self._view = self._view, memoryview(b"")
         return out
 
 

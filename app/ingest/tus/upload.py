@@ -9,8 +9,10 @@ object store as a part of its own, with its SHA-256 (verified by the store on wr
 while the next segment arrives. The parts are committed together once the whole body
 is in and its ``Upload-Checksum`` (if any) matched; a body cut off by the client is
 committed as far as it arrived (unless it carried a checksum, which then cannot be
-verified). Memory per PATCH: the segment arriving, the one being stored, and the
-sink's buffers.
+verified). A segment is kept as the views of the received buffers it spans and written
+into its part piece by piece (:meth:`~app.store.base.ObjectStore.open_part`), never
+joined into one more copy. Memory per PATCH: the segment arriving, the one being
+stored, and the sink's buffers.
 """
 from __future__ import annotations
 
@@ -93,17 +95,26 @@ class PartWriter:
         """Send the segment as a part (after the previous one is stored)."""
         if not self._segment_bytes:
             return
-        self._wait()  # the previous part stored first: at most one joined segment in memory
-        data = b"".join(self._segment)
-        ref = PartRef(self._position, len(data), self._segment_hash.hexdigest(),
+        self._wait()  # the previous part stored first: at most two segments in memory
+        ref = PartRef(self._position, self._segment_bytes, self._segment_hash.hexdigest(),
                       new_part_key(self.upload_id, self._position))
-        self._position += len(data)
+        pieces = self._segment
+        self._position += self._segment_bytes
         self._segment, self._segment_bytes = [], 0
         self._segment_hash = hashlib.sha256()
-        self._pending = self._pool.submit(self._put, ref, data)
+        self._pending = self._pool.submit(self._put, ref, pieces)
 
-    def _put(self, ref: PartRef, data: bytes) -> None:
-        self.store.put_part(ref.key, data, ref.sha256)
+    def _put(self, ref: PartRef, pieces: list[bytes | memoryview]) -> None:
+        """The segment's pieces (views of the received buffers) into one part, never
+        joined into one more copy."""
+        stream = self.store.open_part(ref.key, ref.size, ref.sha256)
+        try:
+            for piece in pieces:
+                stream.write(piece)
+        except BaseException:
+            stream.abort()
+            raise
+        stream.close()
         with self._lock:
             self.parts.append(ref)
 
