@@ -46,6 +46,9 @@ defaults
     option redispatch
     retries 3
     timeout connect 2s
+    # a health check may take this long on a loaded machine (a dead replica refuses the
+    # connection at once, so it is still taken out within the 300 ms interval)
+    timeout check 2s
     timeout client {server_timeout_s:.0f}s
     timeout server {server_timeout_s:.0f}s
 frontend tremor
