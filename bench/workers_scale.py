@@ -34,16 +34,14 @@ import uuid
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
-from sqlalchemy import create_engine, make_url, text
-
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from app.analysis.phantom import SimulationParams, simulate_bundle  # noqa: E402
 from app.core.db import make_engine, make_sessionmaker  # noqa: E402
-from app.core.migrate import upgrade_head  # noqa: E402
 from app.models import SessionStatus  # noqa: E402
 from app.store.s3 import S3Store  # noqa: E402
+from bench.pipeline import drop_database, setup_database  # noqa: E402
 from tests.pipeline.conftest import PHANTOM  # noqa: E402
 from tests.pipeline.helpers import (  # noqa: E402
     WorkerProcess,
@@ -59,25 +57,6 @@ from tests.s3server import ACCESS_KEY, SECRET_KEY, SeaweedS3, weed_binary  # noq
 #: sessions while they wait their turn, which is not what a deployment does).
 PIPELINE = {"lease_s": "120", "requeue_after_s": "600", "sweep_every_s": "60",
             "progress_interval_s": "1"}
-
-
-def _database(server_url: str) -> tuple[str, str]:
-    url = make_url(server_url)
-    name = f"tremor_bench_{uuid.uuid4().hex[:8]}"
-    admin = create_engine(url, isolation_level="AUTOCOMMIT")
-    with admin.connect() as c:
-        c.execute(text(f'CREATE DATABASE "{name}"'))
-    admin.dispose()
-    db_url = url.set(database=name).render_as_string(hide_password=False)
-    upgrade_head(db_url)
-    return db_url, name
-
-
-def _drop(server_url: str, name: str) -> None:
-    admin = create_engine(make_url(server_url), isolation_level="AUTOCOMMIT")
-    with admin.connect() as c:
-        c.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
-    admin.dispose()
 
 
 def run(n_workers: int, n_sessions: int, *, db_url: str, broker_url: str, s3: SeaweedS3,
@@ -140,7 +119,7 @@ def main() -> int:
         return 2
     work = Path(tempfile.mkdtemp(prefix="tremor-bench-workers-"))
     s3 = SeaweedS3(work / "s3", binary)
-    db_url, name = _database(args.database_server)
+    db_url, name = setup_database(args.database_server)
     try:
         s3.start()
         s3.make_bucket("tremor")
@@ -149,7 +128,7 @@ def main() -> int:
                     bundle=bundle, work=work) for n in (1, 2)]
     finally:
         s3.stop()
-        _drop(args.database_server, name)
+        drop_database(args.database_server, name)
         shutil.rmtree(work, ignore_errors=True)
     print(f"{args.sessions} phantom sessions (320x180, 8 s), workers `--pool solo` each in "
           f"its own mount namespace, bundles in SeaweedFS; {os.cpu_count()} cores.\n")

@@ -37,6 +37,17 @@ def store(request: pytest.FixtureRequest, tmp_path: Path) -> ObjectStore:
                    access_key_id=ACCESS_KEY, secret_access_key=SECRET_KEY)
 
 
+def _unreachable_s3() -> tuple[S3Store, int]:
+    """An S3 store on a loopback port nothing listens on (and that port)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    return S3Store("tremor", "", endpoint_url=f"http://127.0.0.1:{port}",
+                   access_key_id=ACCESS_KEY, secret_access_key=SECRET_KEY, timeout_s=2), port
+
+
 def _damage(store: ObjectStore, sha256: str, data: bytes) -> None:
     """Replace the stored bytes behind the store's back (a disk or a bucket gone bad)."""
     if isinstance(store, LocalStore):
@@ -134,14 +145,8 @@ def test_a_streamed_part_is_stored_whole_or_not_at_all(store: ObjectStore) -> No
     store.delete_parts(upload_id)
 
 
-def test_a_streamed_part_to_an_unreachable_store_fails_the_writer(tmp_path: Path) -> None:
-    import socket
-
-    with socket.socket() as s:  # a port nothing listens on
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    store = S3Store("tremor", "", endpoint_url=f"http://127.0.0.1:{port}",
-                    access_key_id=ACCESS_KEY, secret_access_key=SECRET_KEY, timeout_s=2)
+def test_a_streamed_part_to_an_unreachable_store_fails_the_writer() -> None:
+    store, _ = _unreachable_s3()
     buffer = b"x" * (1 << 20)
     stream = store.open_part("uploads/u/0", 64 * len(buffer), _sha(b"whatever"))
     with pytest.raises(StoreUnavailable):  # raised by a write, not left blocked
@@ -169,13 +174,7 @@ def test_start_up_check_names_what_is_wrong_in_one_line(s3_server, tmp_path: Pat
 
 
 def test_an_unreachable_store_is_unavailable_not_an_error(tmp_path: Path) -> None:
-    import socket
-
-    with socket.socket() as s:  # a port nothing listens on
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    store = S3Store("tremor", "", endpoint_url=f"http://127.0.0.1:{port}",
-                    access_key_id=ACCESS_KEY, secret_access_key=SECRET_KEY, timeout_s=2)
+    store, port = _unreachable_s3()
     src = tmp_path / "x.bin"
     src.write_bytes(b"x")
     with pytest.raises(StoreUnavailable) as info:
