@@ -319,6 +319,60 @@ def _tone_floor_sigma(grid: _Grid, frequency_hz: np.ndarray) -> np.ndarray:
     return np.sqrt(np.maximum(grid.log_variance * np.einsum("mi,mij,mj->m", d, cov, d), 0.0))
 
 
+#: A bin next to the excluded ones is the tremor's too when it stands above the floor by
+#: more than noise does with probability :data:`WINDOW_FALSE_ALARM`: a periodogram bin of
+#: noise over its PSD is exponential, ``P(E > q) = exp(-q)``, so ``q = -ln 0.05 = 3.0``.
+SKIRT_RATIO = -math.log(WINDOW_FALSE_ALARM)
+#: Harmonics of a detected tremor whose lobes are left out of the floor carried for
+#: limits: a tremor is periodic, not sinusoidal, and its 2nd and 3rd harmonics are the
+#: ones a 1-10 Hz band holds for a tremor of 3 Hz or more.
+FLOOR_HARMONICS = (2, 3)
+
+
+def _tremor_free_coef(grid: _Grid, x: np.ndarray, peak: int) -> np.ndarray:
+    """The floor of one window with a detected tremor at scan point ``peak``, fitted
+    without the bins the tremor's own power stands in: the main lobes (``± 2 / T``) of
+    the tremor and of each harmonic (:data:`FLOOR_HARMONICS`) whose nearest bin stands
+    more than :data:`SKIRT_RATIO` times above the floor fitted without the tremor's
+    lobe (one that does not would only cost the fit its bins), and, bin by bin, each
+    bin next to those left out that stands that high above the floor refitted without
+    them (a real tremor's frequency and amplitude wander, and a strong one's taper
+    leakage, reach beyond the main lobe).
+    At least :data:`MIN_FLOOR_BINS` bins are kept (a harmonic or a step that would leave
+    fewer is not taken); where the kept bins do not reach an end of the search band the
+    floor is a straight power law, as for a candidate at an edge (step 3)."""
+    spec = np.fft.rfft((x - x.mean()) * grid.window, n=grid.nfft)
+    power = grid.density * np.abs(spec[grid.bin_index]) ** 2
+    y = np.log(np.maximum(power / grid.bin_gain2, np.finfo(float).tiny))
+    half_hz = MAIN_LOBE_BINS / grid.duration_s + 1e-9
+    f0 = float(grid.scan_hz[peak])
+    out = np.abs(grid.bin_hz - f0) <= half_hz
+
+    def refit() -> tuple[np.ndarray, np.ndarray]:
+        """The floor without the bins left out, and the bins standing above it."""
+        kept = grid.bin_hz[~out]
+        # Beyond the kept bins a straight power law, as for a candidate at an edge.
+        linear = np.array([kept[0] > grid.search_hz[0] or kept[-1] < grid.search_hz[1]])
+        coef = _fit(grid, y[None, :], (~out).astype(float)[None, :], linear)[0][0]
+        return coef, y - (grid.design_bins @ coef + _EULER_GAMMA) > math.log(SKIRT_RATIO)
+
+    _, above = refit()
+    for k in FLOOR_HARMONICS:
+        lobe = np.abs(grid.bin_hz - k * f0) <= half_hz
+        nearest = int(np.argmin(np.abs(grid.bin_hz - k * f0)))
+        if (lobe[nearest] and above[nearest]
+                and np.count_nonzero(~(out | lobe)) >= MIN_FLOOR_BINS):
+            out |= lobe
+    while True:
+        coef, above = refit()
+        # The kept bins next to a left-out one.
+        edge = ~out & (np.r_[out[1:], False] | np.r_[False, out[:-1]])
+        grow = edge & above
+        if not grow.any() or np.count_nonzero(~(out | grow)) < MIN_FLOOR_BINS:
+            return coef
+        out |= grow
+
+
 def _scan(grid: _Grid, x: np.ndarray) -> _Scan:
     """The most significant local maximum of spectrum over floor, for each row of ``x``.
 
@@ -609,10 +663,11 @@ def detect_tone(filtered_mm: np.ndarray, fs_hz: float, search_hz: tuple[float, f
     detected = peak >= 0 and float(result.statistic[0]) <= log_threshold
     # The floor carried for limits: without a detected peak the fit to every bin (the
     # fit without the most significant bump's lobe reads noise 30 % low, a selection
-    # bias: tests/analysis/test_detection.py); with one, the fit without its lobe.
+    # bias: tests/analysis/test_detection.py); with one, the fit without the bins the
+    # detected tremor's own power stands in (:func:`_tremor_free_coef`).
     # Its error is the one a test of a tone there would have (the floor refitted
     # without that tone's lobe).
-    carried = coef if detected else result.coef_all[0]
+    carried = _tremor_free_coef(grid, x, peak) if detected else result.coef_all[0]
     d_grid = np.vander(np.log(grid_hz) - centre, FLOOR_DEGREE + 1)
     floors = np.exp(d_grid @ carried + _EULER_GAMMA)
     sigmas = _tone_floor_sigma(grid, grid_hz)
