@@ -45,7 +45,9 @@ falling steeply with frequency for twice-integrated acceleration. The test:
    tests/analysis/test_detection.py), so the limit errs on the safe side. The window's limit is the
    peak-to-peak detected with probability :data:`DETECTION_PROBABILITY` at the search
    band's least sensitive frequency; :class:`Detection` also carries the floor on a grid
-   of the search band so that a session can compute its own limit
+   of the search band so that a session can compute its own limit (for a window with a
+   detected tremor, fitted without the bins the tremor's own power stands in:
+   its lobe, its harmonics' and its skirts, :func:`_tremor_free_coef`)
    (:mod:`app.analysis.verdict`).
 
 All constants are first principles or chosen on synthetic noise; none on recordings.

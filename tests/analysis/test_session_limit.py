@@ -25,7 +25,6 @@ def _worst_sigma(windows, lo_hz: float, hi_hz: float) -> float:
                if lo_hz - 1e-9 <= f <= hi_hz + 1e-9)
 
 
-@pytest.mark.slow  # two 60 s sessions per case through the window test: about 5 s
 @pytest.mark.parametrize(("tone_hz", "seed"), [(5.0, 3), (7.0, 5)])
 def test_a_detected_tremor_does_not_raise_the_limit(tone_hz, seed):
     """60 s of white noise, then the same noise with the phantom's modulated tremor (2nd
