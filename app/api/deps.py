@@ -49,6 +49,12 @@ __all__ = [
 
 SessionDep = Annotated[Session, Depends(get_db, scope="function")]
 
+#: Where :func:`allow` leaves the admitted principal on ``request.state`` (for the
+#: refusals :mod:`app.api.refusals` records after the route).
+ADMITTED_PRINCIPAL = "audit_principal"
+#: The attribute naming an audited dependency's action (read by :mod:`app.api.refusals`).
+AUDIT_ACTION = "audit_action"
+
 
 def get_settings_dep(request: Request) -> Settings:
     return request.app.state.settings
@@ -89,6 +95,14 @@ def _principal(request: Request, db: Session, settings: Settings) -> Principal:
     return authenticate(db, settings, token)
 
 
+def bearer_principal(request: Request, db: Session) -> Principal | None:
+    """Whoever the request's bearer token names, or ``None`` (no or an invalid token)."""
+    try:
+        return _principal(request, db, request.app.state.settings)
+    except AppError:
+        return None
+
+
 def get_principal(
     request: Request, db: SessionDep, settings: SettingsDep,
     _user_token: Annotated[str | None, Depends(_oauth2)] = None,
@@ -124,6 +138,8 @@ def _admitted(request: Request, db: Session, settings: Settings, roles: tuple[Ro
                          patient_id=_path_uuid(request, "patient_id"),
                          session_id=_path_uuid(request, "session_id"), detail=str(exc))
         raise
+    if audit_action is not None:
+        setattr(request.state, ADMITTED_PRINCIPAL, principal)
     return principal
 
 
@@ -146,6 +162,7 @@ def allow(*roles: RoleName, audit_action: str | None = None) -> Callable[..., Pr
         return _admitted(request, db, settings, roles, audit_action)
 
     dependency.__name__ = f"allow_{'_'.join(str(r) for r in roles)}"
+    setattr(dependency, AUDIT_ACTION, audit_action)
     return dependency
 
 
@@ -164,6 +181,7 @@ def _audited(action: str, roles: tuple[RoleName, ...]) -> Callable[..., Iterator
             raise
 
     dependency.__name__ = f"audited_{action.replace('.', '_')}"
+    setattr(dependency, AUDIT_ACTION, action)
     return dependency
 
 

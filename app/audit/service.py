@@ -28,6 +28,10 @@ from app.models import ActorType, AuditEvent, Outcome, utcnow
 
 log = logging.getLogger(__name__)
 
+#: The flag on ``request.state`` saying that the request's refusal is recorded (read by
+#: :mod:`app.api.refusals`, which records the refusals no route did).
+REFUSAL_RECORDED = "audit_refusal_recorded"
+
 #: Longest ``detail`` kept (the column's size).
 MAX_DETAIL_CHARS = 500
 
@@ -80,6 +84,9 @@ def record_event(
         db.add(event_row)
     else:
         write_after_transaction(db, event_row)
+        state = getattr(request, "state", None)
+        if state is not None:
+            setattr(state, REFUSAL_RECORDED, True)
     return event_row
 
 

@@ -114,7 +114,8 @@ def test_reprocess_creates_one_new_run_and_the_report_follows_the_latest(
                            headers=actors.headers("clinician"))
     assert first_run.json()["methods"]["poff"]["summary"]["dominant_frequency_hz"] == 5.0
     assert [o for o, *_ in _events(factory, "session.reprocess")] == [
-        Outcome.denied, Outcome.allowed, Outcome.allowed, Outcome.denied, Outcome.not_found]
+        Outcome.denied, Outcome.allowed, Outcome.allowed, Outcome.denied, Outcome.not_found,
+        Outcome.denied]  # the last: the 422
 
 
 def test_history_per_limb_and_method_with_ground_truth_researchers_refused(

@@ -141,7 +141,10 @@ def test_notes_keep_every_version_and_every_write_is_audited(
     assert [v["text"] for v in notes[0]["versions"]] == ["first look: tremor at rest",
                                                          "tremor at rest, 5 Hz"]
     assert _n_note_rows(app) == 2  # nothing overwritten
-    assert [e.detail for e in _events(app, "note.add")] == [f"note {note_id} version 1"]
+    added = _events(app, "note.add")
+    assert [e.detail for e in added if e.outcome is Outcome.allowed] == [
+        f"note {note_id} version 1"]
+    assert [e.detail[:4] for e in added if e.outcome is Outcome.denied] == ["422:"] * 2
     assert [e.detail for e in _events(app, "note.edit")] == [f"note {note_id} version 2"]
     # the other site sees neither the session nor its notes
     other = actors.headers("clinician_other_site")

@@ -539,6 +539,56 @@ def test_every_read_of_admin_data_and_of_the_log_is_audited(
         (Outcome.denied, None)]
 
 
+@pytest.mark.parametrize(("who", "method", "url", "kwargs", "action"), [
+    ("researcher", "get", "/api/v1/research/sessions", {"params": {"limit": "many"}},
+     "research.sessions"),
+    # refused after the route recorded "allowed" (rolled back with the request)
+    ("researcher", "get", "/api/v1/research/sessions", {"params": {"format": "csv",
+                                                                    "limit": "5"}},
+     "research.sessions"),
+    ("researcher", "get", "/api/v1/research/agreement", {"params": {"method": "nope"}},
+     "research.agreement"),
+    ("admin", "get", "/api/v1/audit", {"params": {"limit": "0"}}, "audit.read"),
+    ("admin", "post", "/api/v1/admin/users", {"json": {"email": "x"}}, "admin.user.create"),
+    # a body that is not JSON is refused before any dependency runs
+    ("admin", "post", "/api/v1/admin/users", {"content": b"{", "headers": {
+        "Content-Type": "application/json"}}, "admin.user.create"),
+    ("admin", "patch", "/api/v1/admin/stations/{station}", {"json": {"is_active": 0}},
+     "admin.station.update"),
+])
+def test_every_422_on_admin_audit_and_research_routes_is_audited(
+        app: FastAPI, client: TestClient, actors: Actors, who: str, method: str, url: str,
+        kwargs: dict, action: str) -> None:
+    kwargs = dict(kwargs)
+    headers = actors.headers(who) | kwargs.pop("headers", {})
+    answer = client.request(method, url.format(station=actors.station.id), headers=headers,
+                            **kwargs)
+    assert answer.status_code == 422, answer.text
+    events = _events(app, action=action)
+    assert [(e.outcome, e.actor_id) for e in events] == [
+        (Outcome.denied, actors.users[who].id)], [(e.outcome, e.detail) for e in events]
+    assert events[0].detail.startswith("422: ")
+
+
+def test_tus_upload_creation_is_audited(app: FastAPI, client: TestClient,
+                                        actors: Actors) -> None:
+    tus = {"Tus-Resumable": "1.0.0"}
+    created = client.post("/api/v1/uploads/", headers=actors.headers("station") | tus | {
+        "Upload-Length": "1000"})
+    assert created.status_code == 201, created.text
+    empty = client.post("/api/v1/uploads/", headers=actors.headers("station") | tus | {
+        "Upload-Length": "0"})
+    assert empty.status_code == 400
+    assert client.post("/api/v1/uploads/", headers=actors.headers("clinician") | tus | {
+        "Upload-Length": "1000"}).status_code == 403
+    upload_id = created.headers["Location"].rsplit("/", 1)[1]
+    events = _events(app, action="session.upload")
+    assert [(e.outcome, e.actor_id) for e in events] == [
+        (Outcome.allowed, actors.station.id), (Outcome.denied, actors.station.id),
+        (Outcome.denied, actors.users["clinician"].id)]
+    assert upload_id in events[0].detail and "1000 bytes" in events[0].detail
+
+
 # =========================================================================== 9. leftovers
 def test_an_embedded_restart_requeues_its_own_sessions_at_once(tmp_path: Path) -> None:
     """A session queued a moment before the process died (``kill -9``): the next start's

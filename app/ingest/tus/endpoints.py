@@ -73,7 +73,7 @@ log = logging.getLogger(__name__)
 router = APIRouter(prefix="/uploads", tags=["uploads"], responses=PROBLEM_RESPONSES)
 
 StationUploader = Annotated[Principal, Depends(allow(STATION))]
-#: A creation is audited when it names a session already stored (or is refused).
+#: Every creation is audited, its refusals (401, 403, 400, 413, ...) included.
 UploadCreator = Annotated[AuditedAccess, audited("session.upload", STATION)]
 #: Declared after the principal, so that credentials are checked first (401/403).
 TusResumable = Annotated[None, Depends(require_tus_resumable)]
@@ -168,7 +168,10 @@ def upload_create(request: Request, settings: SettingsDep, access: UploadCreator
     upload = create_upload(db, principal.id, length, header.strip(), metadata, **outcome)
     if existing is not None:
         access.allowed(patient_id=existing.patient_id, session_id=existing.id,
-                       detail="duplicate upload announced by its sha256 (tus creation)")
+                       detail=f"upload {upload.id}: duplicate upload announced by its sha256 "
+                              "(tus creation)")
+    else:
+        access.allowed(detail=f"upload {upload.id} created: {length} bytes (tus creation)")
     location = f"{request.url.path.rstrip('/')}/{upload.id}"
     headers = upload_headers(upload)
     if existing is not None:
