@@ -222,9 +222,29 @@ class WindowRow(BaseModel):
     flags: list[str]
 
 
+class RunFacts(BaseModel):
+    """Who asked for a run and with which parameters (empty: the defaults)."""
+
+    run_number: int
+    algorithm_version: str
+    #: The run the report, history, trends and research rows read by default.
+    clinical: bool
+    #: The analysis parameters that differ from the defaults, by name.
+    changed_parameters: dict[str, object] = {}
+    #: e.g. "Dr A. Example (owner)"; ``None``: the upload's own analysis.
+    requested_by: str | None = None
+    finished_at: datetime
+    #: The run's clinical headline (another run of the session than the one shown).
+    headline: Headline | None = None
+    #: In words, e.g. "Run 2 (band_hz 9.5-10.0, asked by ...): not the clinical run."
+    words: str
+
+
 class ReportView(BaseModel):
     run_number: int
     algorithm_version: str
+    #: The shown run: its parameters and who asked.
+    run: RunFacts | None = None
     facts: dict[str, object]
     summary: list[MethodSummaryRow]
     #: The clinical method's headline for the session's limb and task.
@@ -254,6 +274,10 @@ class SessionPage(BaseModel):
     acknowledged_at: datetime | None = None
     #: Since the patient's last comparable session (same limb, task, medication state).
     change: ChangeView | None = None
+    #: The session's other runs (not the one shown), newest first.
+    other_runs: list[RunFacts] = []
+    #: Whether the caller may promote another run to the clinical one.
+    may_promote: bool = False
 
 
 class NoteText(BaseModel):

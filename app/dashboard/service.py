@@ -33,6 +33,7 @@ from app.dashboard.schemas import (
     PatientPage,
     PatientRow,
     ReportView,
+    RunFacts,
     SessionContext,
     SessionPage,
     SessionRow,
@@ -49,8 +50,9 @@ from app.dashboard.wording import (
     window_flags_in_words,
 )
 from app.models import Patient, RecordingSession, SessionStatus
-from app.models.analysis import SessionSummary
+from app.models.analysis import AnalysisRun, SessionSummary
 from app.patients import repository as patients
+from app.pipeline import clinical_run as clinical_runs
 from app.pipeline import repository as pipeline
 
 #: The figures of a session report, by name (one builder each, in :mod:`app.dashboard.figures`).
@@ -274,11 +276,12 @@ def session_figures_json(session_id: uuid.UUID, run_number: int, report: Report)
 
 def session_report(db: Session, principal: Principal, session_id: uuid.UUID
                    ) -> tuple[RecordingSession, Report | None, int | None] | None:
-    """The session (scoped), its latest report (``None`` until analysed) and the run number."""
+    """The session (scoped), its clinical run's report (``None`` until analysed) and the
+    run number."""
     session = patients.get_session(db, principal, session_id)
     if session is None:
         return None
-    run = pipeline.run_report(db, session.id, None)
+    run = clinical_runs.clinical_run(db, session.id)
     if run is None:
         return session, None, None
     report = pipeline.served_report(run)  # None while an older-schema run is reprocessed
@@ -301,6 +304,32 @@ def patient_readings(db: Session, patient_id: uuid.UUID) -> list[reading.Reading
     return [reading.reading_of_row(row, task=task, pose=pose, medication_state=medication)
             for row, task, pose, medication
             in repository.clinical_rows(db, [patient_id], clinical().name)]
+
+
+def parameters_in_words(changed: dict[str, object]) -> str:
+    """e.g. "band_hz 9.5-10.0, window_s 8.0" (the names as the API takes them)."""
+    def value(v: object) -> str:
+        return "-".join(str(x) for x in v) if isinstance(v, list | tuple) else str(v)
+
+    return ", ".join(f"{name} {value(v)}" for name, v in changed.items())
+
+
+def run_facts(db: Session, run: AnalysisRun, clinical: bool,
+              session: RecordingSession | None = None) -> RunFacts:
+    """Who asked for ``run`` and its parameters, in words; with ``session`` its headline."""
+    changed = clinical_runs.changed_parameters(run.parameters)
+    asked = clinical_runs.requester_words(clinical_runs.requested_by(db, run))
+    words = f"Run {run.run_number}: " + (
+        f"other parameters than the defaults ({parameters_in_words(changed)})" if changed
+        else "the default parameters")
+    words += f", asked for by {asked}" if asked else ", the upload's analysis"
+    words += ". The clinical run." if clinical else ". Not the clinical run."
+    report = pipeline.served_report(run) if session is not None else None
+    headline = (reading.headline(session_reading(session, report), limb_label(session.limb))
+                if session is not None and report is not None else None)
+    return RunFacts(run_number=run.run_number, algorithm_version=run.algorithm_version,
+                    clinical=clinical, changed_parameters=changed, requested_by=asked,
+                    finished_at=run.finished_at, headline=headline, words=words)
 
 
 def _report_view(report: Report, run_number: int,
@@ -342,6 +371,13 @@ def session_page(db: Session, principal: Principal, session_id: uuid.UUID) -> Se
     patient = db.get(Patient, session.patient_id)
     assert patient is not None
     status = SessionStatus(session.status)
+    view = _report_view(report, run_number or 0, session) if report is not None else None
+    runs = [r for r, _ in pipeline.runs_of(db, session.id)]
+    shown = next((r for r in runs if r.run_number == run_number), None)
+    if view is not None and shown is not None:
+        view.run = run_facts(db, shown, clinical=True)
+    others = [run_facts(db, r, clinical=False, session=session)
+              for r in reversed(runs) if shown is None or r.id != shown.id]
     return SessionPage(
         id=session.id, patient_id=patient.id, external_id=patient.external_id,
         acquired_at=session.acquired_at, limb=session.limb, limb_label=limb_label(session.limb),
@@ -349,10 +385,13 @@ def session_page(db: Session, principal: Principal, session_id: uuid.UUID) -> Se
         status_words=_session_words(session),
         stage=session.stage, progress_pct=session.progress_pct, error=session.error,
         failure_words=failure_in_words(session.error) if status is SessionStatus.failed else None,
-        report=_report_view(report, run_number or 0, session) if report is not None else None,
+        report=view,
         context=context_of(session), operator_notes=session.operator_notes,
         acknowledged_at=session.acknowledged_at,
         change=_change_of(db, session, report),
+        other_runs=others,
+        may_promote=bool(others) and clinical_runs.may_change_clinical_results(
+            db, principal, session.patient_id),
     )
 
 

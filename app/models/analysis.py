@@ -108,7 +108,8 @@ class AnalysisRun(UUIDPk, Base):
     request_id: Mapped[uuid.UUID] = mapped_column(
         ForeignKey("processing_requests.id", ondelete="CASCADE")
     )
-    #: 1, 2, ... within the session; the report shows the highest unless asked.
+    #: 1, 2, ... within the session; the report shows the clinical run unless asked
+    #: (:mod:`app.pipeline.clinical_run`).
     run_number: Mapped[int] = mapped_column(Integer)
     bundle_sha256: Mapped[str] = mapped_column(String(64))
     algorithm_version: Mapped[str] = mapped_column(String(64))
@@ -156,8 +157,9 @@ class AnalysisWindow(Base):
 class SessionSummary(Base):
     """Per-method session summary of one run: the rows the patient history reads.
 
-    ``current`` is true for the latest run of the session only (set in the store
-    transaction), so a reprocessed session appears once in the history.
+    ``current`` is true for the session's clinical run only (set in the store
+    transaction, or by a promotion: :mod:`app.pipeline.clinical_run`), so a
+    reprocessed session appears once in the history.
     """
 
     __tablename__ = "session_summaries"

@@ -11,21 +11,21 @@ import uuid
 from datetime import UTC, datetime
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, Query, Request, Response, status
+from fastapi import APIRouter, Body, Path, Query, Request, Response, status
 from pydantic import BaseModel
 from sqlalchemy import Select, false, select
 
 from app.analysis.method_names import REFERENCE_METHOD
-from app.analysis.report import AnalysisParameters, Report
+from app.analysis.report import Report
 from app.api.deps import STATION, SettingsDep, audited
 from app.audit.service import AuditedAccess
 from app.auth.principal import Principal
 from app.core.db import after_commit
-from app.core.errors import PROBLEM_RESPONSES, Conflict, Forbidden
+from app.core.errors import PROBLEM_RESPONSES, Conflict, Forbidden, problem_responses
 from app.core.limits import MAX_INT32
-from app.models import Patient, RecordingSession, Role, SessionStatus, Site
+from app.models import Patient, RecordingSession, Role, SessionStatus
 from app.patients import repository as patients
-from app.pipeline import repository
+from app.pipeline import clinical_run, repository
 from app.pipeline.handoff import hand_off
 from app.pipeline.history_csv import history_csv
 from app.pipeline.requests import create_reprocess_request
@@ -48,6 +48,7 @@ router = APIRouter(tags=["pipeline"], responses=PROBLEM_RESPONSES)
 READERS = (Role.clinician,)
 Reprocessor = Annotated[AuditedAccess, audited("session.reprocess", Role.clinician, Role.admin,
                                                Role.owner)]
+Promoter = Annotated[AuditedAccess, audited("session.promote", Role.clinician, Role.owner)]
 RunsReader = Annotated[AuditedAccess, audited("session.runs", *READERS)]
 ReportReader = Annotated[AuditedAccess, audited("session.report", *READERS)]
 HistoryReader = Annotated[AuditedAccess, audited("patient.history", *READERS)]
@@ -96,18 +97,11 @@ def _session_or_404(access: AuditedAccess, session_id: uuid.UUID,
 def _may_change_parameters(access: AuditedAccess, session: RecordingSession) -> None:
     """403 unless the caller is the owner or the designated clinician of the session's
     site (still an active clinician there)."""
-    principal = access.principal
-    if principal.role is Role.owner:
-        return
-    site = access.db.scalar(select(Site).join(Patient, Patient.site_id == Site.id)
-                            .where(Patient.id == session.patient_id))
-    user = principal.user
-    if (site is not None and user is not None and principal.role is Role.clinician
-            and site.designated_clinician_id == user.id and user.site_id == site.id
-            and user.is_active):
-        return
-    raise Forbidden("reprocessing with other than the default parameters is for the owner "
-                    "and the site's designated clinician")
+    if not clinical_run.may_change_clinical_results(access.db, access.principal,
+                                                    session.patient_id):
+        raise Forbidden("reprocessing with other than the default parameters, and choosing "
+                        "the clinical run, is for the owner and the site's designated "
+                        "clinician")
 
 
 @router.post("/sessions/{session_id}/reprocess", status_code=status.HTTP_202_ACCEPTED,
@@ -120,12 +114,13 @@ def reprocess_session(
 
     With the default parameters: clinicians, the site's admin and the owner. With
     other parameters (they change what the clinician reads): the owner and the site's
-    designated clinician only (403 otherwise). The report keeps showing the latest
-    finished run until the new one is stored.
+    designated clinician only (403 otherwise). The report keeps showing the clinical
+    run until the new one is stored; a run with other parameters becomes the clinical
+    one only when promoted (``POST /sessions/{id}/runs/{run}/promote``).
     """
     session = _session_or_404(access, session_id, reprocessable_sessions(access.principal))
     parameters = body.parameters.model_dump(mode="json") if body and body.parameters else None
-    if parameters is not None and parameters != AnalysisParameters().model_dump(mode="json"):
+    if clinical_run.changed_parameters(parameters):
         _may_change_parameters(access, session)
     req, created = create_reprocess_request(access.db, session.id,
                                             requested_by=access.principal.id,
@@ -142,13 +137,25 @@ def reprocess_session(
 
 @router.get("/sessions/{session_id}/runs", response_model=RunsOut)
 def list_runs(session_id: uuid.UUID, access: RunsReader) -> RunsOut:
-    """The session's stored runs (oldest first) and its requests without a run."""
+    """The session's stored runs (oldest first, ``clinical``: the one the report serves by
+    default, with who asked and the parameters that differ from the defaults) and its
+    requests without a run."""
     session = _session_or_404(access, session_id)
+    access.allowed(patient_id=session.patient_id, session_id=session.id)
+    return _runs_out(access, session)
+
+
+def _runs_out(access: AuditedAccess, session: RecordingSession) -> RunsOut:
     db, who = access.db, access.identified
+    clinical = clinical_run.clinical_run(db, session.id)
     runs = [
         RunOut(id=run.id, run_number=run.run_number, request_id=run.request_id, reason=reason,
                algorithm_version=run.algorithm_version, bundle_sha256=run.bundle_sha256,
                parameters=run.parameters, timings_s=run.timings_s,
+               clinical=clinical is not None and run.id == clinical.id,
+               changed_parameters=clinical_run.changed_parameters(run.parameters),
+               requested_by_id=requester.id if (requester := clinical_run.requested_by(
+                   db, run)) is not None and who else None,
                finished_at=run.finished_at if who else None,
                finished_on=run.finished_at.astimezone(UTC).date())
         for run, reason in repository.runs_of(db, session.id)
@@ -158,8 +165,35 @@ def list_runs(session_id: uuid.UUID, access: RunsReader) -> RunsOut:
                    interruptions=r.interruptions)
         for r in repository.open_requests(db, session.id)
     ]
-    access.allowed(patient_id=session.patient_id, session_id=session.id)
     return RunsOut(session_id=session.id, status=session.status, runs=runs, requests=requests)
+
+
+@router.post("/sessions/{session_id}/runs/{run_number}/promote", response_model=RunsOut,
+             responses=problem_responses(409))
+def promote_run(session_id: uuid.UUID, run_number: Annotated[int, Path(ge=1, le=MAX_INT32)],
+                access: Promoter) -> RunsOut:
+    """Make run ``run_number`` the session's clinical run: the report, the history, the
+    trends and the research rows then read it. The owner and the site's designated
+    clinician only (403 otherwise); 409 for a run of an older report schema."""
+    session = _session_or_404(access, session_id)
+    run = repository.run_report(access.db, session.id, run_number)
+    if run is None:
+        raise access.not_found(f"session {session_id} has no run {run_number}",
+                               patient_id=session.patient_id, session_id=session.id,
+                               detail=f"run {run_number}")
+    _may_change_parameters(access, session)
+    if repository.served_report(run) is None:
+        raise Conflict(f"run {run_number} was computed under an older report schema")
+    before = clinical_run.clinical_run(access.db, session.id)
+    changed = clinical_run.promote(access.db, run)
+    access.allowed(patient_id=session.patient_id, session_id=session.id, target_id=run.id,
+                   detail=f"run {run_number}" + ("" if changed else " (already clinical)"),
+                   changes={"before": {"run": before.run_number if before else None},
+                            "after": {"run": run_number,
+                                      "parameters": clinical_run.changed_parameters(
+                                          run.parameters)}})
+    access.db.flush()
+    return _runs_out(access, session)
 
 
 @router.get("/sessions/{session_id}/report", response_model=Report)
@@ -168,9 +202,11 @@ def read_report(
     run: Annotated[int | None, Query(ge=1, le=MAX_INT32,
                                      description="run number (default: the latest)")] = None,
 ) -> Report:
-    """The analysis report of the latest run, or of run ``run``."""
+    """The analysis report of the session's clinical run (the latest of the default
+    parameters, unless another was promoted), or of run ``run``."""
     session = _session_or_404(access, session_id)
-    stored = repository.run_report(access.db, session.id, run)
+    stored = (clinical_run.clinical_run(access.db, session.id) if run is None
+              else repository.run_report(access.db, session.id, run))
     if stored is None:
         state = session.status.value + (f": {session.error}" if session.error else "")
         raise access.not_found(f"session {session_id} has no run {run}" if run is not None
@@ -202,7 +238,7 @@ def read_result(session_id: uuid.UUID, access: ResultReader, request: Request) -
                                .where(RecordingSession.id == session_id))
     if session is None:
         raise access.not_found(f"no session {session_id}", session_id=session_id)
-    stored = repository.run_report(access.db, session.id, None)
+    stored = clinical_run.clinical_run(access.db, session.id)
     report = repository.served_report(stored) if stored is not None else None
     url = f"{str(request.base_url).rstrip('/')}/sessions/{session.id}"  # the dashboard's page
     access.allowed(patient_id=session.patient_id, session_id=session.id,

@@ -41,6 +41,12 @@ class RunOut(BaseModel):
     bundle_sha256: str
     parameters: dict[str, Any]
     timings_s: dict[str, Any]
+    #: The run the report serves by default (the history and research rows read it).
+    clinical: bool = False
+    #: ``parameters`` that differ from the defaults (empty: the default analysis).
+    changed_parameters: dict[str, Any] = {}
+    #: The user who asked for the run (clinicians; ``None``: the upload's analysis).
+    requested_by_id: uuid.UUID | None = None
     finished_at: datetime | None = None  # clinicians
     finished_on: date
 

@@ -24,6 +24,7 @@ from app.models.analysis import (
     AnalysisWindow,
     SessionSummary,
 )
+from app.pipeline.clinical_run import becomes_clinical
 
 
 @dataclass(frozen=True)
@@ -94,6 +95,7 @@ def write_run(
                RecordingSession.acquired_at, RecordingSession.bundle_sha256)
         .where(RecordingSession.id == session_id)
     ).one()
+    clinical = becomes_clinical(db, session_id, parameters)
     run_number = 1 + (db.scalar(
         select(func.max(AnalysisRun.run_number)).where(AnalysisRun.session_id == session_id)
     ) or 0)
@@ -114,15 +116,17 @@ def write_run(
         summaries.append({
             "run_id": run.id, "session_id": session_id, "patient_id": sess.patient_id,
             "limb": sess.limb, "method": method, "acquired_at": sess.acquired_at,
-            "current": True, **_summary_columns(result),
+            "current": clinical, **_summary_columns(result),
         })
     if windows:
         db.execute(insert(AnalysisWindow), windows)
-    # Only the latest run of a session shows in the patient history.
-    db.execute(
-        update(SessionSummary).where(SessionSummary.session_id == session_id)
-        .values(current=False).execution_options(synchronize_session=False)
-    )
+    # Only the clinical run of a session shows in the patient history (app.pipeline
+    # .clinical_run): the latest run of default parameters unless another is promoted.
+    if clinical:
+        db.execute(
+            update(SessionSummary).where(SessionSummary.session_id == session_id)
+            .values(current=False).execution_options(synchronize_session=False)
+        )
     if summaries:
         db.execute(insert(SessionSummary), summaries)
     if report.alignment is not None:

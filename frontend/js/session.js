@@ -186,10 +186,40 @@ async function showRatings(s) {
   }));
 }
 
+// The shown run (parameters, who asked) and the session's other runs; the owner and
+// the site's designated clinician may promote one of them to the clinical run.
+function showRuns(s) {
+  document.getElementById("run-facts").textContent = s.report.run ? s.report.run.words : "";
+  const status = document.getElementById("promote-status");
+  document.getElementById("other-runs").replaceChildren(...s.other_runs.map((run) => {
+    const item = el("li", { "data-run": String(run.run_number) }, run.words,
+      run.headline ? el("span", { class: "muted" }, ` ${run.headline.sentence}`) : "");
+    if (s.may_promote) {
+      const button = el("button", { type: "button", class: "secondary no-print promote",
+                                    "data-run": String(run.run_number) },
+        `Promote run ${run.run_number} to clinical run`);
+      button.addEventListener("click", async () => {
+        button.disabled = true;
+        try {
+          await api(`/api/v1/sessions/${sessionId}/runs/${run.run_number}/promote`, { method: "POST" });
+          status.textContent = `Run ${run.run_number} is the clinical run.`;
+          await load();
+        } catch (e) {
+          button.disabled = false;
+          showError(status, e);
+        }
+      });
+      item.append(" ", button);
+    }
+    return item;
+  }));
+}
+
 async function showReport(s) {
   const r = s.report;
   report.hidden = false;
   showHeadline(s);
+  showRuns(s);
   const ratings = showRatings(s);
   ratings.catch(() => {});  // reported where it is awaited, below
   summaryTable(r.summary);

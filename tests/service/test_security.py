@@ -8,9 +8,11 @@ on SQLite and PostgreSQL where a database is involved.
 3. sign-in throttling that cannot lock a known device out, and that checks at most the
    limit of passwords under a concurrent burst;
 4. reprocessing with other parameters: the owner or the site's designated clinician;
+   such a run named on the report, clinical only once promoted;
 5. NUL and control characters refused (422) in every text input;
 6. the audit table append-only in the database;
-7. every admin and audit read, and its refusals, audited;
+7. every admin and audit read, and its refusals (401, 403, 422), audited; tus
+   creation audited;
 9. an embedded restart that requeues at once;
 10. bidirectional controls refused in identifiers;
 11. booleans and dates that refuse numbers.
@@ -344,6 +346,89 @@ def test_only_the_owner_designates_an_active_clinician_of_the_site(
     _designate(client, actors, "clinician")
     renamed = client.patch(url, headers=actors.headers("owner"), json={"name": "Site A2"})
     assert renamed.json()["designated_clinician_id"] == clinician  # absent: unchanged
+    _designate(client, actors, None)
+
+
+def _store_run(app: FastAPI, request_id: uuid.UUID, report) -> None:
+    """Store ``report`` as the run of ``request_id`` through the real lease and store path."""
+    from app.pipeline.config import PipelineSettings
+    from app.pipeline.run import Run
+
+    run = Run.claim(app.state.sessionmaker, request_id, f"test/{uuid.uuid4().hex}",
+                    PipelineSettings())
+    assert run.held
+    run.store(report, report.parameters.model_dump(mode="json"), {})
+
+
+def test_a_run_with_other_parameters_is_named_and_clinical_only_once_promoted(
+        app: FastAPI, client: TestClient, actors: Actors, patient_data: PatientData) -> None:
+    """The site admin's case: a band of 9.5-10 Hz asked for by the owner is stored as
+    run 2; the clinician keeps reading run 1 (5 Hz), the page names run 2's parameters
+    and who asked, and only the owner or the designated clinician makes it clinical."""
+    from app.analysis.report import AnalysisParameters
+    from tests.pipeline.helpers import small_report, store_report
+
+    session_id = patient_data.session_a.id
+    store_report(app.state.sessionmaker, session_id, small_report(freq_hz=5.0))
+    asked = client.post(f"/api/v1/sessions/{session_id}/reprocess", json=BAND,
+                        headers=actors.headers("owner"))
+    assert asked.status_code == 202, asked.text
+    banded = small_report(freq_hz=9.75)
+    banded = banded.model_copy(update={"parameters": AnalysisParameters(band_hz=(9.5, 10.0))})
+    _store_run(app, uuid.UUID(asked.json()["request_id"]), banded)
+
+    clinician = actors.headers("clinician")
+    report = client.get(f"/api/v1/sessions/{session_id}/report", headers=clinician).json()
+    assert report["parameters"]["band_hz"] == [1.0, 10.0]
+    runs = client.get(f"/api/v1/sessions/{session_id}/runs", headers=clinician).json()["runs"]
+    assert [(r["run_number"], r["clinical"], r["changed_parameters"]) for r in runs] == [
+        (1, True, {}), (2, False, {"band_hz": [9.5, 10.0]})]
+    assert runs[1]["requested_by_id"] == str(actors.users["owner"].id)
+    page = client.get(f"/api/v1/dashboard/sessions/{session_id}", headers=clinician).json()
+    assert page["report"]["run_number"] == 1 and page["report"]["run"]["clinical"]
+    assert page["report"]["run"]["requested_by"] is None
+    [other] = page["other_runs"]
+    assert other["changed_parameters"] == {"band_hz": [9.5, 10.0]}
+    assert other["requested_by"] == f"{OWNER} (owner)"
+    assert "band_hz 9.5-10.0" in other["words"] and OWNER in other["words"]
+    assert page["may_promote"] is False
+    history = client.get(f"/api/v1/patients/{patient_data.patient_a.id}/history",
+                         headers=clinician).json()
+    [point] = history["limbs"]["right_forearm"]["poff"]
+    assert point["dominant_frequency_hz"] == pytest.approx(5.0)
+
+    promote = f"/api/v1/sessions/{session_id}/runs/2/promote"
+    assert client.post(promote, headers=actors.headers("admin")).status_code == 403
+    assert client.post(promote, headers=clinician).status_code == 403
+    _designate(client, actors, "clinician")
+    assert client.get(f"/api/v1/dashboard/sessions/{session_id}",
+                      headers=clinician).json()["may_promote"] is True
+    promoted = client.post(promote, headers=clinician)
+    assert promoted.status_code == 200, promoted.text
+    assert [r["clinical"] for r in promoted.json()["runs"]] == [False, True]
+    report = client.get(f"/api/v1/sessions/{session_id}/report", headers=clinician).json()
+    assert report["parameters"]["band_hz"] == [9.5, 10.0]
+    page = client.get(f"/api/v1/dashboard/sessions/{session_id}", headers=clinician).json()
+    assert page["report"]["run_number"] == 2
+    assert "band_hz 9.5-10.0" in page["report"]["run"]["words"]
+    assert [r["run_number"] for r in page["other_runs"]] == [1]
+    history = client.get(f"/api/v1/patients/{patient_data.patient_a.id}/history",
+                         headers=clinician).json()
+    [point] = history["limbs"]["right_forearm"]["poff"]
+    assert point["dominant_frequency_hz"] == pytest.approx(9.75)
+    events = _events(app, action="session.promote")
+    assert [(e.outcome, e.actor_id) for e in events] == [
+        (Outcome.denied, actors.users["admin"].id),
+        (Outcome.denied, actors.users["clinician"].id),
+        (Outcome.allowed, actors.users["clinician"].id)]
+    assert events[-1].changes == {"before": {"run": 1},
+                                  "after": {"run": 2, "parameters": {"band_hz": [9.5, 10.0]}}}
+    # a later run of the default parameters is the clinical one again when stored
+    again = client.post(f"/api/v1/sessions/{session_id}/reprocess",
+                        headers=actors.headers("admin"))
+    _store_run(app, uuid.UUID(again.json()["request_id"]), small_report(freq_hz=5.0))
+    report = client.get(f"/api/v1/sessions/{session_id}/report", headers=clinician).json()
+    assert report["parameters"]["band_hz"] == [1.0, 10.0]
     _designate(client, actors, None)
 
 
