@@ -12,6 +12,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 
+from app.api.allow_header import install_allow_header
 from app.api.main import api_router, page_router
 from app.api.refusals import install_refusal_audit
 from app.core.config import PublicSecret, Settings, get_settings, refuse_public_secrets
@@ -59,6 +60,7 @@ def create_app(settings: Settings | None = None, *,
     app.state.sessionmaker = make_sessionmaker(engine)
     install_error_handlers(app)
     install_refusal_audit(app)
+    install_allow_header(app)
     app.add_middleware(ApiSecurityHeaders)
     app.include_router(api_router, prefix="/api/v1")
     app.include_router(page_router)  # the API docs page, the dashboard's pages and /static

@@ -20,6 +20,12 @@ def etag_matches(request: Request, etag: str) -> bool:
     return "*" in tags or etag in tags
 
 
+#: ``responses=`` of a route answered by :func:`conditional_json`.
+NOT_MODIFIED: dict[int | str, dict[str, Any]] = {304: {
+    "description": "Not modified: If-None-Match names the view's current ETag (no body)",
+    "headers": {"ETag": {"description": "the view's entity tag", "schema": {"type": "string"}}}}}
+
+
 def conditional_json(request: Request, access: AuditedAccess, view: BaseModel,
                      **audit: Any) -> Response:
     """``view`` as JSON with an entity tag (a hash of the body), audited as served.

@@ -18,10 +18,10 @@ from fastapi.responses import Response
 
 from app.api.deps import audited
 from app.audit.service import AuditedAccess
-from app.core.errors import PROBLEM_RESPONSES, BadRequest
+from app.core.errors import PROBLEM_RESPONSES, BadRequest, problem_responses
 from app.core.limits import IDENTIFIER_PATTERN, Identifier
 from app.dashboard import notes, ratings, service, visits
-from app.dashboard.conditional import conditional_json
+from app.dashboard.conditional import NOT_MODIFIED, conditional_json
 from app.dashboard.schemas import (
     Acknowledgement,
     Comparison,
@@ -60,7 +60,7 @@ VisitReportReader = Annotated[AuditedAccess, audited("fhir.diagnostic_report", R
 CompareReader = Annotated[AuditedAccess, audited("dashboard.compare", Role.clinician)]
 
 
-@router.get("/patients", response_model=PatientList)
+@router.get("/patients", response_model=PatientList, responses=NOT_MODIFIED)
 def dashboard_patients(
     request: Request, access: PatientsReader,
     q: Annotated[Identifier | None, Query(max_length=128, pattern=IDENTIFIER_PATTERN,
@@ -73,7 +73,7 @@ def dashboard_patients(
     return conditional_json(request, access, result, detail=f"{len(result.patients)} patients")
 
 
-@router.get("/patients/{patient_id}", response_model=PatientPage)
+@router.get("/patients/{patient_id}", response_model=PatientPage, responses=NOT_MODIFIED)
 def dashboard_patient(request: Request, patient_id: uuid.UUID, access: PatientReader
                       ) -> Response:
     """One patient's sessions with status in words and their POFF summary (conditional)."""
@@ -83,7 +83,7 @@ def dashboard_patient(request: Request, patient_id: uuid.UUID, access: PatientRe
     return conditional_json(request, access, page, patient_id=page.id)
 
 
-@router.get("/sessions/{session_id}", response_model=SessionPage)
+@router.get("/sessions/{session_id}", response_model=SessionPage, responses=NOT_MODIFIED)
 def dashboard_session(request: Request, session_id: uuid.UUID, access: SessionReader
                       ) -> Response:
     """A session: progress while processing, the reason in words when failed, the report
@@ -194,7 +194,8 @@ def set_rating(session_id: uuid.UUID,
     return rating
 
 
-@router.put("/sessions/{session_id}/acknowledgement", response_model=Acknowledgement)
+@router.put("/sessions/{session_id}/acknowledgement", response_model=Acknowledgement,
+            responses=problem_responses(409))
 def acknowledge_failure(session_id: uuid.UUID, access: Acknowledger) -> Acknowledgement:
     """Acknowledge a failed session: it leaves "needs attention" (409 unless failed,
     audited as denied)."""
@@ -214,7 +215,7 @@ def withdraw_acknowledgement(session_id: uuid.UUID, access: Unacknowledger
     return Acknowledgement(session_id=session.id, acknowledged_at=None)
 
 
-@router.get("/compare", response_model=Comparison)
+@router.get("/compare", response_model=Comparison, responses=problem_responses(400))
 def compare(access: CompareReader,
             a: Annotated[uuid.UUID, Query(description="one session")],
             b: Annotated[uuid.UUID, Query(description="another session of the same patient")],

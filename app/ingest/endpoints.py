@@ -95,7 +95,8 @@ _UPLOAD_BODY = {
                413: {"model": ProblemDetail, "content": {PROBLEM_MEDIA_TYPE: {}},
                      "description": "Bundle over TREMOR_MAX_BUNDLE_BYTES (use /uploads)"},
                507: {"model": ProblemDetail, "content": {PROBLEM_MEDIA_TYPE: {}},
-                     "description": "Data folder full; nothing kept"}},
+                     "description": "Data folder full; nothing kept"},
+               **problem_responses(400, 503, headers={"Retry-After": "seconds to wait (503)"})},
 )
 async def upload_session(request: Request, response: Response, db: SessionDep,
                          settings: SettingsDep, principal: Uploader) -> SessionAccepted:

@@ -196,7 +196,8 @@ def promote_run(session_id: uuid.UUID, run_number: Annotated[int, Path(ge=1, le=
     return _runs_out(access, session)
 
 
-@router.get("/sessions/{session_id}/report", response_model=Report)
+@router.get("/sessions/{session_id}/report", response_model=Report,
+            responses=problem_responses(409))
 def read_report(
     session_id: uuid.UUID, access: ReportReader,
     run: Annotated[int | None, Query(ge=1, le=MAX_INT32,

@@ -9,10 +9,14 @@ refused with a declared 4xx.
 
 Each operation is called as a principal that may use it (the owner for administration,
 a station for uploads, a clinician otherwise) with a fresh token, over the
-:func:`~tests.service.conftest.patient_data` rows, on SQLite and PostgreSQL.
+:func:`~tests.service.conftest.patient_data` rows, on PostgreSQL (the production
+database; about 20 s on an idle 2-core machine, hence ``slow``). The ``Allow`` of every
+405 and the statuses that bounded generation rarely reaches are checked in
+``tests/service/test_security.py`` (section 11).
 """
 from __future__ import annotations
 
+import pytest
 import schemathesis
 from hypothesis import HealthCheck, given, settings
 from schemathesis.specs.openapi.checks import positive_data_acceptance
@@ -30,6 +34,8 @@ def _caller(path: str, method: str) -> str:
     return "clinician"
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("database_url", ["postgresql"], indirect=True)
 def test_api_conforms_to_its_openapi_document(app, actors: Actors, patient_data) -> None:
     schema = schemathesis.openapi.from_asgi("/api/v1/openapi.json", app)
     failures: list[str] = []

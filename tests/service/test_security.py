@@ -25,6 +25,7 @@ import json
 import logging
 import os
 import random
+import re
 import subprocess
 import sys
 import threading
@@ -738,3 +739,62 @@ def test_booleans_and_dates_refuse_integers(client: TestClient, actors: Actors) 
     assert since.status_code == 422  # a Unix time is not an ISO 8601 time
     assert client.get("/api/v1/audit", params={"since": "2026-12-01T10:00:00+00:00"},
                       headers=actors.headers("owner")).status_code == 200
+
+
+HTTP_METHODS = ("delete", "get", "head", "options", "patch", "post", "put")
+
+
+def test_every_405_names_every_method_of_its_path(client: TestClient) -> None:
+    doc = client.get("/api/v1/openapi.json").json()
+    wrong: list[tuple[str, str, str | None]] = []
+    for path, operations in doc["paths"].items():
+        declared = sorted(m.upper() for m in operations if m in HTTP_METHODS)
+        url = re.sub(r"\{[^}]+\}", str(uuid.uuid4()), path)
+        for method in HTTP_METHODS:
+            if method.upper() in declared:
+                continue
+            answer = client.request(method.upper(), url)
+            if answer.status_code != 405:
+                wrong.append((path, method, f"answered {answer.status_code}"))
+            elif sorted(m.strip() for m in answer.headers["allow"].split(",")) != declared:
+                wrong.append((path, method, answer.headers["allow"]))
+    assert not wrong, wrong
+
+
+def _declared(doc: dict, path: str, method: str) -> set[int]:
+    return {int(code) for code in doc["paths"][path][method]["responses"]}
+
+
+def test_the_document_declares_each_status_the_routes_answer(
+        app: FastAPI, client: TestClient, actors: Actors, patient_data: PatientData) -> None:
+    """One request per status the issue found undeclared, each answered as it says and
+    declared by its operation."""
+    old_schema = uuid.uuid4()
+    with session_scope(app.state.sessionmaker) as db:  # a run of another report schema
+        _analysed(db, patient_data.patient_a, actors.station, old_schema,
+                  datetime(2026, 12, 3, tzinfo=UTC), [])
+    session_a = patient_data.session_a.id
+    clinician = actors.headers("clinician")
+    etag = client.get(f"/api/v1/dashboard/sessions/{session_a}", headers=clinician
+                      ).headers["etag"]
+    cases = [
+        ("get", "/api/v1/sessions/{session_id}/report", f"/api/v1/sessions/{old_schema}/report",
+         clinician, {}, 409),
+        ("put", "/api/v1/dashboard/sessions/{session_id}/acknowledgement",
+         f"/api/v1/dashboard/sessions/{session_a}/acknowledgement", clinician, {}, 409),
+        ("get", "/api/v1/dashboard/compare", "/api/v1/dashboard/compare", clinician,
+         {"params": {"a": str(session_a), "b": str(session_a)}}, 400),
+        ("get", "/api/v1/dashboard/sessions/{session_id}",
+         f"/api/v1/dashboard/sessions/{session_a}", clinician | {"If-None-Match": etag}, {},
+         304),
+        ("post", "/api/v1/sessions", "/api/v1/sessions", actors.headers("station"),
+         {"content": b"--x\r\nnot a part", "headers": {
+             "Content-Type": "multipart/form-data; boundary=x"}}, 400),
+    ]
+    doc = client.get("/api/v1/openapi.json").json()
+    for method, path, url, headers, kwargs, status in cases:
+        kwargs = dict(kwargs)
+        answer = client.request(method.upper(), url,
+                                headers=headers | kwargs.pop("headers", {}), **kwargs)
+        assert answer.status_code == status, (method, path, answer.text)
+        assert status in _declared(doc, path, method), (method, path, status)

@@ -31,7 +31,7 @@ from app.api.deps import STATION, Principal, SessionDep, SettingsDep, allow, aud
 from app.audit.service import AuditedAccess
 from app.core.config import Settings
 from app.core.db import after_commit
-from app.core.errors import PROBLEM_RESPONSES, ErrorItem, problem_response
+from app.core.errors import PROBLEM_RESPONSES, ErrorItem, problem_response, problem_responses
 from app.ingest.schemas import UploadOut
 from app.ingest.service import BundleRejected, ingest_bundle, storage_full
 from app.ingest.streaming import ThreadedSink, TooLarge, spool_body
@@ -122,9 +122,15 @@ def _finished_response(db: Session, upload: Upload) -> Response:
 
 @router.options("/", status_code=204, include_in_schema=True)
 @router.options("", status_code=204, include_in_schema=False)
-@router.options("/{upload_id}", status_code=204, include_in_schema=False)
 def tus_options(settings: SettingsDep) -> Response:
     """Server capabilities (tus discovery; no credentials needed)."""
+    return Response(status_code=204, headers=options_headers(settings))
+
+
+@router.options("/{upload_id}", status_code=204)
+def tus_upload_options(upload_id: str, settings: SettingsDep) -> Response:
+    """Server capabilities, asked at an upload's URL (tus discovery; no credentials needed;
+    the upload is not looked up)."""
     return Response(status_code=204, headers=options_headers(settings))
 
 
@@ -142,7 +148,7 @@ def _upload_length(request: Request, settings: Settings) -> int:
     return length
 
 
-@router.post("/", status_code=201)
+@router.post("/", status_code=201, responses=problem_responses(503))
 @router.post("", status_code=201, include_in_schema=False)
 def upload_create(request: Request, settings: SettingsDep, access: UploadCreator,
                   _tus: TusResumable) -> Response:
@@ -344,7 +350,7 @@ async def _ingest(upload: Upload, request: Request, db: Session, settings: Setti
     return Response(status_code=204, headers=headers)
 
 
-@router.delete("/{upload_id}", status_code=204)
+@router.delete("/{upload_id}", status_code=204, responses=problem_responses(503))
 def upload_delete(upload_id: str, db: SessionDep, settings: SettingsDep,
                   principal: StationUploader, _tus: TusResumable) -> Response:
     """Terminate an upload (tus ``termination``): its bytes and state are removed."""
