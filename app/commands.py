@@ -86,12 +86,15 @@ def _settings():
 def _store_problem(settings) -> str | None:
     """The configured object store checked (bucket, credentials, write permission); this
     host's scratch cleared of what a crash left behind."""
+    from app.pipeline.config import get_pipeline_settings
     from app.store import check_store
-    from app.store.scratch import Scratch
+    from app.store.scratch import Scratch, worker_scratch
 
     problem = check_store(settings)
     if problem is None:
         Scratch(settings.data_dir).sweep_leftovers()
+        # the in-process executor's analyses (the embedded default) run there
+        worker_scratch(get_pipeline_settings().work_dir).sweep_leftovers()
     return problem
 
 

@@ -25,6 +25,7 @@ from app.pipeline.config import PipelineSettings, get_pipeline_settings
 from app.pipeline.delivery import DeliveryOutcome, deliver
 from app.pipeline.requests import fail_unfinished, sweep
 from app.store import open_store
+from app.store.scratch import worker_scratch
 from workers.celery_app import celery_app
 
 log = logging.getLogger(__name__)
@@ -80,6 +81,10 @@ class WorkerRuntime:
 
     def start_sweeper(self, every_s: float | None = None) -> None:
         every = self.settings.sweep_every_s if every_s is None else every_s
+        try:  # what a killed worker of this host left in the scratch
+            worker_scratch(self.settings.work_dir).sweep_leftovers()
+        except OSError:
+            log.warning("the worker's scratch could not be swept", exc_info=True)
         self._safe_sweep()
         if every > 0 and self._sweeper is None:
             self._sweeper = threading.Thread(target=self._loop, args=(every,), daemon=True,

@@ -84,6 +84,14 @@ def cmd_check(_: argparse.Namespace) -> int:
         return 1
     finally:
         engine.dispose()
+    from app.pipeline.config import get_pipeline_settings
+    from app.store.scratch import Scratch, worker_scratch
+
+    for scratch in (Scratch(settings.data_dir), worker_scratch(get_pipeline_settings().work_dir)):
+        report.problems.extend(
+            f"{leftover.path}: scratch left by a stopped process ({leftover.size_bytes} bytes; "
+            "the next start removes it)" for leftover in scratch.leftovers()
+            if leftover.n_entries)
     for problem in report.problems:
         print(problem)
     print(f"{report.objects} files ({report.bytes} bytes), {report.references} references, "

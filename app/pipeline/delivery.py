@@ -16,7 +16,6 @@ import logging
 import os
 import random
 import socket
-import tempfile
 import threading
 import time
 import uuid
@@ -34,6 +33,7 @@ from app.pipeline.config import PipelineSettings
 from app.pipeline.requests import ensure_upload_request
 from app.pipeline.run import ClaimKind, Interrupted, LeaseLost, Run
 from app.store import ObjectStore, StoreUnavailable
+from app.store.scratch import worker_scratch
 
 log = logging.getLogger(__name__)
 
@@ -133,15 +133,18 @@ that exits mid-run (``SystemExit``, how a Celery prefork child meets SIGTERM).
 def _analyse_and_store(run: Run, store: ObjectStore) -> DeliveryOutcome:
     t0 = time.perf_counter()
     params = AnalysisParameters.model_validate(run.verdict.parameters or {})
-    work = run.settings.work_dir
-    if work is not None:
-        work.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="tremor-run-", dir=work) as tmp:
+    # In this process's own scratch folder: what a killed worker leaves is swept at the
+    # next start (app.store.scratch).
+    scratch = worker_scratch(run.settings.work_dir)
+    tmp = scratch.new_dir("run-")
+    try:
         run.progress("decode", 0.0)
-        bundle = run.materialise(store, Path(tmp) / "bundle")
+        bundle = run.materialise(store, tmp / "bundle")
         t1 = time.perf_counter()
         report = _analyse(bundle, params, run)
         t2 = time.perf_counter()
+    finally:
+        scratch.remove(tmp)
     run.progress("store", 0.0)
     stored = run.store(report, params.model_dump(mode="json"), {
         "materialise_s": t1 - t0, "analysis_s": t2 - t1,

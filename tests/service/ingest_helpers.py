@@ -21,6 +21,7 @@ from sqlalchemy.orm import Session
 
 from app.main import create_app
 from app.models import Patient, RecordingSession, StoredFile
+from app.store.scratch import OWNER_FILE, PROCESS_PREFIX
 from tests.service.conftest import make_test_settings
 
 #: Limits of the ingest test app: small enough to cross cheaply in tests.
@@ -39,9 +40,12 @@ def row_counts(session: Session) -> dict[str, int]:
 
 
 def data_files(data_dir: Path, *, include_uploads: bool = False) -> list[str]:
-    """Every regular file under the data folder (tus sidecars excluded unless asked)."""
+    """Every regular file under the data folder (tus sidecars excluded unless asked; a
+    running process's scratch lock, ``tmp/proc-*/.owner``, never)."""
     out = []
     for p in sorted(data_dir.rglob("*")):
+        if p.name == OWNER_FILE and p.parent.name.startswith(PROCESS_PREFIX):
+            continue
         if p.is_file() and (include_uploads or "uploads" not in p.relative_to(data_dir).parts):
             out.append(p.relative_to(data_dir).as_posix())
     return out

@@ -126,7 +126,7 @@ def test_store_is_content_addressed_atomic_and_deduplicated(tmp_path: Path) -> N
     assert path.read_bytes() == body
     assert created.names == [digest]  # the second put found it: not "created" by this request
     created.discard()
-    assert not path.exists() and list(scratch.root.iterdir()) == []
+    assert not path.exists() and scratch.entries() == []
 
 
 def _multipart(parts: list[tuple[str, str | None, bytes]], boundary: str) -> bytes:

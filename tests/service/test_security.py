@@ -676,6 +676,47 @@ def test_tus_upload_creation_is_audited(app: FastAPI, client: TestClient,
 
 
 # =========================================================================== 9. leftovers
+_KILLED_MID_UPLOAD = """
+import os, signal, sys
+from app.store.scratch import Scratch
+scratch = Scratch(sys.argv[1])
+spool = scratch.new_file_path(".upload")
+with open(spool, "wb") as f:
+    f.write(b"half a multipart body" * 1000)
+(scratch.new_dir("extract-") / "color.mp4").write_bytes(b"x" * 1000)
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_scratch_left_by_a_killed_process_is_reported_and_swept_at_start(
+        database_url: str, clean_db, tmp_path: Path) -> None:
+    """A process killed (``kill -9``) while it held an upload's spool and extracted files:
+    ``tremor check`` names what it left, the next start removes it at once, and the
+    scratch of a process still running (this one) is left alone."""
+    from app.commands import _store_problem
+    from app.store.scratch import Scratch
+    from tests.service.test_backup import _tremor
+
+    data_dir = tmp_path / "data"
+    killed = subprocess.run([sys.executable, "-c", _KILLED_MID_UPLOAD, str(data_dir)],
+                            cwd=Path(__file__).parents[2], capture_output=True, timeout=60)
+    assert killed.returncode == -9, killed.stderr
+    live = Scratch(data_dir).new_file_path(".upload")
+    live.write_bytes(b"a request of a running process")
+    [left] = [p for p in (data_dir / "tmp").iterdir() if live.parent != p]
+    assert sorted(p.name for p in left.iterdir())[0].startswith(".")  # its lock file
+
+    checked = _tremor(database_url, data_dir, "check")
+    assert checked.returncode == 1, checked.stderr
+    assert f"{left}: scratch left by a stopped process" in checked.stdout
+    assert str(live.parent) not in checked.stdout
+
+    assert _store_problem(make_test_settings(database_url, data_dir)) is None  # the start
+    assert not left.exists() and live.exists()
+    assert _tremor(database_url, data_dir, "check").returncode == 0
+    live.unlink()
+
+
 def test_an_embedded_restart_requeues_its_own_sessions_at_once(tmp_path: Path) -> None:
     """A session queued a moment before the process died (``kill -9``): the next start's
     first sweep sends it, instead of waiting ten minutes for the requeue rule."""
