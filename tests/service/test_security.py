@@ -676,6 +676,65 @@ def test_tus_upload_creation_is_audited(app: FastAPI, client: TestClient,
 
 
 # =========================================================================== 9. leftovers
+def _open_files_under(root: Path) -> list[str]:
+    """What this process's descriptors name under ``root`` (deleted files included)."""
+    names = []
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            target = os.readlink(f"/proc/self/fd/{fd}")
+        except OSError:  # closed meanwhile (the listing's own descriptor)
+            continue
+        if target.startswith(str(root)) and not target.endswith("/.owner"):
+            names.append(target)  # (.owner: the process's scratch lock, held on purpose)
+    return names
+
+
+@pytest.mark.parametrize("where", ["receiving", "receiving many buffers", "storing",
+                                   "tus chunk", "tus assembly"])
+def test_no_descriptor_stays_open_after_a_full_disk(
+        database_url: str, clean_db, actors: Actors, tmp_path: Path, where: str) -> None:
+    """The data folder on a real 24 MiB tmpfs, full at the step named: the request is
+    answered 507 and no descriptor of this process still names a file there."""
+    from tests.service.ingest_helpers import make_ingest_app
+    from tests.service.small_fs import MiB, SmallFilesystem
+    from tests.service.test_ingest_api import bundle
+    from tests.service.test_ingest_rejects import post_bundle
+
+    data = bundle(tmp_path)
+    fs = SmallFilesystem(tmp_path / "small", 24 * MiB)
+    try:
+        app = make_ingest_app(database_url, fs.data_dir)
+        station = actors.headers("station")
+        tus = {"Tus-Resumable": "1.0.0"}
+        with TestClient(app) as ingest:
+            if where == "receiving":
+                fs.fill_leaving(4 * 1024)
+                answer = post_bundle(ingest, station, data)
+            elif where == "receiving many buffers":  # full after 1 of 2 writer buffers
+                fs.fill_leaving(5 * MiB)
+                answer = post_bundle(ingest, station, os.urandom(7 * MiB))
+            elif where == "storing":  # the body fits once: extraction meets the full disk
+                fs.fill_leaving(len(data) + 8 * 1024)
+                answer = post_bundle(ingest, station, data)
+            else:
+                created = ingest.post("/api/v1/uploads/", headers=station | tus | {
+                    "Upload-Length": str(len(data))})
+                assert created.status_code == 201, created.text
+                # parts fit, the assembled archive beside them does not / nothing fits
+                fs.fill_leaving(len(data) + 64 * 1024 if where == "tus assembly" else 0)
+                answer = ingest.patch(created.headers["Location"], content=data,
+                                      headers=station | tus | {
+                                          "Content-Type": "application/offset+octet-stream",
+                                          "Upload-Offset": "0"})
+            assert answer.status_code == 507, (answer.status_code, answer.text)
+            assert _open_files_under(fs.root) == []
+        fs.empty()
+        assert _open_files_under(fs.root) == []
+        app.state.engine.dispose()
+    finally:
+        fs.unmount()
+
+
 _KILLED_MID_UPLOAD = """
 import os, signal, sys
 from app.store.scratch import Scratch
