@@ -24,7 +24,8 @@ from pathlib import Path
 from urllib.parse import urlsplit
 
 import pytest
-from sqlalchemy import select
+from sqlalchemy import Engine, select
+from sqlalchemy.orm import Session, sessionmaker
 
 from app.core.config import Settings
 from app.core.db import make_engine, make_sessionmaker, session_scope
@@ -86,6 +87,23 @@ def _wait_processed(factory, ids: list[uuid.UUID], timeout_s: float) -> list[Rec
         time.sleep(0.5)
 
 
+def live_database(root: Path) -> tuple[Settings, Engine, sessionmaker[Session]]:
+    """A migrated SQLite database under ``root`` and the test settings of a server on it
+    (data folder ``root/data``, no broker)."""
+    url = f"sqlite:///{root / 'tremor.db'}"
+    upgrade_head(url)
+    settings = Settings(env="test", database_url=url, secret_key=SECRET, research_key=SECRET,
+                        data_dir=root / "data", broker_url=None)
+    engine = make_engine(url)
+    return settings, engine, make_sessionmaker(engine)
+
+
+def clinic_station(site: Site) -> Station:
+    """Site A's acquisition station (a key nobody uses: no upload goes through it)."""
+    return Station(name="a-1", station_id="clinic-a-station-1", site=site,
+                   key_hash=hash_station_key(f"tsk_{uuid.uuid4().hex}"), key_prefix="tsk_x")
+
+
 @pytest.fixture(scope="session")
 def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
 
@@ -96,17 +114,11 @@ def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer
     from app.store import LocalStore
 
     root = tmp_path_factory.mktemp("dashboard-live")
-    url = f"sqlite:///{root / 'tremor.db'}"
-    upgrade_head(url)
-    settings = Settings(env="test", database_url=url, secret_key=SECRET, research_key=SECRET,
-                        data_dir=root / "data", broker_url=None)
-    engine = make_engine(url)
-    factory = make_sessionmaker(engine)
+    settings, engine, factory = live_database(root)
     with session_scope(factory) as db:
         site_a, site_b = Site(name="Clinic A"), Site(name="Clinic B")
         pw = hash_password(PASSWORD)
-        station = Station(name="a-1", station_id="clinic-a-station-1", site=site_a,
-                          key_hash=hash_station_key(f"tsk_{uuid.uuid4().hex}"), key_prefix="tsk_x")
+        station = clinic_station(site_a)
         db.add_all([site_a, site_b, station,
                     User(email=CLINICIAN_A, password_hash=pw, role=Role.clinician, site=site_a),
                     User(email=CLINICIAN_B, password_hash=pw, role=Role.clinician, site=site_b)])

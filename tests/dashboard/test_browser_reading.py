@@ -22,14 +22,19 @@ import pytest
 from fhir.resources.R4B.diagnosticreport import DiagnosticReport
 from playwright.sync_api import expect
 
-from app.core.config import Settings
-from app.core.db import make_engine, make_sessionmaker, session_scope
-from app.core.migrate import upgrade_head
-from app.core.security import hash_password, hash_station_key
-from app.models import Role, Site, Station, User
+from app.core.db import session_scope
+from app.core.security import hash_password
+from app.models import Role, Site, User
 from tests.conftest import REPO_DIR
 from tests.dashboard.clinical_seed import seed_clinical_patient
-from tests.dashboard.conftest import CLINICIAN_A, PASSWORD, SECRET, login, screenshot
+from tests.dashboard.conftest import (
+    CLINICIAN_A,
+    PASSWORD,
+    clinic_station,
+    live_database,
+    login,
+    screenshot,
+)
 from tests.service.ingest_helpers import live_server as serve_app
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -55,16 +60,10 @@ def reading_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Reading
     from app.main import create_app
 
     root = tmp_path_factory.mktemp("reading-live")
-    url = f"sqlite:///{root / 'tremor.db'}"
-    upgrade_head(url)
-    settings = Settings(env="test", database_url=url, secret_key=SECRET, research_key=SECRET,
-                        data_dir=root / "data", broker_url=None)
-    engine = make_engine(url)
-    factory = make_sessionmaker(engine)
+    settings, engine, factory = live_database(root)
     with session_scope(factory) as db:
         site = Site(name="Clinic A")
-        station = Station(name="a-1", station_id="clinic-a-station-1", site=site,
-                          key_hash=hash_station_key(f"tsk_{uuid.uuid4().hex}"), key_prefix="tsk_x")
+        station = clinic_station(site)
         pw = hash_password(PASSWORD)
         db.add_all([site, station,
                     User(email=CLINICIAN_A, password_hash=pw, role=Role.clinician, site=site),

@@ -19,16 +19,21 @@ from sqlalchemy import update
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.analysis.report import AnalysisParameters
-from app.core.config import Settings
-from app.core.db import make_engine, make_sessionmaker, session_scope
-from app.core.migrate import upgrade_head
-from app.core.security import hash_password, hash_station_key
-from app.models import Patient, RecordingSession, Role, SessionStatus, Site, Station, User
+from app.core.db import session_scope
+from app.core.security import hash_password
+from app.models import Patient, RecordingSession, Role, SessionStatus, Site, User
 from app.pipeline.config import PipelineSettings
 from app.pipeline.requests import create_reprocess_request
 from app.pipeline.run import Run
 from tests.dashboard.clinical_seed import clinical_report
-from tests.dashboard.conftest import CLINICIAN_A, PASSWORD, SECRET, login, screenshot
+from tests.dashboard.conftest import (
+    CLINICIAN_A,
+    PASSWORD,
+    clinic_station,
+    live_database,
+    login,
+    screenshot,
+)
 from tests.pipeline.helpers import store_report
 from tests.service.ingest_helpers import live_server as serve_app
 
@@ -65,17 +70,10 @@ def _store_banded_run(factory: sessionmaker[Session], session_id: uuid.UUID,
 def runs_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunsServer]:
     from app.main import create_app
 
-    root = tmp_path_factory.mktemp("runs-live")
-    url = f"sqlite:///{root / 'tremor.db'}"
-    upgrade_head(url)
-    settings = Settings(env="test", database_url=url, secret_key=SECRET, research_key=SECRET,
-                        data_dir=root / "data", broker_url=None)
-    engine = make_engine(url)
-    factory = make_sessionmaker(engine)
+    settings, engine, factory = live_database(tmp_path_factory.mktemp("runs-live"))
     with session_scope(factory) as db:
         site = Site(name="Clinic A")
-        station = Station(name="a-1", station_id="clinic-a-station-1", site=site,
-                          key_hash=hash_station_key(f"tsk_{uuid.uuid4().hex}"), key_prefix="tsk_x")
+        station = clinic_station(site)
         pw = hash_password(PASSWORD)
         clinician = User(email=CLINICIAN_A, password_hash=pw, role=Role.clinician, site=site)
         owner = User(email="owner@site-a.example", full_name=OWNER_NAME, password_hash=pw,
