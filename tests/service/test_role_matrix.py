@@ -49,6 +49,8 @@ class Ctx:
     missing: uuid.UUID = field(default_factory=uuid.uuid4)
     #: A rating-scale item session_a's task (postural) rates.
     rated_item: str = "3.15"
+    #: A run number session_a does not have (it has no run).
+    first_run: int = 1
 
     def fill(self, template: str) -> str:
         return template.format(**{k: str(v) for k, v in self.__dict__.items()})
@@ -160,6 +162,10 @@ ROUTES: list[Route] = [
           {"admin": 202, "clinician": 202, "clinician_other_site": 404, "researcher": 403,
            "station": 403, "none": 401, "expired": 401},
           audit="session.reprocess", audit_session="session_a"),
+    Route("POST", "/api/v1/sessions/{session_a}/runs/{first_run}/promote",
+          {"admin": 403, "clinician": 404, "clinician_other_site": 404, "researcher": 403,
+           "station": 403, "none": 401, "expired": 401},
+          audit="session.promote", audit_session="session_a"),
     Route("GET", "/api/v1/sessions/{session_a}/runs",
           {"admin": 403, "clinician": 200, "clinician_other_site": 404, "researcher": 403,
            "station": 403, "none": 401, "expired": 401},
@@ -201,6 +207,7 @@ ROUTES: list[Route] = [
     # --- tus uploads (stations only; no Tus-Resumable header here: 412 after auth) ----
     Route("OPTIONS", "/api/v1/uploads/", dict.fromkeys(ACTOR_NAMES, 204)),
     Route("POST", "/api/v1/uploads/", {**admin_only(403), "station": 412}),
+    Route("OPTIONS", "/api/v1/uploads/{missing}", dict.fromkeys(ACTOR_NAMES, 204)),
     Route("HEAD", "/api/v1/uploads/{missing}", {**admin_only(403), "station": 412}),
     Route("GET", "/api/v1/uploads/{missing}", {**admin_only(403), "station": 404}),
     Route("PATCH", "/api/v1/uploads/{missing}", {**admin_only(403), "station": 412}),
