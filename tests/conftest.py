@@ -3,6 +3,11 @@
 ``SAMPLES_DIR``: the real public recordings in ``../shared/samples`` (beside the repo).
 ``require_service(name, reason)``: skip a test that lacks a service, except under
 ``TREMOR_REQUIRE_SERVICES=1`` (CI), where the same condition fails the test.
+
+Backends: the service tests (``database_url``) run on PostgreSQL, the production
+database; only the modules marked ``both_databases`` (the role matrix and the code
+whose SQL differs per dialect) run on SQLite too. ``TREMOR_TEST_BACKENDS=both`` runs
+every service test on both.
 """
 from __future__ import annotations
 
@@ -14,6 +19,14 @@ import pytest
 REPO_DIR = Path(__file__).resolve().parents[1]
 SAMPLES_DIR = REPO_DIR.parent / "shared" / "samples"
 REQUIRE_SERVICES = os.environ.get("TREMOR_REQUIRE_SERVICES") == "1"
+ALL_BACKENDS = os.environ.get("TREMOR_TEST_BACKENDS") == "both"
+#: ``gw0``, ``gw1``, ... in a pytest-xdist worker (``-n 2``); empty in a serial run.
+XDIST_WORKER = os.environ.get("PYTEST_XDIST_WORKER", "")
+
+
+def worker_number() -> int:
+    """0 in a serial run and in xdist's first worker, 1 in its second, ..."""
+    return int(XDIST_WORKER.removeprefix("gw")) if XDIST_WORKER else 0
 
 
 def require_service(name: str, reason: str) -> None:
@@ -22,6 +35,23 @@ def require_service(name: str, reason: str) -> None:
     if REQUIRE_SERVICES:
         pytest.fail(message + " (TREMOR_REQUIRE_SERVICES=1 forbids skipping)")
     pytest.skip(message)
+
+
+def on_sqlite_only_by_choice(item: pytest.Item) -> bool:
+    """A service test's SQLite copy that the backend rule (module docstring) leaves out."""
+    callspec = getattr(item, "callspec", None)
+    if callspec is None or callspec.params.get("database_url") != "sqlite":
+        return False
+    return item.get_closest_marker("both_databases") is None
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if ALL_BACKENDS:
+        return
+    left_out = [item for item in items if on_sqlite_only_by_choice(item)]
+    if left_out:
+        config.hook.pytest_deselected(items=left_out)
+        items[:] = [item for item in items if not on_sqlite_only_by_choice(item)]
 
 
 @pytest.fixture(scope="session")

@@ -6,8 +6,15 @@ created on ``TREMOR_TEST_DATABASE_URL``'s server for this test session and dropp
 its end; default ``postgresql+psycopg://postgres@127.0.0.1:5432/postgres``). Without a
 reachable server the PostgreSQL half skips, or fails under ``TREMOR_REQUIRE_SERVICES=1``.
 
-Isolation: each test starts from empty tables (all rows deleted before it), so the
-application's own commits and after-commit hooks run for real.
+Isolation: a test that uses the shared ``app`` (``client``, ``db``, ``actors``) runs
+inside one transaction on one connection, rolled back at its end: the app's sessions
+and the test's are bound to that connection and each of their commits releases a
+SAVEPOINT (SQLAlchemy's "join a session into an external transaction"), so the
+application's commit, rollback and after-commit hooks run as in production while no
+row outlives the test. A test whose rows must be committed for real (another engine or
+process on the same database, concurrent requests on several connections) asks for
+``clean_db`` or is marked ``@pytest.mark.commits``: every table is emptied before and
+after it, and its commits are real. So do the tests on SQLite (:func:`commits_for_real`).
 
 Principals: the ``actors`` fixture creates two sites and one principal of each kind
 and gives ``actors.headers(name)`` for ``ACTOR_NAMES``.
@@ -20,6 +27,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
+from urllib.parse import urlsplit, urlunsplit
 
 import pytest
 from fastapi import FastAPI
@@ -35,10 +43,12 @@ from app.core.migrate import upgrade_head
 from app.core.security import hash_password, hash_station_key
 from app.main import create_app
 from app.models import Base, Patient, RecordingSession, Role, SessionStatus, Site, Station, User
-from tests.conftest import require_service
+from tests.conftest import XDIST_WORKER, require_service, worker_number
 
 DEFAULT_PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/postgres"
-DEFAULT_BROKER_URL = "redis://127.0.0.1:6379/15"
+DEFAULT_BROKER_URL = "redis://127.0.0.1:6379/14"
+#: Redis's default ``databases 16``: indexes 0-15.
+REDIS_LAST_DB_INDEX = 15
 TEST_SECRET = "test-secret-" + "x" * 40
 TEST_RESEARCH_KEY = "test-research-key-" + "r" * 40
 TEST_PASSWORD = "correct horse battery staple"
@@ -80,7 +90,8 @@ def throwaway_postgres(postgres_server_url: URL):
     created: list[str] = []
 
     def make() -> str:
-        name = f"tremor_test_{uuid.uuid4().hex[:12]}"
+        # the xdist worker in the name: which process left a database behind, if one did
+        name = f"tremor_test_{XDIST_WORKER or 'main'}_{uuid.uuid4().hex[:12]}"
         with admin.connect() as connection:
             connection.execute(text(f'CREATE DATABASE "{name}"'))
         created.append(name)
@@ -105,12 +116,26 @@ def database_url(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPa
     return url
 
 
+def broker_url_of_worker(base_url: str, number: int) -> str:
+    """``base_url`` with the Redis database index moved up by the xdist worker's number:
+    ``redis://h:6379/9`` is worker 0's, ``redis://h:6379/10`` worker 1's."""
+    parts = urlsplit(base_url)
+    base_index = int(parts.path.strip("/") or 0)
+    index = base_index + number
+    if index > REDIS_LAST_DB_INDEX:
+        raise ValueError(f"{base_url}: worker {number} would use Redis db {index}; "
+                         f"start TREMOR_TEST_BROKER_URL at most at {REDIS_LAST_DB_INDEX - number}")
+    return urlunsplit(parts._replace(path=f"/{index}"))
+
+
 @pytest.fixture(scope="session")
 def broker_url() -> str:
-    """A reachable Redis (skip/fail when unreachable)."""
+    """A reachable Redis (skip/fail when unreachable), a database index of its own per
+    xdist worker (:func:`broker_url_of_worker`)."""
     import redis
 
-    url = os.environ.get("TREMOR_TEST_BROKER_URL", DEFAULT_BROKER_URL)
+    url = broker_url_of_worker(os.environ.get("TREMOR_TEST_BROKER_URL", DEFAULT_BROKER_URL),
+                               worker_number())
     try:
         client = redis.Redis.from_url(url, socket_connect_timeout=2, socket_timeout=2)
         client.ping()
@@ -152,14 +177,50 @@ def delete_all_rows(engine: Engine) -> None:
 
 
 @pytest.fixture
-def clean_db(app: FastAPI) -> Engine:
+def clean_db(app: FastAPI) -> Iterator[Engine]:
+    """Empty tables and real commits (the module's docstring); emptied again afterwards,
+    so that the rolled-back tests after it start from empty tables too."""
     engine: Engine = app.state.engine
     delete_all_rows(engine)
-    return engine
+    yield engine
+    delete_all_rows(engine)
+
+
+def commits_for_real(request: pytest.FixtureRequest, engine: Engine) -> bool:
+    """Whether this test needs real commits: it asks for ``clean_db`` (directly or through
+    a fixture such as ``ingest_app``), is marked ``commits``, or runs on SQLite, where
+    the outer transaction would hold the database's write lock (``BEGIN IMMEDIATE``,
+    :func:`app.core.db.make_engine`) against the app's other connections."""
+    return ("clean_db" in request.fixturenames
+            or request.node.get_closest_marker("commits") is not None
+            or engine.dialect.name == "sqlite")
 
 
 @pytest.fixture
-def db(app: FastAPI, clean_db: Engine) -> Iterator[Session]:
+def isolated_db(request: pytest.FixtureRequest, app: FastAPI) -> Iterator[None]:
+    """The shared app's database for one test: a rolled-back outer transaction, or empty
+    tables and real commits for the tests that need them (the module's docstring)."""
+    engine: Engine = app.state.engine
+    if commits_for_real(request, engine):
+        request.getfixturevalue("clean_db")
+        yield
+        return
+    shared = app.state.sessionmaker
+    with engine.connect() as connection:
+        outer = connection.begin()
+        app.state.sessionmaker = sessionmaker(
+            bind=connection, expire_on_commit=shared.kw["expire_on_commit"],
+            autoflush=shared.kw["autoflush"], join_transaction_mode="create_savepoint")
+        try:
+            yield
+        finally:
+            app.state.sessionmaker = shared
+            if outer.is_active:
+                outer.rollback()
+
+
+@pytest.fixture
+def db(app: FastAPI, isolated_db: None) -> Iterator[Session]:
     """A session for arranging and checking rows; commit explicitly to make them visible."""
     session = app.state.sessionmaker()
     try:
@@ -177,8 +238,8 @@ def _running_client(app: FastAPI) -> Iterator[TestClient]:
 
 
 @pytest.fixture
-def client(_running_client: TestClient, clean_db: Engine) -> TestClient:
-    """An HTTP client on the app, over empty tables."""
+def client(_running_client: TestClient, isolated_db: None) -> TestClient:
+    """An HTTP client on the app, over empty tables (``isolated_db``)."""
     _running_client.cookies.clear()
     return _running_client
 
@@ -238,7 +299,7 @@ def _station(name: str, site: Site) -> tuple[Station, str]:
 
 
 @pytest.fixture
-def actors(app: FastAPI, clean_db: Engine, settings: Settings) -> Actors:
+def actors(app: FastAPI, isolated_db: None, settings: Settings) -> Actors:
     with session_scope(app.state.sessionmaker) as session:
         site_a, site_b = Site(name="Site A"), Site(name="Site B")
         users = {

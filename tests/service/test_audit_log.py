@@ -13,6 +13,10 @@ from app.core.db import session_scope
 from app.models import ActorType, AppendOnlyViolation, AuditEvent, Outcome
 from tests.service.conftest import Actors
 
+# On SQLite as well as PostgreSQL (tests/conftest.py): the append-only audit triggers differ per
+# dialect.
+pytestmark = pytest.mark.both_databases
+
 T0 = datetime(2026, 12, 1, 8, 0, tzinfo=UTC)
 
 

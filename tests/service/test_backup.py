@@ -34,6 +34,10 @@ from tests.service.conftest import (
 )
 from tests.service.ingest_helpers import pack, phantom_bundle_dir
 
+# On SQLite as well as PostgreSQL (tests/conftest.py): the backup reads and restores each
+# dialect's tables.
+pytestmark = pytest.mark.both_databases
+
 
 def _tremor(database_url: str, data_dir: Path, *args: str, umask: int | None = None,
             store: dict[str, str] | None = None) -> subprocess.CompletedProcess:

@@ -19,6 +19,10 @@ from app.client.upload import upload_bundle
 from tests.analysis.bundle_factory import make_bundle
 from tests.service.ingest_helpers import live_server, pack, row_counts
 
+# On SQLite as well as PostgreSQL (tests/conftest.py): the duplicate rule's queries and
+# constraints on each dialect.
+pytestmark = pytest.mark.both_databases
+
 STATION = "station-a-1"
 
 

@@ -11,6 +11,10 @@ from app.core.db import after_commit, after_rollback, after_transaction, session
 from app.core.errors import Conflict
 from app.models import Site
 
+# On SQLite as well as PostgreSQL (tests/conftest.py): commit, rollback and hooks on each engine's
+# transactions.
+pytestmark = pytest.mark.both_databases
+
 
 def test_hooks_follow_the_outcome(app: FastAPI, clean_db) -> None:
     calls: list[str] = []

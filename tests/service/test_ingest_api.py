@@ -21,6 +21,10 @@ from tests.analysis.bundle_factory import DELETE, FRAME_STEP_US, TIMESTAMP0_US, 
 from tests.service.ingest_helpers import data_files, pack, row_counts
 from tests.service.test_ingest_rejects import assert_rejected_cleanly, post_bundle
 
+# On SQLite as well as PostgreSQL (tests/conftest.py): an upload's path on the embedded default
+# (SQLite's locking) too.
+pytestmark = pytest.mark.both_databases
+
 STATION = "station-a-1"  # the ``actors`` station's manifest id
 EXTERNAL_ID = "MRN-0042"  # the bundle factory's patient
 

@@ -126,7 +126,7 @@ def _half_patch(base: str, path: str, headers: dict, offset: int, data: bytes) -
 
 
 def test_a_replica_killed_mid_upload_loses_nothing_and_the_other_finishes(
-        throwaway_postgres, s3_server, tmp_path: Path) -> None:
+        throwaway_postgres, s3_server, broker_url: str, tmp_path: Path) -> None:
     import requests
 
     from app.core.migrate import upgrade_head
@@ -145,8 +145,7 @@ def test_a_replica_killed_mid_upload_loses_nothing_and_the_other_finishes(
         "TREMOR_ENV": "test", "TREMOR_DATABASE_URL": database_url,
         "TREMOR_SECRET_KEY": TEST_SECRET, "TREMOR_RESEARCH_KEY": TEST_RESEARCH_KEY,
         # a broker: the replicas only queue sessions (no in-process analysis)
-        "TREMOR_BROKER_URL": os.environ.get("TREMOR_TEST_BROKER_URL",
-                                            "redis://127.0.0.1:6379/15"),
+        "TREMOR_BROKER_URL": broker_url,
         **{f"TREMOR_{k.upper()}": v for k, v in s3_server.settings_env("tremor", prefix).items()},
     }
     bundle = pack(phantom_bundle_dir(tmp_path / "bundle"))

@@ -30,6 +30,10 @@ from tests.service.conftest import (
     add_spares,
 )
 
+# On SQLite as well as PostgreSQL (tests/conftest.py): every route as every actor: the API's
+# contract on the embedded default too.
+pytestmark = pytest.mark.both_databases
+
 
 @dataclass(frozen=True)
 class Ctx:
