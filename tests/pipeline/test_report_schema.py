@@ -8,6 +8,7 @@ history leaves it out; after the run it is served again.
 """
 from __future__ import annotations
 
+import pytest
 import sqlalchemy as sa
 from alembic import command
 
@@ -46,6 +47,8 @@ def _migrated_from_schema_1(database_url: str, engine: sa.Engine) -> None:
     engine.dispose()
 
 
+# downgrades and upgrades the schema on its own connections: real commits
+@pytest.mark.commits
 def test_schema_1_runs_are_reprocessed_not_served(app, client, actors, patient_data,
                                                   database_url):
     factory, engine = app.state.sessionmaker, app.state.engine
@@ -94,6 +97,8 @@ def test_schema_1_runs_are_reprocessed_not_served(app, client, actors, patient_d
     assert old.status_code == 409
 
 
+# downgrades and upgrades the schema on its own connections: real commits
+@pytest.mark.commits
 def test_a_failed_reprocess_of_a_schema_1_run_says_so(app, client, actors, patient_data,
                                                       database_url):
     factory, engine = app.state.sessionmaker, app.state.engine

@@ -586,6 +586,8 @@ def test_a_nul_in_every_string_field_of_the_openapi_document_is_refused(
 
 
 # ======================================================================= 6. append-only
+# its own connections (app.state.engine) must see the audited rows: real commits
+@pytest.mark.commits
 def test_the_audit_table_refuses_changes_below_the_orm(app: FastAPI, client: TestClient,
                                                        actors: Actors) -> None:
     _sign_in(client, CLINICIAN)
