@@ -45,13 +45,20 @@ def on_sqlite_only_by_choice(item: pytest.Item) -> bool:
     return item.get_closest_marker("both_databases") is None
 
 
+def sqlite_copy_of_a_postgres_test(item: pytest.Item) -> bool:
+    """The SQLite copy of a test marked ``postgres`` itself: never run, on any backend."""
+    callspec = getattr(item, "callspec", None)
+    return (callspec is not None and callspec.params.get("database_url") == "sqlite"
+            and item.get_closest_marker("postgres") is not None)
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    if ALL_BACKENDS:
-        return
-    left_out = [item for item in items if on_sqlite_only_by_choice(item)]
+    left_out = [item for item in items if sqlite_copy_of_a_postgres_test(item)
+                or (not ALL_BACKENDS and on_sqlite_only_by_choice(item))]
     if left_out:
         config.hook.pytest_deselected(items=left_out)
-        items[:] = [item for item in items if not on_sqlite_only_by_choice(item)]
+        dropped = set(map(id, left_out))
+        items[:] = [item for item in items if id(item) not in dropped]
 
 
 @pytest.fixture(scope="session")

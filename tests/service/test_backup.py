@@ -182,8 +182,6 @@ def test_backup_check_and_restore_cover_an_s3_store(
     SHA-256, a restore puts them into an empty bucket prefix, ``check`` reads them back."""
     from tests.service.ingest_helpers import make_ingest_app
 
-    if database_url.startswith("sqlite"):
-        pytest.skip("the S3 layout is tested on PostgreSQL")
     source = s3_server.settings_env("tremor", f"backup-src-{uuid.uuid4().hex[:8]}")
     target = s3_server.settings_env("tremor", f"backup-dst-{uuid.uuid4().hex[:8]}")
     app = make_ingest_app(database_url, tmp_path / "data", **source)
