@@ -44,19 +44,26 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
-from scipy import signal
-from scipy.integrate import cumulative_trapezoid
-from scipy.spatial.transform import Rotation
 
 from app.analysis.errors import InvalidRecording, InvalidSignal
 from app.analysis.filters import DEFAULT_BAND_HZ, DEFAULT_ORDER, bandpass, validate_band
+from app.analysis.lazy_module import lazy_module
 from app.analysis.orientation import GRAVITY_CUTOFF_HZ, gravity_in_sensor_frame
 from app.analysis.recording import AccelRecording
 from app.analysis.spectra import DEFAULT_NFFT
 from app.analysis.window_metrics import DEFAULT_ESTIMATOR, Estimator, WindowMetrics, analyse_window
+
+if TYPE_CHECKING:
+    from scipy import integrate, signal
+    from scipy.spatial import transform as spatial_transform
+    from scipy.spatial.transform import Rotation
+else:
+    signal = lazy_module("scipy.signal")
+    integrate = lazy_module("scipy.integrate")
+    spatial_transform = lazy_module("scipy.spatial.transform")
 
 __all__ = [
     "ACCEL_BURG_ORDER",
@@ -330,10 +337,10 @@ def integrate_displacement_m(accel_ms2: np.ndarray, fs_hz: float) -> np.ndarray:
     a = np.asarray(accel_ms2, dtype=float)
     dt = 1.0 / float(fs_hz)
     velocity = signal.detrend(
-        cumulative_trapezoid(a, dx=dt, initial=0.0, axis=0), axis=0, type="linear"
+        integrate.cumulative_trapezoid(a, dx=dt, initial=0.0, axis=0), axis=0, type="linear"
     )
     return signal.detrend(
-        cumulative_trapezoid(velocity, dx=dt, initial=0.0, axis=0), axis=0, type="linear"
+        integrate.cumulative_trapezoid(velocity, dx=dt, initial=0.0, axis=0), axis=0, type="linear"
     )
 
 

@@ -53,15 +53,21 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from fractions import Fraction
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import signal
-from scipy.interpolate import CubicSpline
 
 from app.analysis.accelerometer import ACCEL_RATE_HZ, resample_accel
 from app.analysis.errors import InvalidRecording, InvalidSignal
 from app.analysis.filters import DEFAULT_BAND_HZ, DEFAULT_ORDER, bandpass, validate_band
+from app.analysis.lazy_module import lazy_module
 from app.analysis.recording import AccelRecording
+
+if TYPE_CHECKING:
+    from scipy import interpolate, signal
+else:
+    signal = lazy_module("scipy.signal")
+    interpolate = lazy_module("scipy.interpolate")
 
 __all__ = [
     "DEFAULT_SHAKE_WINDOW_S",
@@ -212,7 +218,8 @@ def kinect_acceleration(
     n_grid = int(math.floor((t[-1] - t[0]) * fs_grid)) + 1
     t_grid = t[0] + np.arange(n_grid) / fs_grid
     t_grid = t_grid[t_grid <= t[-1]]
-    grid = CubicSpline(t, x, axis=0)(t_grid)  # smoother than linear between jittered frames
+    # smoother than linear between jittered frames
+    grid = interpolate.CubicSpline(t, x, axis=0)(t_grid)
     acc = np.zeros_like(grid)
     acc[1:-1] = (grid[2:] - 2.0 * grid[1:-1] + grid[:-2]) * fs_grid**2
     acc[0], acc[-1] = acc[1], acc[-2]
@@ -327,7 +334,7 @@ class _Aligner:
     def __init__(self, tk: np.ndarray, k: np.ndarray, ta: np.ndarray, a: np.ndarray, fs: float):
         self.tk, self.k, self.fs = tk, k, fs
         self.ta = ta
-        self.spline = CubicSpline(ta, a, axis=0, extrapolate=False)
+        self.spline = interpolate.CubicSpline(ta, a, axis=0, extrapolate=False)
 
     def overlap(self, lag_s: float, margin_s: float) -> np.ndarray:
         """Kinect sample indices whose shifted times stay inside the accelerometer record."""
@@ -665,7 +672,7 @@ def refine_on_track(
     period_s = 1.0 / pieces_frequency_hz(pieces, fs_hz, band_hz)
     tk = np.concatenate([p[0] for p in pieces])
     k = np.concatenate([p[1] for p in pieces])
-    spline = CubicSpline(ta, a, extrapolate=False)
+    spline = interpolate.CubicSpline(ta, a, extrapolate=False)
     n_curve = math.ceil(CURVE_HALF_WIDTH_S * fs_hz)
     offsets = start.offset_s + np.arange(-n_curve, n_curve + 1) / fs_hz
     t_acc = offsets[:, None] + tk[None, :] * rate

@@ -25,13 +25,19 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 
 from app.analysis.errors import InvalidSignal
 from app.analysis.flow import DenseFlow
+from app.analysis.lazy_module import lazy_module
 from app.analysis.windows import Roi, forearm_roi
+
+if TYPE_CHECKING:
+    import cv2
+else:
+    cv2 = lazy_module("cv2")
 
 __all__ = ["FLOW_MAX_SIDE_PX", "SHAKE_MARGIN_M", "ColorMotion", "color_motion", "shake_roi"]
 

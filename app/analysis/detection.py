@@ -57,13 +57,21 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.polynomial.hermite_e import hermegauss
-from scipy import signal, special, stats
 
 from app.analysis.errors import InvalidSignal
 from app.analysis.filters import DEFAULT_BAND_HZ, DEFAULT_ORDER, bandpass_gain
+from app.analysis.lazy_module import lazy_module
+
+if TYPE_CHECKING:
+    from scipy import signal, special, stats
+else:
+    signal = lazy_module("scipy.signal")
+    special = lazy_module("scipy.special")
+    stats = lazy_module("scipy.stats")
 
 __all__ = ["DETECTION_PROBABILITY", "FLOOR_GRID_STEP_HZ", "STRICT_FALSE_ALARM",
            "WINDOW_FALSE_ALARM", "Detection",

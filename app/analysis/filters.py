@@ -11,11 +11,17 @@ accelerometer data) where the transfer-function form does not.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import signal
 
 from app.analysis.errors import InvalidSignal
+from app.analysis.lazy_module import lazy_module
+
+if TYPE_CHECKING:
+    from scipy import signal
+else:
+    signal = lazy_module("scipy.signal")
 
 __all__ = [
     "DEFAULT_BAND_HZ",

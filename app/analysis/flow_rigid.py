@@ -26,10 +26,18 @@ frame shows the mean position over its exposure, :mod:`app.analysis.amplitude`).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
-from scipy import ndimage
+
+from app.analysis.lazy_module import lazy_module
+
+if TYPE_CHECKING:
+    import cv2
+    from scipy import ndimage
+else:
+    cv2 = lazy_module("cv2")
+    ndimage = lazy_module("scipy.ndimage")
 
 #: Gaussian smoothing of both images before comparison, px (a central difference then
 #: follows the smoothed image's true gradient; 1 px keeps the texture's detail).

@@ -57,14 +57,20 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
 
 from app.analysis.geometry import forearm_normal_m
+from app.analysis.lazy_module import lazy_module
 from app.analysis.recording import Calibration, CameraIntrinsics, Extrinsics
 from app.analysis.registration import color_px_to_depth_px, depth_reading_to_color_z_m
+
+if TYPE_CHECKING:
+    import cv2
+else:
+    cv2 = lazy_module("cv2")
 
 __all__ = ["MarkerDepth", "MarkerModel", "MarkerNotFound", "MarkerTrack", "marker_depths_m",
            "marker_displacement_mm", "marker_frame_depth_m", "window_marker_depth_m",

@@ -23,11 +23,20 @@ gyroscope the turning is measured:
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-from scipy import signal
-from scipy.spatial.transform import Rotation
 
 from app.analysis.errors import InvalidSignal
+from app.analysis.lazy_module import lazy_module
+
+if TYPE_CHECKING:
+    from scipy import signal
+    from scipy.spatial import transform as spatial_transform
+    from scipy.spatial.transform import Rotation
+else:
+    signal = lazy_module("scipy.signal")
+    spatial_transform = lazy_module("scipy.spatial.transform")
 
 __all__ = ["GRAVITY_CUTOFF_HZ", "gravity_in_sensor_frame", "integrate_rotation"]
 
@@ -66,12 +75,12 @@ def integrate_rotation(rate_rad_s: np.ndarray, fs_hz: float) -> Rotation:
     """
     w = _check(rate_rad_s, fs_hz)
     steps = np.vstack([np.zeros((1, 3)), 0.5 * (w[1:] + w[:-1]) / float(fs_hz)])
-    quat = Rotation.from_rotvec(steps).as_quat()
+    quat = spatial_transform.Rotation.from_rotvec(steps).as_quat()
     shift = 1
     while shift < quat.shape[0]:  # Hillis-Steele scan: q[i] = q[i - shift] * q[i]
         quat = np.vstack([quat[:shift], _quat_product(quat[:-shift], quat[shift:])])
         shift *= 2
-    return Rotation.from_quat(quat)  # (normalises the rounding of the products)
+    return spatial_transform.Rotation.from_quat(quat)  # (normalises the rounding of the products)
 
 
 def _quat_product(p: np.ndarray, q: np.ndarray) -> np.ndarray:

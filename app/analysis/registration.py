@@ -14,11 +14,18 @@ Both images use the Kinect's mirrored convention of
 """
 from __future__ import annotations
 
-import cv2
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from app.analysis.io.calibration import camera_to_color_px
+from app.analysis.lazy_module import lazy_module
 from app.analysis.recording import CameraIntrinsics, Extrinsics
+
+if TYPE_CHECKING:
+    import cv2
+else:
+    cv2 = lazy_module("cv2")
 
 __all__ = ["IDENTITY", "color_px_to_depth_px", "depth_reading_to_color_z_m", "pixel_rays"]
 

@@ -50,10 +50,9 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import signal
-from scipy.interpolate import CubicSpline
 
 from app.analysis.accelerometer import ACCEL_RATE_HZ, resample_accel
 from app.analysis.alignment import (
@@ -78,7 +77,15 @@ from app.analysis.alignment import (
 from app.analysis.color_motion import ColorMotion
 from app.analysis.errors import InvalidRecording, InvalidSignal
 from app.analysis.filters import DEFAULT_BAND_HZ, DEFAULT_ORDER, bandpass, validate_band
+from app.analysis.lazy_module import lazy_module
 from app.analysis.recording import AccelRecording
+
+if TYPE_CHECKING:
+    from scipy import interpolate, signal
+    from scipy.interpolate import CubicSpline
+else:
+    signal = lazy_module("scipy.signal")
+    interpolate = lazy_module("scipy.interpolate")
 
 __all__ = [
     "FINE_HALF_WIDTH_S",
@@ -397,7 +404,7 @@ def align_on_shake(color: ColorMotion, accel: AccelRecording, *,
                                f"at least {2 + 2 * EDGE_S:g} s are needed to align")
     tk, k, k_band = tk[inner], k[inner], k_band[inner]
     env_k, env_a = envelope(k, fs_hz), envelope(a, fs_hz)
-    env_spline = CubicSpline(ta, env_a, extrapolate=False)
+    env_spline = interpolate.CubicSpline(ta, env_a, extrapolate=False)
     try:
         coarse = coarse_lag(env_k, float(tk[0]), env_a, float(ta[0]), fs_hz)
     except InvalidSignal as exc:
@@ -414,7 +421,7 @@ def align_on_shake(color: ColorMotion, accel: AccelRecording, *,
     if not stopped:  # the shake's whole band decides
         a, k = a_band, k_band
     t_fine, k_fine = tk[sel], k[sel]
-    spline = CubicSpline(ta, a, axis=0, extrapolate=False)
+    spline = interpolate.CubicSpline(ta, a, axis=0, extrapolate=False)
     n_half = math.ceil(FINE_HALF_WIDTH_S * fs_hz)
     lags = coarse.lag_s + np.arange(-n_half, n_half + 1) / fs_hz
     inside = (t_fine + lags[0] >= ta[0]) & (t_fine + lags[-1] <= ta[-1])
@@ -488,7 +495,7 @@ def skeleton_lag(kinect_t_s: np.ndarray, wrist_m: np.ndarray, accel: AccelRecord
     if alignment.tremor_stopped:
         k = stop_tremor(k, fs_hz, alignment.tremor_hz, band_hz, order)
         a = stop_tremor(a, fs_hz, alignment.tremor_hz, band_hz, order)
-    spline = CubicSpline(ta, a, axis=0, extrapolate=False)
+    spline = interpolate.CubicSpline(ta, a, axis=0, extrapolate=False)
     lo_s, hi_s = alignment.shake_s
     sel = (tk >= lo_s) & (tk <= hi_s)
     lags = alignment.offset_s + np.arange(-round(MAX_SKELETON_LAG_S * fs_hz),
@@ -564,7 +571,7 @@ def drift_on_track(segments: list[tuple[np.ndarray, np.ndarray]], accel: AccelRe
     a = bandpass(a_raw.T, fs_hz, band_hz, order).T @ (axis / np.linalg.norm(axis))
     calm = burst_free(ta, a, alignment.offset_s + tk, fs_hz)
     tk, k = tk[calm], k[calm]
-    spline = CubicSpline(ta, a, extrapolate=False)
+    spline = interpolate.CubicSpline(ta, a, extrapolate=False)
     half_period_s = 0.5 / pieces_frequency_hz(pieces, fs_hz, band_hz)
     n_part = int(0.4 * tk.size)
     fits = []

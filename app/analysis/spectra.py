@@ -37,12 +37,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import optimize
 
 from app.analysis.errors import InvalidSignal
 from app.analysis.filters import DEFAULT_BAND_HZ, validate_band, validate_fs
+from app.analysis.lazy_module import lazy_module
+
+if TYPE_CHECKING:
+    from scipy import optimize
+else:
+    optimize = lazy_module("scipy.optimize")
 
 __all__ = [
     "ArModel",

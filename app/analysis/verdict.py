@@ -35,15 +35,21 @@ least :func:`min_detections` of them do (Poisson binomial).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import stats
 
 from app.analysis.detection import (
     STRICT_FALSE_ALARM,
     detection_probability,
 )
+from app.analysis.lazy_module import lazy_module
 from app.analysis.report import LIMITED_BELOW_S, BandLimit, Verdict, WindowResult
+
+if TYPE_CHECKING:
+    from scipy import stats
+else:
+    stats = lazy_module("scipy.stats")
 
 __all__ = ["LIMIT_BANDS_HZ", "LIMIT_PROBABILITY", "SESSION_FALSE_ALARM",
            "SESSION_WINDOW_RATE", "MethodVerdict",

@@ -29,10 +29,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from functools import lru_cache
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
-from scipy import signal
 
 from app.analysis.amplitude import amplitude_metrics, exposure_response
 from app.analysis.detection import Detection, NoTremorPeak, detect_tone
@@ -46,6 +45,7 @@ from app.analysis.filters import (
     validate_band,
     validate_fs,
 )
+from app.analysis.lazy_module import lazy_module
 from app.analysis.spectra import (
     DEFAULT_BURG_ORDER,
     DEFAULT_NFFT,
@@ -58,6 +58,11 @@ from app.analysis.spectra import (
     resolvable_band_hz,
     spectral_snr_db,
 )
+
+if TYPE_CHECKING:
+    from scipy import signal
+else:
+    signal = lazy_module("scipy.signal")
 
 __all__ = ["DEFAULT_ESTIMATOR", "MIN_TRIMMED_SAMPLES", "PSD_STEP_HZ", "DisplacementPsd",
            "WindowMetrics", "analyse_window", "band_power_mm2", "displacement_psd",

@@ -15,12 +15,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from datetime import datetime, timedelta
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-import plotly.graph_objects as go
 from pydantic import BaseModel, ConfigDict, Field
 
+from app.analysis.lazy_module import lazy_module
 from app.analysis.methods import MethodName as Method
 from app.analysis.methods import clinical, names, spec
 from app.analysis.report import MethodResult, Psd, Report
@@ -35,6 +35,11 @@ from app.dashboard.palette import (
     METHOD_SYMBOLS,
     OKABE_ITO,
 )
+
+if TYPE_CHECKING:
+    import plotly.graph_objects as go
+else:
+    go = lazy_module("plotly.graph_objects")
 
 #: Clinical amplitude scale (MDS-UPDRS items 3.15-3.17): limits of the tremor's
 #: PEAK-TO-PEAK excursion, in mm: < 1 cm slight, 1-3 cm mild, 3-10 cm moderate, > 10 cm severe.

@@ -12,17 +12,23 @@ from __future__ import annotations
 import uuid
 from collections.abc import Sequence
 from functools import lru_cache
-
-from celery import Celery
+from typing import TYPE_CHECKING
 
 from app.pipeline.config import PipelineSettings, get_pipeline_settings
+
+if TYPE_CHECKING:
+    from celery import Celery
 
 TASK_PROCESS_SESSION = "tremor.process_session"
 
 
 def make_celery(broker_url: str, pipeline: PipelineSettings,
                 include: Sequence[str] = ()) -> Celery:
-    """A Celery application on ``broker_url`` configured for long, leased analyses."""
+    """A Celery application on ``broker_url`` configured for long, leased analyses.
+
+    Celery is imported here: the API holds it only once it enqueues an analysis."""
+    from celery import Celery
+
     app = Celery("tremor", broker=broker_url, include=list(include))
     app.conf.update(
         # No result backend: the database holds every status and result.

@@ -22,11 +22,17 @@ import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import stats
 
+from app.analysis.lazy_module import lazy_module
 from app.research.differences import mae_and_sd
+
+if TYPE_CHECKING:
+    from scipy import stats
+else:
+    stats = lazy_module("scipy.stats")
 
 #: The normal quantile of the 95 % limits of agreement.
 LOA_Z = 1.96

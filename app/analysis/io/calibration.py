@@ -36,13 +36,19 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from app.analysis.errors import InvalidRecording, Problem
+from app.analysis.lazy_module import lazy_module
 from app.analysis.recording import Calibration, CameraIntrinsics, Extrinsics
+
+if TYPE_CHECKING:
+    import cv2
+else:
+    cv2 = lazy_module("cv2")
 
 __all__ = ["IntrinsicsModel", "ExtrinsicsModel", "CalibrationModel", "NOMINAL_DEPTH_TO_COLOR",
            "parse_calibration", "read_calibration", "camera_to_color_px", "joints_to_color_px",

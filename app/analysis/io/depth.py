@@ -14,12 +14,18 @@ import re
 import struct
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 
 from app.analysis.errors import InvalidRecording, Problem
+from app.analysis.lazy_module import lazy_module
 from app.analysis.recording import CameraIntrinsics
+
+if TYPE_CHECKING:
+    import cv2
+else:
+    cv2 = lazy_module("cv2")
 
 __all__ = ["DepthFrames", "check_depth_files", "depth_frame_index", "read_depth_png"]
 

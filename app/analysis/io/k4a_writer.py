@@ -24,14 +24,20 @@ import shutil
 from collections.abc import Iterable
 from fractions import Fraction
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 
 from app.analysis.io.bundle_writer import write_manifest_hashes
 from app.analysis.io.k4a_calibration import COLOR_MODES, DEPTH_MODES
 from app.analysis.io.k4abt_json import K4ABT_JOINTS, KINECT_NAME
+from app.analysis.lazy_module import lazy_module
 from app.analysis.recording import INFERRED, NOT_TRACKED, TRACKED, CameraIntrinsics
+
+if TYPE_CHECKING:
+    import cv2
+else:
+    cv2 = lazy_module("cv2")
 
 __all__ = ["factory_calibration_json", "write_k4a_mkv", "write_k4abt_json",
            "write_azure_bundle", "color_mode_for"]

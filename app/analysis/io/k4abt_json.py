@@ -37,15 +37,21 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from app.analysis.errors import InvalidRecording, Problem
 from app.analysis.io.calibration import pydantic_problems
 from app.analysis.io.k4a_calibration import K4aCalibration
+from app.analysis.lazy_module import lazy_module
 from app.analysis.recording import INFERRED, NOT_TRACKED, TRACKED, JointTrack, Skeleton
+
+if TYPE_CHECKING:
+    import cv2
+else:
+    cv2 = lazy_module("cv2")
 
 __all__ = ["K4ABT_JOINTS", "KINECT_NAME", "CONFIDENCE_TO_STATE", "read_k4abt_json"]
 

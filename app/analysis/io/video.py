@@ -28,9 +28,8 @@ import re
 import subprocess
 from collections.abc import Iterator
 from pathlib import Path
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
-import cv2
 import numpy as np
 
 from app.analysis.errors import InvalidRecording, Problem
@@ -40,6 +39,12 @@ from app.analysis.io.jpeg_band import (
     jpeg_sequential_sof_offset,
     simplejpeg_module,
 )
+from app.analysis.lazy_module import lazy_module
+
+if TYPE_CHECKING:
+    import cv2
+else:
+    cv2 = lazy_module("cv2")
 
 __all__ = [
     "MJPEG_FOURCCS",

@@ -26,13 +26,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
+from app.analysis.lazy_module import lazy_module
 from app.analysis.phantom._geometry import ArmGeometry
 from app.analysis.phantom._motion import WristMotion
 from app.analysis.phantom._params import FOREARM_LENGTH_M
+
+if TYPE_CHECKING:
+    from scipy.spatial import transform as spatial_transform
+else:
+    spatial_transform = lazy_module("scipy.spatial.transform")
 
 G_MS2 = 9.80665
 # At the wrist, on its dorsal surface 3 cm off the forearm axis: rotating about the
@@ -106,7 +112,8 @@ def simulate_accel(motion: WristMotion, arm: ArmGeometry, *, duration_s: float, 
     f_arm = np.stack([np.sum(specific * u_t, axis=1), np.sum(specific * n_t, axis=1),
                       np.sum(specific * w_t, axis=1)], axis=1)
     quat = rng.normal(size=4)
-    orient = Rotation.from_quat(quat / np.linalg.norm(quat)).as_matrix()  # uniform random
+    # uniform random
+    orient = spatial_transform.Rotation.from_quat(quat / np.linalg.norm(quat)).as_matrix()
     phi, dphi = _roll(t_k, gyro)
     # sensor axes in the forearm frame: the fixed mounting turned by the roll about u
     c, s = np.cos(phi), np.sin(phi)

@@ -22,14 +22,20 @@ plane are computed once; per frame only the pixels within the arm's reach are re
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 
+from app.analysis.lazy_module import lazy_module
 from app.analysis.phantom._geometry import HAND_TIP_M, ArmGeometry, body_joints_m
 from app.analysis.phantom._render import _arm_mask, _half_width_m
 from app.analysis.recording import CameraIntrinsics, Extrinsics
 from app.analysis.registration import pixel_rays
+
+if TYPE_CHECKING:
+    import cv2
+else:
+    cv2 = lazy_module("cv2")
 
 __all__ = ["DepthRenderer", "noise_std_mm", "write_depth_png"]
 

@@ -18,11 +18,17 @@ model, and the phantom does:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 
+from app.analysis.lazy_module import lazy_module
 from app.analysis.phantom._params import FOREARM_LENGTH_M
+
+if TYPE_CHECKING:
+    import cv2
+else:
+    cv2 = lazy_module("cv2")
 
 #: Marker centre: this far proximal of the wrist joint along the forearm, and this
 #: share of the forearm's half-thickness above its axis (m, fraction).

@@ -20,11 +20,12 @@ copy twice in a row, so frame differences there are noise as well.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 
 from app.analysis.io.calibration import camera_to_color_px
+from app.analysis.lazy_module import lazy_module
 from app.analysis.phantom._geometry import HAND_TIP_M, ArmGeometry, body_joints_m
 from app.analysis.phantom._marker import (
     MARKER_PROXIMAL_M,
@@ -35,6 +36,11 @@ from app.analysis.phantom._marker import (
 )
 from app.analysis.phantom._params import FOREARM_LENGTH_M, SimulationParams
 from app.analysis.recording import CameraIntrinsics
+
+if TYPE_CHECKING:
+    import cv2
+else:
+    cv2 = lazy_module("cv2")
 
 TEXEL_M = 0.0005  # 0.5 mm texels on the arm
 _S_MIN_M, _S_MAX_M = -0.05, HAND_TIP_M + 0.01

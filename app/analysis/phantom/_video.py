@@ -34,9 +34,16 @@ import queue
 import subprocess
 import threading
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
+
+from app.analysis.lazy_module import lazy_module
+
+if TYPE_CHECKING:
+    import cv2
+else:
+    cv2 = lazy_module("cv2")
 
 MJPEG_QUALITY = 95
 #: Luma pixels across one MCU at each chroma subsampling (the MCU is 16 px wide when
