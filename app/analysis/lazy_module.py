@@ -5,6 +5,12 @@ the worker and a few routes run them: binding a heavy library (SciPy, OpenCV, Pl
 Arrow) with :func:`lazy_module` keeps it out of the API's memory until a request
 calls into it. Each binding site imports the real module under ``TYPE_CHECKING`` so
 mypy sees the library's types.
+
+The standard library's :class:`importlib.util.LazyLoader` was not used: it puts a
+placeholder in ``sys.modules`` at once (so ``sys.modules`` no longer tells what is loaded,
+which ``tests/service/test_api_imports.py`` reads to hold the API's memory goal) and its
+``find_spec`` of ``scipy.signal`` already imports ``scipy``. This proxy touches
+``sys.modules`` only when the library really is imported.
 """
 from __future__ import annotations
 
