@@ -54,12 +54,12 @@ from app.ingest.archive import ArchiveLimits, ExtractedFile, extract_archive
 from app.models import (
     Outcome,
     RecordingSession,
-    SessionStatus,
     Station,
     StoredFile,
 )
 from app.patients.service import get_or_create_patient
 from app.pipeline.handoff import hand_off
+from app.sessions.lifecycle import new_session
 from app.store import CreatedObjects, open_store
 from app.store.scratch import Scratch
 
@@ -247,14 +247,14 @@ def ingest_bundle(
             return existing, True
 
         patient = get_or_create_patient(db, station.site_id, manifest.patient.external_id)
-        session = RecordingSession(
+        session = new_session(
             patient_id=patient.id, station_id=station.id, acquired_at=manifest.acquired_at,
             limb=manifest.limb, pose=manifest.pose, clothing=manifest.clothing,
             task=manifest.task, medication_state=manifest.medication_state,
             last_dose_at=manifest.last_dose_at, stimulation=manifest.stimulation,
             operator_notes=manifest.notes,
             bundle_sha256=sha256, content_sha256=content,
-            bundle_size_bytes=archive_path.stat().st_size, status=SessionStatus.queued,
+            bundle_size_bytes=archive_path.stat().st_size,
         )
         try:
             with db.begin_nested():

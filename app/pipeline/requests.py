@@ -31,6 +31,7 @@ from app.core.db import rows_changed, session_scope
 from app.models import RecordingSession, SessionStatus, utcnow
 from app.models.analysis import ProcessingRequest, RequestReason, RequestState
 from app.pipeline.config import PipelineSettings
+from app.sessions.lifecycle import lock, transition
 
 log = logging.getLogger(__name__)
 
@@ -40,17 +41,9 @@ Send = Callable[[uuid.UUID, uuid.UUID | None], object]
 LIVE_STATES = (RequestState.pending, RequestState.running)
 
 
-def _lock_session(db: Session, session_id: uuid.UUID) -> bool:
-    """Take the session row's lock (first statement of the transaction: a write)."""
-    return bool(rows_changed(db,
-        update(RecordingSession).where(RecordingSession.id == session_id)
-        .values(stage=RecordingSession.stage).execution_options(synchronize_session=False)
-    ))
-
-
 def ensure_upload_request(db: Session, session_id: uuid.UUID) -> uuid.UUID | None:
     """The session's upload request, created if it has none (``None``: no such session)."""
-    if not _lock_session(db, session_id):
+    if lock(db, session_id) is None:
         return None
     existing = db.scalar(
         select(ProcessingRequest.id).where(ProcessingRequest.session_id == session_id,
@@ -76,7 +69,7 @@ def create_reprocess_request(
     returned instead (``created`` False): a double click is one new run, not two.
     Flushes, never commits; send the request after the transaction commits.
     """
-    if not _lock_session(db, session_id):
+    if lock(db, session_id) is None:
         raise LookupError(f"no session {session_id}")
     waiting = db.scalar(
         select(ProcessingRequest).where(ProcessingRequest.session_id == session_id,
@@ -90,11 +83,7 @@ def create_reprocess_request(
                             requested_by_id=requested_by, parameters=parameters,
                             state=RequestState.pending, enqueued_at=utcnow())
     db.add(req)
-    db.execute(
-        update(RecordingSession).where(RecordingSession.id == session_id)
-        .values(status=SessionStatus.queued, error=None, stage=None, progress_pct=None)
-        .execution_options(synchronize_session=False)
-    )
+    transition(db, session_id, SessionStatus.queued)
     db.flush()
     return req, True
 
@@ -131,7 +120,7 @@ def _recover_orphans(factory: sessionmaker[Session], cutoff: datetime
     created: list[tuple[uuid.UUID, uuid.UUID]] = []
     for session_id in orphans:
         with session_scope(factory) as db:
-            if not _lock_session(db, session_id) or db.scalar(
+            if lock(db, session_id) is None or db.scalar(
                     select(ProcessingRequest.id).where(
                         ProcessingRequest.session_id == session_id,
                         ProcessingRequest.state.in_(LIVE_STATES)).limit(1)) is not None:
@@ -190,14 +179,12 @@ def fail_unfinished(factory: sessionmaker[Session], session_id: uuid.UUID,
         (ProcessingRequest.session_id == session_id)
         & (ProcessingRequest.reason == RequestReason.upload))
     with session_scope(factory) as db:
+        lock(db, session_id)  # the session row first, as every writer of a request
         n = rows_changed(db,
             update(ProcessingRequest).where(cond, ProcessingRequest.state.in_(LIVE_STATES))
             .values(state=RequestState.failed, error=reason, finished_at=utcnow(),
                     lease_owner=None, lease_expires_at=None)
             .execution_options(synchronize_session=False))
         if n:
-            db.execute(update(RecordingSession).where(RecordingSession.id == session_id)
-                       .values(status=SessionStatus.failed, error=reason, stage=None,
-                               progress_pct=None)
-                       .execution_options(synchronize_session=False))
+            transition(db, session_id, SessionStatus.failed, error=reason)
         return bool(n)

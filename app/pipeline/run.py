@@ -3,9 +3,9 @@
 A :class:`Run` holds the request's lease and is the only writer of its state:
 
 * :meth:`Run.claim` -- one short transaction that works the same on PostgreSQL and
-  SQLite. Its first statement, ``UPDATE sessions ... WHERE id = :session``, takes
-  the session row's lock (PostgreSQL row lock; SQLite's write lock), so claims of
-  one session are serialised whichever request they are for. The request is read
+  SQLite. Its first statement takes the session row's lock
+  (:func:`app.sessions.lifecycle.lock`), so claims of one session are serialised
+  whichever request they are for. The request is read
   again under that lock and judged: finished, held by a live lease (the same request
   elsewhere, or another request of the session), or free (pending, or running with
   an expired lease = an interrupted delivery). It is taken by compare-and-set on the
@@ -38,13 +38,14 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from app.analysis.report import Report
 from app.core.db import rows_changed, session_scope
-from app.models import RecordingSession, SessionStatus, StoredFile, utcnow
+from app.models import SessionStatus, StoredFile, utcnow
 from app.models.analysis import ProcessingRequest, RequestState
 from app.pipeline.bundle import StoredEntry, materialise_bundle
 from app.pipeline.config import PipelineSettings
 from app.pipeline.hooks import pause_point
 from app.pipeline.stages import stage_pct
 from app.pipeline.store import StoredRun, backend_pid, write_run
+from app.sessions.lifecycle import lock, record_progress, transition
 from app.store import ObjectStore
 
 log = logging.getLogger(__name__)
@@ -204,13 +205,7 @@ class Run:
     def _write_progress(self, stage: str, pct: float) -> None:
         try:
             with session_scope(self.factory) as db:
-                db.execute(
-                    update(RecordingSession)
-                    .where(RecordingSession.id == self.session_id,
-                           RecordingSession.status == SessionStatus.processing)
-                    .values(stage=stage, progress_pct=pct)
-                    .execution_options(synchronize_session=False)
-                )
+                record_progress(db, self.session_id, stage, pct)
         except Exception:
             log.warning("session %s: progress write failed", self.session_id, exc_info=True)
 
@@ -222,11 +217,11 @@ class Run:
         now = utcnow()
         with session_scope(self.factory) as db:
             # The session row first: its lock serialises this with claims of the session.
-            locked = _set_session(db, self.session_id, status=SessionStatus.done, stage=None,
-                                  progress_pct=100.0, error=None)
+            locked = lock(db, self.session_id) is not None
             ended = self._end(db, state=RequestState.done, finished_at=now, error=None)
             if not (locked and ended):
                 raise LeaseLost(f"request {self.request_id} is no longer held by {self.owner}")
+            transition(db, self.session_id, SessionStatus.done, progress_pct=100.0)
             stored = write_run(db, request_id=self.request_id, session_id=self.session_id,
                                worker=self.owner.split("/", 1)[0], report=report,
                                parameters=parameters, timings_s=timings_s,
@@ -237,11 +232,11 @@ class Run:
     def fail(self, reason: str) -> bool:
         """The recording cannot be analysed: request and session ``failed`` with ``reason``."""
         with session_scope(self.factory) as db:
+            lock(db, self.session_id)
             if not self._end(db, state=RequestState.failed, error=reason,
                              finished_at=utcnow()):
                 return False
-            _set_session(db, self.session_id, status=SessionStatus.failed, error=reason,
-                         stage=None, progress_pct=None)
+            transition(db, self.session_id, SessionStatus.failed, error=reason)
             return True
 
     def release(self, *, unsent: bool = False) -> bool:
@@ -254,10 +249,10 @@ class Run:
         if unsent:
             values["enqueued_at"] = None
         with session_scope(self.factory) as db:
+            lock(db, self.session_id)
             if not self._end(db, **values):
                 return False
-            _set_session(db, self.session_id, status=SessionStatus.queued, stage=None,
-                         progress_pct=None)
+            transition(db, self.session_id, SessionStatus.queued)
             return True
 
     def _owned(self) -> Any:
@@ -275,10 +270,10 @@ class Run:
 def _claim(db: Session, request_id: uuid.UUID, owner: str, settings: PipelineSettings,
            reclaim_owner: str | None) -> Claim:
     """The claim rules (module docstring), inside one transaction."""
-    # The first statement writes, so it takes the lock before anything is read.
+    # The first statement takes the session row's lock, before anything is read.
     of_request = (select(ProcessingRequest.session_id)
                   .where(ProcessingRequest.id == request_id).scalar_subquery())
-    if not _set_session_where(db, RecordingSession.id == of_request):
+    if lock(db, of_request) is None:
         return Claim(ClaimKind.gone, request_id)
     req = db.execute(
         select(ProcessingRequest).where(ProcessingRequest.id == request_id)
@@ -303,8 +298,7 @@ def _claim(db: Session, request_id: uuid.UUID, owner: str, settings: PipelineSet
     )
     if not taken:
         return Claim(ClaimKind.busy_same, request_id, session_id)
-    _set_session(db, session_id, status=SessionStatus.processing, error=None,
-                 stage="decode", progress_pct=0.0)
+    transition(db, session_id, SessionStatus.processing, stage="decode", progress_pct=0.0)
     if interrupted:
         log.warning("request %s: taking over an interrupted delivery (%d so far)",
                     request_id, interruptions)
@@ -344,8 +338,7 @@ def _exhaust(db: Session, req: ProcessingRequest,
                 interruptions=interruptions, finished_at=now,
                 lease_owner=None, lease_expires_at=None):
         return Claim(ClaimKind.busy_same, req.id, req.session_id)
-    _set_session(db, req.session_id, status=SessionStatus.failed, error=reason,
-                 stage=None, progress_pct=None)
+    transition(db, req.session_id, SessionStatus.failed, error=reason)
     log.error("request %s: %s", req.id, reason)
     return Claim(ClaimKind.exhausted, req.id, req.session_id, interruptions=interruptions)
 
@@ -362,19 +355,6 @@ def _cas(db: Session, request_id: uuid.UUID,
             ProcessingRequest.lease_expires_at.is_not_distinct_from(expires),
         )
         .values(**values)
-        .execution_options(synchronize_session=False)
-    ))
-
-
-def _set_session(db: Session, session_id: uuid.UUID, **values: Any) -> bool:
-    return _set_session_where(db, RecordingSession.id == session_id, **values)
-
-
-def _set_session_where(db: Session, where: Any, **values: Any) -> bool:
-    """Update the session row (with no values: touch it, which takes its lock)."""
-    return bool(rows_changed(db,
-        update(RecordingSession).where(where).values(**(values or
-                                                         {"stage": RecordingSession.stage}))
         .execution_options(synchronize_session=False)
     ))
 
