@@ -18,6 +18,7 @@ from app.patients.endpoints import router as patients_router
 from app.pipeline.endpoints import router as pipeline_router
 from app.research.endpoints import router as research_router
 from app.research.fhir_endpoints import router as fhir_router
+from app.sessions.endpoints import router as sessions_router
 
 api_router = APIRouter()
 api_router.include_router(health.router)
@@ -27,6 +28,7 @@ api_router.include_router(admin_router)
 api_router.include_router(audit_router)
 api_router.include_router(patients_router)
 api_router.include_router(ingest_router)
+api_router.include_router(sessions_router)
 api_router.include_router(pipeline_router)
 api_router.include_router(research_router)
 api_router.include_router(fhir_router)

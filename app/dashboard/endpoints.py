@@ -37,7 +37,7 @@ from app.dashboard.schemas import (
     VisitSummary,
 )
 from app.models import RecordingSession, Role
-from app.patients import repository as patients
+from app.sessions.scope import visible_session
 
 #: The media type of FHIR resources (JSON).
 FHIR_MEDIA_TYPE = "application/fhir+json"
@@ -128,7 +128,7 @@ def visit_diagnostic_report(session_id: uuid.UUID, access: VisitReportReader) ->
 def _scoped_session(access: AuditedAccess, session_id: uuid.UUID) -> RecordingSession:
     """The session if the caller may read it (named in a later refusal); else the
     audited 404."""
-    session = patients.get_session(access.db, access.principal, session_id)
+    session = visible_session(access.db, access.principal, session_id)
     if session is None:
         raise access.not_found(f"no session {session_id}", session_id=session_id)
     access.concerning(patient_id=session.patient_id, session_id=session.id)

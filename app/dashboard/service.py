@@ -1,9 +1,9 @@
 """Assemble the dashboard's views from scoped reads.
 
 Every function takes the caller's :class:`~app.auth.principal.Principal` and starts from
-:mod:`app.patients.repository` (what the caller may read), so an object out of scope
-is ``None`` here and 404 at the endpoint. Nothing is written (the endpoints append
-the audit events).
+:mod:`app.patients.repository` and :mod:`app.sessions.scope` (what the caller may read),
+so an object out of scope is ``None`` here and 404 at the endpoint. Nothing is written
+(the endpoints append the audit events).
 """
 from __future__ import annotations
 
@@ -54,6 +54,7 @@ from app.models.analysis import AnalysisRun, SessionSummary
 from app.patients import repository as patients
 from app.pipeline import clinical_run as clinical_runs
 from app.pipeline import repository as pipeline
+from app.sessions.scope import visible_session
 
 #: The figures of a session report, by name (one builder each, in :mod:`app.dashboard.figures`).
 SESSION_FIGURES = {"psd": figures.psd_figure, "displacement": figures.displacement_figure,
@@ -278,7 +279,7 @@ def session_report(db: Session, principal: Principal, session_id: uuid.UUID
                    ) -> tuple[RecordingSession, Report | None, int | None] | None:
     """The session (scoped), its clinical run's report (``None`` until analysed) and the
     run number."""
-    session = patients.get_session(db, principal, session_id)
+    session = visible_session(db, principal, session_id)
     if session is None:
         return None
     run = clinical_runs.clinical_run(db, session.id)

@@ -33,6 +33,7 @@ from app.dashboard.service import patient_readings
 from app.models import Patient, RecordingSession, utcnow
 from app.patients import repository as patients
 from app.research import fhir
+from app.sessions.scope import visible_session
 
 #: Sessions of one patient this close (hours) to the one before belong to one visit.
 VISIT_GAP_H = 4.0
@@ -101,7 +102,7 @@ def _asymmetry(rows: Sequence[reading.Reading]) -> list[Asymmetry]:
 def visit_summary(db: Session, principal: Principal, session_id: uuid.UUID
                   ) -> VisitSummary | None:
     """The visit containing ``session_id`` (module doc); ``None`` if out of scope."""
-    anchor = patients.get_session(db, principal, session_id)
+    anchor = visible_session(db, principal, session_id)
     if anchor is None:
         return None
     patient = db.get(Patient, anchor.patient_id)

@@ -1,4 +1,5 @@
-"""``POST /api/v1/sessions`` (one-request upload) and ``GET /api/v1/sessions/{id}``.
+"""``POST /api/v1/sessions``: the one-request upload (a session's own routes are
+:mod:`app.sessions.endpoints`').
 
 The upload body is parsed as it arrives (:mod:`app.ingest.streaming`): the ``bundle``
 file goes straight to a file on this host's scratch (:mod:`app.store.scratch`) while its
@@ -10,17 +11,14 @@ included here).
 from __future__ import annotations
 
 import hashlib
-import uuid
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Header, Request, Response
 from fastapi.concurrency import run_in_threadpool
-from sqlalchemy.orm import Session
 from starlette.requests import ClientDisconnect
 
 from app.analysis.errors import Problem
-from app.api.deps import STATION, SessionDep, SettingsDep, allow, audited
-from app.audit.service import AuditedAccess
+from app.api.deps import STATION, SessionDep, SettingsDep, allow
 from app.auth.principal import Principal
 from app.core.errors import (
     PROBLEM_MEDIA_TYPE,
@@ -31,11 +29,9 @@ from app.core.errors import (
     problem_responses,
 )
 from app.ingest import tus
-from app.ingest.schemas import SessionAccepted, SessionOut, StoredFileOut
+from app.ingest.schemas import SessionAccepted
 from app.ingest.service import ingest_bundle, storage_full
 from app.ingest.streaming import MultipartError, ThreadedSink, TooLarge, spool_multipart_file
-from app.models import Patient, RecordingSession, Role
-from app.patients import repository
 from app.store.scratch import Scratch
 
 router = APIRouter(tags=["sessions"], responses=PROBLEM_RESPONSES)
@@ -52,28 +48,6 @@ router.include_router(tus.router, dependencies=[Depends(_tus_resumable)],
 MULTIPART_OVERHEAD_BYTES = 64 << 10
 
 Uploader = Annotated[Principal, Depends(allow(STATION, audit_action="session.upload"))]
-# Researchers read sessions pseudonymised through /api/v1/research only.
-Reader = Annotated[AuditedAccess, audited("session.read", STATION, Role.clinician)]
-
-
-def session_view(session: RecordingSession, principal: Principal, db: Session) -> SessionOut:
-    """The view of ``session`` that ``principal`` may see."""
-    patient = db.get(Patient, session.patient_id)
-    assert patient is not None  # sessions.patient_id is a foreign key
-    identified = principal.role is not Role.researcher
-    return SessionOut(
-        id=session.id, status=session.status, error=session.error, stage=session.stage,
-        progress_pct=session.progress_pct, patient_id=session.patient_id,
-        patient_pseudonym=patient.pseudonym,
-        patient_external_id=patient.external_id if identified else None,
-        acquired_at=session.acquired_at if identified else None,
-        acquired_on=session.acquired_at.date(), limb=session.limb, pose=session.pose,
-        clothing=session.clothing, bundle_sha256=session.bundle_sha256,
-        content_sha256=session.content_sha256,
-        bundle_size_bytes=session.bundle_size_bytes, uploaded_on=session.created_at.date(),
-        files=[StoredFileOut(role=f.role, sha256=f.sha256, size_bytes=f.size_bytes)
-               for f in session.files],
-    )
 
 
 _UPLOAD_BODY = {
@@ -158,17 +132,3 @@ async def upload_session(request: Request, response: Response, db: SessionDep,
         response.status_code = 200
     return SessionAccepted(id=session.id, status=session.status, duplicate=duplicate,
                            content_sha256=session.content_sha256)
-
-
-@router.get("/sessions/{session_id}", response_model=SessionOut)
-def read_session(session_id: uuid.UUID, access: Reader) -> SessionOut:
-    """A session's status, error and progress.
-
-    Stations read their own uploads, clinicians their site's sessions; anything else
-    is 404 (researchers: 403, they read ``/api/v1/research``).
-    """
-    session = repository.get_session(access.db, access.principal, session_id)
-    if session is None:
-        raise access.not_found(f"no session {session_id}", session_id=session_id)
-    access.allowed(patient_id=session.patient_id, session_id=session.id)
-    return session_view(session, access.principal, access.db)

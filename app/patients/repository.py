@@ -1,4 +1,4 @@
-"""Reads of patients and sessions scoped by who asks.
+"""Reads of patients scoped by who asks (sessions: :mod:`app.sessions.scope`).
 
 What a principal may not see is not in the result set at all, so an out-of-scope
 id is simply *not found* (404), never *forbidden*: the caller learns nothing about
@@ -27,30 +27,8 @@ def readable_patients(principal: Principal) -> Select[Patient]:
     return statement.where(false())
 
 
-def readable_sessions(principal: Principal) -> Select[RecordingSession]:
-    """``SELECT sessions`` restricted to what ``principal`` may read.
-
-    Stations read the sessions they uploaded; clinicians their site's; researchers all.
-    """
-    statement = select(RecordingSession)
-    if principal.station is not None:
-        return statement.where(RecordingSession.station_id == principal.id)
-    if principal.role is Role.clinician:
-        return statement.join(Patient, RecordingSession.patient_id == Patient.id).where(
-            Patient.site_id == principal.site_id)
-    if principal.role is Role.researcher:
-        return statement
-    return statement.where(false())
-
-
 def get_patient(db: Session, principal: Principal, patient_id: uuid.UUID) -> Patient | None:
     return db.scalar(readable_patients(principal).where(Patient.id == patient_id))
-
-
-def get_session(
-    db: Session, principal: Principal, session_id: uuid.UUID
-) -> RecordingSession | None:
-    return db.scalar(readable_sessions(principal).where(RecordingSession.id == session_id))
 
 
 def list_patients(
