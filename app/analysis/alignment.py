@@ -291,6 +291,16 @@ def coarse_lag(env_k: np.ndarray, tk0: float, env_a: np.ndarray, ta0: float,
                fs: float) -> CoarseLock:
     """Lag (t_acc - t_kinect) maximising the NCC of the template ``env_k`` in ``env_a``,
     and whether it stands clearly above every other match (:func:`curve_lock`)."""
+    ncc = coarse_curve(env_k, env_a)
+    j = int(np.argmax(ncc))
+    delta, _ = parabola_vertex(ncc, j)
+    return curve_lock(ncc, j, ta0 + (j + delta) / fs - tk0, lambda k: ta0 + k / fs - tk0,
+                      2.0 * ENVELOPE_CUTOFF_HZ * env_k.size / fs)
+
+
+def coarse_curve(env_k: np.ndarray, env_a: np.ndarray) -> np.ndarray:
+    """Mean-removed NCC of the template ``env_k`` at every start sample of ``env_a``
+    (index ``j``: lag ``ta0 + j / fs - tk0``)."""
     m = env_k.size
     if env_a.size < m:
         raise InvalidRecording(
@@ -310,10 +320,7 @@ def coarse_lag(env_k: np.ndarray, tk0: float, env_a: np.ndarray, ta0: float,
         raise InvalidSignal(
             "no motion in the shake window: the Kinect or accelerometer acceleration is flat"
         )
-    j = int(np.argmax(ncc))
-    delta, _ = parabola_vertex(ncc, j)
-    return curve_lock(ncc, j, ta0 + (j + delta) / fs - tk0, lambda k: ta0 + k / fs - tk0,
-                      2.0 * ENVELOPE_CUTOFF_HZ * m / fs)
+    return np.asarray(ncc, dtype=float)
 
 
 def procrustes(k: np.ndarray, a: np.ndarray) -> np.ndarray:

@@ -64,6 +64,7 @@ from app.analysis.alignment import (
     AlignmentNotLocked,
     CoarseLock,
     burst_free,
+    coarse_curve,
     coarse_lag,
     curve_lock,
     envelope,
@@ -148,6 +149,11 @@ MAX_OFFSET_ERROR_S = 5e-3
 #: ... at this many standard errors of the fine lag (two-sided 95 %): an offset whose
 #: 95 % bound exceeds :data:`MAX_OFFSET_ERROR_S` is refused, not served.
 OFFSET_BOUND_SIGMAS = 1.96
+#: Welch segment of the fine match's coherence weight (:func:`coherence_weight`), s: one
+#: second resolves 1 Hz, the tremor's stop-band half-width and its wander, and the
+#: shake's 4-6 s correlated give 7-11 half-overlapping segments. First principles, not
+#: tuned.
+COHERENCE_SEGMENT_S = 1.0
 #: Seconds kept beyond the shake's burst blocks on each side (the band-pass's ringing and
 #: the shake's own rise and fall) and cut at the color track's ends (the spline's and
 #: band-pass's edges).
@@ -364,6 +370,170 @@ def _burst_span(t: np.ndarray, x: np.ndarray, fs_hz: float) -> tuple[float, floa
     return float(t[lo]) - EDGE_S, float(t[hi]) + EDGE_S
 
 
+def coherence_weight(k: np.ndarray, a: np.ndarray, fs_hz: float, band_hz: tuple[float, float]
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """The fine match's per-frequency weight from the two views' own agreement: ``(f_hz,
+    weight)``, ``weight = g / (1 - g)`` inside ``band_hz`` (0 outside), ``g`` the
+    magnitude-squared coherence of ``k`` (n, p) with ``a`` (n, p, the accelerometer in
+    the same axes) pooled over axes (Welch, :data:`COHERENCE_SEGMENT_S` segments, half
+    overlap) and capped at ``1 - 1 / segments`` (the estimate's own resolution).
+
+    ``g / (1 - g)`` is the signal-to-noise ratio of a band, the weight the maximum
+    likelihood lag estimate gives it (Knapp & Carter 1976, without their whitening, so
+    the shake's own spectrum still shapes the correlation): bands where the flow's
+    noise outweighs the arm's motion no longer scatter the lag."""
+    nper = min(k.shape[0], max(8, round(COHERENCE_SEGMENT_S * fs_hz)))
+    f, pkk = signal.welch(k, fs=fs_hz, nperseg=nper, axis=0)
+    _, paa = signal.welch(a, fs=fs_hz, nperseg=nper, axis=0)
+    _, pka = signal.csd(k, a, fs=fs_hz, nperseg=nper, axis=0)
+    den = pkk.sum(axis=1) * paa.sum(axis=1)
+    g = np.abs(pka.sum(axis=1)) ** 2 / np.where(den > 0, den, np.inf)
+    n_seg = max(1, (k.shape[0] - nper) // (nper // 2) + 1)
+    g = np.clip(g, 0.0, 1.0 - 1.0 / max(n_seg, 2))
+    weight = np.where((f >= band_hz[0]) & (f <= band_hz[1]), g / (1.0 - g), 0.0)
+    return f, weight
+
+
+def weighted(x: np.ndarray, fs_hz: float, f_hz: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """``x`` (n, p) through the zero-phase filter of power gain ``weight`` (at ``f_hz``,
+    linear between): applied to both signals, it scales their cross-spectrum by the
+    weight and moves no lag. Zero-padded by a quarter of the record on each side."""
+    pad = x.shape[0] // 4
+    n = x.shape[0] + 2 * pad
+    spec = np.fft.rfft(np.pad(x, ((pad, pad), (0, 0))), n=n, axis=0)
+    gain = np.sqrt(np.interp(np.fft.rfftfreq(n, 1.0 / fs_hz), f_hz, weight, right=0.0))
+    return np.fft.irfft(spec * gain[:, None], n=n, axis=0)[pad: pad + x.shape[0]]
+
+
+@dataclass(frozen=True)
+class _Fine:
+    """The fine match at one coarse lag: its curve, lag and peak, its lock (``reason``
+    set when not clear), the samples and spline it correlated, the tremor's share and
+    whether its band was stopped."""
+
+    lag_s: float
+    peak: float
+    lags: np.ndarray
+    ncc: np.ndarray
+    lock: CoarseLock
+    t_k: np.ndarray
+    k: np.ndarray
+    spline: CubicSpline
+    share: float
+    stopped: bool
+    n_eff: float
+
+
+@dataclass(frozen=True)
+class _Signals:
+    """Band-passed color (``k_band``, times ``tk``) and accelerometer (``a_band``, ``ta``)
+    accelerations, the same with the tremor stopped, the shake's samples ``sel`` of
+    ``tk``, and the envelopes the coarse match used."""
+
+    tk: np.ndarray
+    k_band: np.ndarray
+    k_stop: np.ndarray
+    ta: np.ndarray
+    a_band: np.ndarray
+    a_stop: np.ndarray
+    sel: np.ndarray
+    env_k: np.ndarray
+    env_spline: CubicSpline
+
+
+def _fine_match(sig: _Signals, coarse_lag_s: float, band_hz: tuple[float, float],
+                fs_hz: float) -> _Fine:
+    """The fine match (step 2 of the module docstring) around ``coarse_lag_s``, weighted
+    by the two views' coherence at the unweighted curve's peak (:func:`coherence_weight`);
+    its lock says whether it is clear, with the envelope deciding between close lobes."""
+    tk, ta, sel = sig.tk, sig.ta, sig.sel
+    share = tremor_share(ta, sig.a_band, (float(tk[sel][0]) + coarse_lag_s,
+                                          float(tk[sel][-1]) + coarse_lag_s))
+    stopped = not share < MAX_TREMOR_SHARE
+    k, a = (sig.k_stop, sig.a_stop) if stopped else (sig.k_band, sig.a_band)
+    n_half = math.ceil(FINE_HALF_WIDTH_S * fs_hz)
+    lags = coarse_lag_s + np.arange(-n_half, n_half + 1) / fs_hz
+    inside = sel & (tk + lags[0] >= ta[0]) & (tk + lags[-1] <= ta[-1])
+    if inside.sum() < int(fs_hz):
+        raise InvalidRecording("the accelerometer record covers less than 1 s of the shake "
+                               "at the coarse offset")
+    t_fine = tk[inside]
+    spline = interpolate.CubicSpline(ta, a, axis=0, extrapolate=False)
+    ncc = _free_ncc_curve(k[inside], t_fine, spline, lags)
+    j = int(np.argmax(ncc))
+    lag0 = float(lags[j] + parabola_vertex(ncc, j)[0] / fs_hz)
+    a_at = spline(t_fine + lag0)
+    a_at = np.where(np.isfinite(a_at), a_at, 0.0)
+    f_hz, weight = coherence_weight(k[inside], a_at @ procrustes(k[inside], a_at), fs_hz,
+                                    band_hz)
+    if np.any(weight > 0):
+        k, a = weighted(k, fs_hz, f_hz, weight), weighted(a, fs_hz, f_hz, weight)
+        spline = interpolate.CubicSpline(ta, a, axis=0, extrapolate=False)
+        ncc = _free_ncc_curve(k[inside], t_fine, spline, lags)
+    k_fine = k[inside]
+    j = int(np.argmax(ncc))
+    delta, peak = parabola_vertex(ncc, j)
+    lag = float(lags[j] + delta / fs_hz)
+    n_eff = 2.0 * (band_hz[1] - band_hz[0]) * (t_fine[-1] - t_fine[0])
+    fine = curve_lock(ncc, j, lag, lambda i: float(lags[i]), n_eff,
+                      edge=f"the fine search (± {FINE_HALF_WIDTH_S:g} s of the coarse lag)")
+    if not fine.locked and j not in (0, lags.size - 1):
+        # close lobes: the broadband envelope, which cannot slip by a cycle, may decide
+        pick, words = envelope_pick(ncc, lags, fine.required_margin, sig.env_k, tk,
+                                    sig.env_spline)
+        if pick is None:
+            fine = replace(fine, reason=f"{fine.reason}; {words}")
+        else:
+            delta, peak = parabola_vertex(ncc, pick)
+            lag = float(lags[pick] + delta / fs_hz)
+            fine = replace(fine, lag_s=lag, peak=float(ncc[pick]), reason=None)
+    return _Fine(lag_s=lag, peak=float(peak), lags=lags, ncc=ncc, lock=fine, t_k=t_fine,
+                 k=k_fine, spline=spline, share=share, stopped=stopped, n_eff=n_eff)
+
+
+def _coarse_candidates(sig: _Signals, env_a: np.ndarray, ta0: float, coarse: CoarseLock,
+                       fs_hz: float) -> list[float]:
+    """The coarse curve's interior local maxima within its lock's required margin of the
+    best (Fisher's z), as lags, best first."""
+    ncc = coarse_curve(sig.env_k, env_a)
+    if int(np.argmax(ncc)) in (0, ncc.size - 1):
+        return []  # the best match at the edge: the true one may lie beyond it
+    best = fisher_z(float(np.max(ncc)))
+    interior = np.flatnonzero((ncc[1:-1] >= ncc[:-2]) & (ncc[1:-1] > ncc[2:])) + 1
+    keep = [int(i) for i in interior if best - fisher_z(float(ncc[i])) < coarse.required_margin]
+    keep.sort(key=lambda i: -float(ncc[i]))
+    tk0 = float(sig.tk[0])
+    return [ta0 + (i + parabola_vertex(ncc, i)[0]) / fs_hz - tk0 for i in keep]
+
+
+def _fine_decides(sig: _Signals, env_a: np.ndarray, ta0: float, coarse: CoarseLock,
+                  band_hz: tuple[float, float], fs_hz: float) -> tuple[_Fine, CoarseLock]:
+    """For a coarse match that is not clear: the fine match at each of its close
+    candidates (:func:`_coarse_candidates`); the one whose fine peak is clear and stands
+    :data:`~app.analysis.alignment.LOCK_SIGMAS` standard errors (Fisher's z, the fine
+    match's ``N_eff``) above every other candidate's fine peak is kept, with the coarse
+    lock rewritten to its lag. Else :class:`AlignmentNotLocked`."""
+    fines = []
+    for lag in _coarse_candidates(sig, env_a, ta0, coarse, fs_hz):
+        try:
+            fines.append(_fine_match(sig, lag, band_hz, fs_hz))
+        except InvalidRecording:
+            continue
+    why = f"no clear match of the shake in the color frames: {coarse.reason}"
+    if len(fines) < 2:
+        raise AlignmentNotLocked(why)
+    fines.sort(key=lambda m: -m.peak)
+    best, second = fines[0], fines[1]
+    need = LOCK_SIGMAS * math.sqrt(2.0 / max(best.n_eff - 3.0, 1.0))
+    gap = fisher_z(best.peak) - fisher_z(second.peak)
+    words = ", ".join(f"{m.peak:.3f} at {m.lag_s:.3f} s" for m in fines)
+    if not (best.lock.locked and gap >= need):
+        raise AlignmentNotLocked(f"{why}; nor does the fine match tell the candidates apart "
+                                 f"(NCC {words}; apart by {gap:.2f} in Fisher's z, at least "
+                                 f"{need:.2f} is needed, and a clear peak)")
+    return best, replace(coarse, lag_s=best.lag_s, reason=None)
+
+
 def align_on_shake(color: ColorMotion, accel: AccelRecording, *,
                    band_hz: tuple[float, float] = DEFAULT_BAND_HZ, order: int = DEFAULT_ORDER,
                    fs_hz: float = ACCEL_RATE_HZ,
@@ -409,62 +579,33 @@ def align_on_shake(color: ColorMotion, accel: AccelRecording, *,
         coarse = coarse_lag(env_k, float(tk[0]), env_a, float(ta[0]), fs_hz)
     except InvalidSignal as exc:
         raise AlignmentNotLocked(f"no shake to match: {exc}") from exc
-    if not coarse.locked:
-        raise AlignmentNotLocked(f"no clear match of the shake in the color frames: "
-                                 f"{coarse.reason}")
-
     span = _burst_span(tk, k, fs_hz)
     sel = np.ones(tk.size, bool) if span is None else (tk >= span[0]) & (tk <= span[1])
-    share = tremor_share(ta, a_band, (float(tk[sel][0]) + coarse.lag_s,
-                                      float(tk[sel][-1]) + coarse.lag_s))
-    stopped = not share < MAX_TREMOR_SHARE
-    if not stopped:  # the shake's whole band decides
-        a, k = a_band, k_band
-    t_fine, k_fine = tk[sel], k[sel]
-    spline = interpolate.CubicSpline(ta, a, axis=0, extrapolate=False)
-    n_half = math.ceil(FINE_HALF_WIDTH_S * fs_hz)
-    lags = coarse.lag_s + np.arange(-n_half, n_half + 1) / fs_hz
-    inside = (t_fine + lags[0] >= ta[0]) & (t_fine + lags[-1] <= ta[-1])
-    t_fine, k_fine = t_fine[inside], k_fine[inside]
-    if t_fine.size < int(fs_hz):
-        raise InvalidRecording("the accelerometer record covers less than 1 s of the shake "
-                               "at the coarse offset")
-    ncc = _free_ncc_curve(k_fine, t_fine, spline, lags)
-    j = int(np.argmax(ncc))
-    delta, peak = parabola_vertex(ncc, j)
-    lag = float(lags[j] + delta / fs_hz)
-    n_eff = 2.0 * (band_hz[1] - band_hz[0]) * (t_fine[-1] - t_fine[0])
-    fine = curve_lock(ncc, j, lag, lambda i: float(lags[i]), n_eff,
-                      edge=f"the fine search (± {FINE_HALF_WIDTH_S:g} s of the coarse lag)")
-    if not fine.locked and j not in (0, lags.size - 1):
-        # close lobes: the broadband envelope, which cannot slip by a cycle, may decide
-        pick, words = envelope_pick(ncc, lags, fine.required_margin, env_k, tk, env_spline)
-        if pick is None:
-            raise AlignmentNotLocked(f"the shake's waveform does not match at one clear lag: "
-                                     f"{fine.reason}; {words}")
-        j = pick
-        delta, peak = parabola_vertex(ncc, j)
-        lag = float(lags[j] + delta / fs_hz)
-        fine = replace(fine, lag_s=lag, peak=float(ncc[j]), reason=None)
-    if not fine.locked:
+    sig = _Signals(tk=tk, k_band=k_band, k_stop=k, ta=ta, a_band=a_band, a_stop=a, sel=sel,
+                   env_k=env_k, env_spline=env_spline)
+    if coarse.locked:
+        m = _fine_match(sig, coarse.lag_s, band_hz, fs_hz)
+    else:  # close coarse candidates: the fine match may tell them apart
+        m, coarse = _fine_decides(sig, env_a, float(ta[0]), coarse, band_hz, fs_hz)
+    if not m.lock.locked:
         raise AlignmentNotLocked(f"the shake's waveform does not match at one clear lag: "
-                                 f"{fine.reason}")
-    if not peak >= MIN_FINE_NCC:
-        raise AlignmentNotLocked(f"the shake's waveform matches poorly (NCC peak {peak:.2f}, "
+                                 f"{m.lock.reason}")
+    if not m.peak >= MIN_FINE_NCC:
+        raise AlignmentNotLocked(f"the shake's waveform matches poorly (NCC peak {m.peak:.2f}, "
                                  f"at least {MIN_FINE_NCC:.2f} is needed)")
-    sd = jackknife_lag_sd(k_fine, t_fine, spline, lag, fs_hz)
+    sd = jackknife_lag_sd(m.k, m.t_k, m.spline, m.lag_s, fs_hz)
     if not offset_bound_s(sd) <= max_offset_error_s:
         raise AlignmentNotLocked(
             f"the shake's lag is not known to {1e3 * max_offset_error_s:g} ms: its standard "
             f"error is {1e3 * sd:.1f} ms (jackknife over {JACKKNIFE_BLOCK_S:g} s blocks of the "
             f"shake), so its 95 % bound is {1e3 * offset_bound_s(sd):.1f} ms")
-    a_at = spline(t_fine + lag)
-    image_to_sensor = procrustes(k_fine, np.where(np.isfinite(a_at), a_at, 0.0))
-    return ShakeAlignment(offset_s=lag, drift_ppm=None, ncc_peak=float(peak), lag_s=lags,
-                          ncc=ncc, coarse=coarse, fine=fine,
-                          shake_s=(float(t_fine[0]), float(t_fine[-1])),
+    a_at = m.spline(m.t_k + m.lag_s)
+    image_to_sensor = procrustes(m.k, np.where(np.isfinite(a_at), a_at, 0.0))
+    return ShakeAlignment(offset_s=m.lag_s, drift_ppm=None, ncc_peak=m.peak, lag_s=m.lags,
+                          ncc=m.ncc, coarse=coarse, fine=m.lock,
+                          shake_s=(float(m.t_k[0]), float(m.t_k[-1])),
                           image_to_sensor=image_to_sensor, tremor_hz=tremor_hz,
-                          tremor_share=share, tremor_stopped=stopped, offset_sd_s=sd)
+                          tremor_share=m.share, tremor_stopped=m.stopped, offset_sd_s=sd)
 
 
 def image_axis(alignment: ShakeAlignment, axis_px: Sequence[float] | np.ndarray) -> np.ndarray:
