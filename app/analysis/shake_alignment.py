@@ -12,7 +12,10 @@ tremor periods. Here nothing periodic and nothing from the skeleton sets the off
    color frames (:mod:`app.analysis.color_motion`: the running sum of the mean flow over
    the shake, differentiated twice) is matched against the accelerometer's envelope at
    every lag the record allows, and must stand clearly above every other match
-   (:func:`~app.analysis.alignment.curve_lock`), else no offset is given.
+   (:func:`~app.analysis.alignment.curve_lock`). Where it does not, the fine match
+   (step 2) is run at each of the coarse curve's close peaks, and the one whose fine
+   peak is clear and stands clearly above every other candidate's, by the same rule
+   on the fine match's ``N_eff``, is kept; else no offset is given.
 2. **Fine, on the shake's transient**: the shake is where the color frames' acceleration
    is a burst (1 s blocks above twice the median block's energy, and their neighbours:
    the rule of :func:`~app.analysis.alignment.burst_free`); only those samples are
@@ -29,8 +32,14 @@ tremor periods. Here nothing periodic and nothing from the skeleton sets the off
    not clear only because other lobes come close (a period the tremor or the
    stop-bands repeat), the shake's envelope, which has no carrier to repeat, decides
    between them (:func:`envelope_pick`) or the match is refused.
-   The lag's standard error comes from the samples themselves (:func:`jackknife_lag_sd`);
-   an offset whose 95 % bound exceeds :data:`MAX_OFFSET_ERROR_S` is refused.
+   Both signals are weighted, band by band, by the two views' own coherence at the
+   curve's peak (:func:`coherence_weight`, zero-phase, so no lag moves), and once the
+   peak has locked the lag is placed inside its lobe with each 0.5 s block weighted by
+   its own agreement (:func:`block_scale`): bands and stretches where the flow's noise
+   or smear outweighs the arm's motion do not scatter the lag.
+   The lag's standard error comes from the samples themselves (:func:`jackknife_lag_sd`,
+   on the same weights); an offset whose 95 % bound exceeds :data:`MAX_OFFSET_ERROR_S`
+   is refused.
 3. **Drift** (:func:`drift_on_track`): for sessions of at least
    :data:`~app.analysis.alignment.MIN_DRIFT_SPAN_S`, from the lag of an early and a late
    part of a lag-free track (POFF's windows), each searched within half a tremor period
@@ -71,6 +80,7 @@ from app.analysis.alignment import (
     fisher_z,
     kinect_acceleration,
     parabola_vertex,
+    peak_lobe,
     pieces_frequency_hz,
     procrustes,
     segment_acceleration,
@@ -98,6 +108,8 @@ __all__ = [
     "ShakeAlignment",
     "SkeletonLag",
     "align_on_shake",
+    "block_scale",
+    "coherence_weight",
     "drift_on_track",
     "envelope_pick",
     "image_axis",
@@ -105,6 +117,7 @@ __all__ = [
     "offset_bound_s",
     "skeleton_lag",
     "tremor_share",
+    "weighted",
 ]
 
 #: Half-width of the fine search around the coarse lag, s: the envelope is low-passed at
@@ -258,18 +271,21 @@ def _free_ncc(k: np.ndarray, a: np.ndarray) -> tuple[float, np.ndarray]:
     return float(np.linalg.svd(h, compute_uv=False).sum()) / den, h
 
 
-def _free_ncc_curve(k: np.ndarray, t_k: np.ndarray, spline: CubicSpline, lags_s: np.ndarray
-                    ) -> np.ndarray:
+def _free_ncc_curve(k: np.ndarray, t_k: np.ndarray, spline: CubicSpline, lags_s: np.ndarray,
+                    scale: np.ndarray | None = None) -> np.ndarray:
     """:func:`_free_ncc` of ``k`` at times ``t_k`` against the spline at ``t_k + lag``."""
     out = np.empty(lags_s.size)
     for j, lag in enumerate(lags_s):
         a = spline(t_k + lag)
+        if scale is not None:
+            a = a * scale[:, None]
         out[j] = _free_ncc(k, np.where(np.isfinite(a), a, 0.0))[0]
     return out
 
 
 def jackknife_lag_sd(k: np.ndarray, t_k: np.ndarray, spline: CubicSpline, lag_s: float,
-                     fs_hz: float, block_s: float = JACKKNIFE_BLOCK_S) -> float:
+                     fs_hz: float, block_s: float = JACKKNIFE_BLOCK_S,
+                     scale: np.ndarray | None = None) -> float:
     """Standard error of the fine lag, s, by the delete-one-block jackknife.
 
     ``k`` (n, p) at times ``t_k`` is cut into consecutive blocks of ``block_s``; with
@@ -278,8 +294,11 @@ def jackknife_lag_sd(k: np.ndarray, t_k: np.ndarray, spline: CubicSpline, lag_s:
     parabola; the spread of those lags, ``sqrt((m - 1) / m * sum (lag_i - mean)^2)``
     over ``m`` blocks, is the lag's standard error. It measures what the samples
     themselves say about the lag's scatter, whatever the noise's colour (the flow's
-    errors are neither white nor independent of the motion). ``inf`` with fewer than
-    3 blocks."""
+    errors are neither white nor independent of the motion). ``scale`` (n,): the
+    per-sample weight ``k`` already carries (:func:`block_scale`), laid on the
+    accelerometer's samples too; each block's weight comes from that block alone, so
+    leaving a block out leaves the others' weights as they are. ``inf`` with fewer
+    than 3 blocks."""
     n_block = max(1, round(block_s * fs_hz))
     m = k.shape[0] // n_block
     if m < 3:
@@ -287,6 +306,8 @@ def jackknife_lag_sd(k: np.ndarray, t_k: np.ndarray, spline: CubicSpline, lag_s:
     k = k[: m * n_block]
     lags = lag_s + np.arange(-3, 4) / fs_hz
     a = np.stack([spline(t_k[: m * n_block] + lag) for lag in lags])
+    if scale is not None:
+        a = a * scale[: m * n_block][None, :, None]
     a = np.where(np.isfinite(a), a, 0.0)
     kb = k.reshape(m, n_block, -1)
     ab = a.reshape(lags.size, m, n_block, -1)
@@ -403,6 +424,45 @@ def weighted(x: np.ndarray, fs_hz: float, f_hz: np.ndarray, weight: np.ndarray) 
     spec = np.fft.rfft(np.pad(x, ((pad, pad), (0, 0))), n=n, axis=0)
     gain = np.sqrt(np.interp(np.fft.rfftfreq(n, 1.0 / fs_hz), f_hz, weight, right=0.0))
     return np.fft.irfft(spec * gain[:, None], n=n, axis=0)[pad: pad + x.shape[0]]
+
+
+def block_scale(k: np.ndarray, a: np.ndarray, fs_hz: float, band_hz: tuple[float, float],
+                block_s: float = JACKKNIFE_BLOCK_S) -> np.ndarray:
+    """Per-sample scale (n,) of the fine match that weights each block of ``block_s`` by
+    its own signal-to-noise ratio: ``k`` (n, p) and ``a`` (n, 3, the accelerometer at
+    the fine lag) both scaled by it multiply a block's share of the cross-covariance by
+    ``r / (1 - r)``, ``r`` the block's own rotation-free NCC squared (:func:`_free_ncc`).
+
+    ``r / (1 - r)`` is the block's signal-to-noise ratio, the factor by which its
+    samples inform the lag (the delay estimate's Cramér-Rao bound); the block keeps its
+    energy, which carries the rest of that information. A block where the two views
+    disagree (the flow smeared by the shake's fastest motion) no longer pulls the lag as
+    hard as one where they agree. ``r`` is capped at ``1 - 1 / N_eff``, ``N_eff`` twice
+    the band's width times ``block_s``: a block's NCC cannot tell agreement better than
+    that. The last block takes the remainder. Scaled to a largest value of 1."""
+    n_block = max(1, round(block_s * fs_hz))
+    m = max(1, k.shape[0] // n_block)
+    cap = 1.0 - 1.0 / max(2.0 * (band_hz[1] - band_hz[0]) * block_s, 2.0)
+    w = np.zeros(k.shape[0])
+    for b in range(m):
+        sl = slice(b * n_block, (b + 1) * n_block if b < m - 1 else k.shape[0])
+        r = min(max(_free_ncc(k[sl], a[sl])[0], 0.0) ** 2, cap)
+        w[sl] = r / (1.0 - r)
+    top = float(w.max())
+    return np.sqrt(w / top) if top > 0 else np.ones(k.shape[0])
+
+
+def _block_weighted_lag(m: _Fine, fs_hz: float, band_hz: tuple[float, float]
+                        ) -> tuple[float, np.ndarray]:
+    """The fine lag re-placed with the blocks weighted by their precision
+    (:func:`block_scale`, at ``m.lag_s``): the weighted curve's peak inside the lobe of
+    the fine peak that locked, and the scale (for :func:`jackknife_lag_sd`)."""
+    a_at = m.spline(m.t_k + m.lag_s)
+    scale = block_scale(m.k, np.where(np.isfinite(a_at), a_at, 0.0), fs_hz, band_hz)
+    ncc = _free_ncc_curve(m.k * scale[:, None], m.t_k, m.spline, m.lags, scale)
+    lo, hi = peak_lobe(m.ncc, int(np.argmin(np.abs(m.lags - m.lag_s))))
+    j = lo + int(np.argmax(ncc[lo:hi + 1]))
+    return float(m.lags[j] + parabola_vertex(ncc, j)[0] / fs_hz), scale
 
 
 @dataclass(frozen=True)
@@ -593,15 +653,16 @@ def align_on_shake(color: ColorMotion, accel: AccelRecording, *,
     if not m.peak >= MIN_FINE_NCC:
         raise AlignmentNotLocked(f"the shake's waveform matches poorly (NCC peak {m.peak:.2f}, "
                                  f"at least {MIN_FINE_NCC:.2f} is needed)")
-    sd = jackknife_lag_sd(m.k, m.t_k, m.spline, m.lag_s, fs_hz)
+    lag, scale = _block_weighted_lag(m, fs_hz, band_hz)
+    sd = jackknife_lag_sd(m.k * scale[:, None], m.t_k, m.spline, lag, fs_hz, scale=scale)
     if not offset_bound_s(sd) <= max_offset_error_s:
         raise AlignmentNotLocked(
             f"the shake's lag is not known to {1e3 * max_offset_error_s:g} ms: its standard "
             f"error is {1e3 * sd:.1f} ms (jackknife over {JACKKNIFE_BLOCK_S:g} s blocks of the "
             f"shake), so its 95 % bound is {1e3 * offset_bound_s(sd):.1f} ms")
-    a_at = m.spline(m.t_k + m.lag_s)
+    a_at = m.spline(m.t_k + lag)
     image_to_sensor = procrustes(m.k, np.where(np.isfinite(a_at), a_at, 0.0))
-    return ShakeAlignment(offset_s=m.lag_s, drift_ppm=None, ncc_peak=m.peak, lag_s=m.lags,
+    return ShakeAlignment(offset_s=lag, drift_ppm=None, ncc_peak=m.peak, lag_s=m.lags,
                           ncc=m.ncc, coarse=coarse, fine=m.lock,
                           shake_s=(float(m.t_k[0]), float(m.t_k[-1])),
                           image_to_sensor=image_to_sensor, tremor_hz=tremor_hz,

@@ -14,10 +14,13 @@ from app.analysis.alignment import AlignmentNotLocked
 from app.analysis.color_motion import ColorMotion, color_motion
 from app.analysis.shake_alignment import (
     align_on_shake,
+    block_scale,
+    coherence_weight,
     drift_on_track,
     envelope_pick,
     image_axis,
     skeleton_lag,
+    weighted,
 )
 from app.analysis.windows import Roi
 from tests.analysis.synthetic_motion import Motion, accelerometer, kinect_track, rotation_xyz
@@ -100,6 +103,70 @@ def test_a_shake_the_record_holds_twice_is_refused_not_guessed():
     acc = accelerometer(two, 30.0, offset_s=OFFSET_S, drift_ppm=DRIFT_PPM, seed=2)
     with pytest.raises(AlignmentNotLocked):
         align_on_shake(_color(one), acc)
+
+
+@dataclass
+class _ShakeAndLookAlike(Motion):
+    """12 s after the shake, a burst with the shake's envelope and sweep but its carrier a
+    quarter cycle on: the envelopes match as well as the shake's own, the waveforms do
+    not."""
+
+    def position_m(self, tau):
+        p = super().position_m(tau)
+        u = tau - 12.0
+        env = np.where((u > 0) & (u < self.shake_s), np.sin(np.pi * u / self.shake_s) ** 2, 0.0)
+        phase = 2 * np.pi * (2.5 * u + 1.0 * u**2 / self.shake_s) + 0.5 * np.pi
+        b = self.shake_amplitude_mm * 1e-3 * env * np.sin(phase)
+        return p + np.column_stack((b, -0.6 * b, 0.3 * b))
+
+
+def test_an_unclear_coarse_match_is_decided_by_the_fine_match_at_its_candidates():
+    one = Motion(shake_s=4.0, amplitude_mm=2.0)
+    look_alike = _ShakeAndLookAlike(shake_s=4.0, amplitude_mm=2.0)
+    acc = accelerometer(look_alike, 30.0, offset_s=OFFSET_S, drift_ppm=DRIFT_PPM, seed=2)
+    found = align_on_shake(_color(one), acc)
+    # the envelope alone did not lock: its runner-up is the look-alike, 12 s on
+    assert found.coarse.margin is not None
+    assert found.coarse.margin < found.coarse.required_margin
+    assert found.coarse.runner_up_lag_s == pytest.approx(OFFSET_S + 12.0, abs=0.3)
+    assert found.offset_s == pytest.approx(OFFSET_S, abs=2e-3)
+    assert found.coarse.locked and found.coarse.lag_s == pytest.approx(OFFSET_S, abs=2e-3)
+
+
+def test_the_coherence_weight_drops_the_band_only_one_view_moves_in():
+    rng = np.random.default_rng(1)
+    fs, n = 200.0, 1200
+    t = np.arange(n) / fs
+    common = np.column_stack([np.convolve(rng.standard_normal(n), np.ones(8) / 8, "same")
+                              for _ in range(2)])
+    only_k = 3.0 * np.column_stack([np.sin(2 * np.pi * 9.0 * t + p) for p in (0.2, 1.4)])
+    k = common + only_k + 0.01 * rng.standard_normal((n, 2))
+    a = common + 0.01 * rng.standard_normal((n, 2))
+    f, w = coherence_weight(k, a, fs, (1.0, 10.0))
+    assert np.all(w[(f < 1.0) | (f > 10.0)] == 0.0)
+    assert w[np.argmin(np.abs(f - 9.0))] < 0.2 * np.median(w[(f >= 2.0) & (f <= 6.0)])
+    # zero-phase: the weighted signals keep their lag (7 samples here)
+    x = rng.standard_normal((n, 1))
+    y = np.roll(x, 7, axis=0)
+    wx, wy = weighted(x, fs, f, w), weighted(y, fs, f, w)
+    xc = [float(wx[50:-50, 0] @ np.roll(wy, -s, axis=0)[50:-50, 0]) for s in range(15)]
+    assert int(np.argmax(xc)) == 7
+
+
+def test_a_block_where_the_views_disagree_weighs_less_whatever_its_energy():
+    rng = np.random.default_rng(2)
+    fs, n_block = 200.0, 100
+    k = rng.standard_normal((6 * n_block, 2))
+    a = np.column_stack([k, np.zeros(k.shape[0])]) + 0.1 * rng.standard_normal((k.shape[0], 3))
+    # block 2: four times the energy, but the accelerometer sees mostly something else
+    k[2 * n_block: 3 * n_block] *= 2.0
+    a[2 * n_block: 3 * n_block] = 0.5 * a[2 * n_block: 3 * n_block] + 2.0 * rng.standard_normal(
+        (n_block, 3))
+    scale = block_scale(k, a, fs, (1.0, 10.0))
+    assert scale.shape == (k.shape[0],) and float(scale.max()) == pytest.approx(1.0)
+    assert np.all(scale[2 * n_block: 3 * n_block] < 0.5)
+    clean = np.r_[0:2 * n_block, 3 * n_block:6 * n_block]
+    assert np.allclose(scale[clean], 1.0)  # agreeing blocks: all at the cap, equal
 
 
 def test_a_tremor_as_strong_as_the_shake_does_not_slip_the_offset_by_a_cycle():
