@@ -30,8 +30,8 @@ from app.analysis.filters import DEFAULT_BAND_HZ, DEFAULT_ORDER, bandpass_gain
 from app.analysis.spectra import fixed_frequency_fit
 
 __all__ = ["AmplitudeInterval", "AmplitudeMetrics", "amplitude_metrics", "exposure_correction_sd",
-           "exposure_response", "measurement_sd", "median_interval", "poff_scale_sd",
-           "single_interval"]
+           "exposure_response", "expected_exposure_response", "mean_sinc", "measurement_sd",
+           "median_interval", "poff_scale_sd", "single_interval"]
 
 #: Below this band-pass gain the correction would amplify noise more than tenfold.
 MIN_GAIN = 0.1
@@ -123,8 +123,9 @@ def poff_scale_sd(depth_m: float, gain_sd: float = FLOW_GAIN_SD) -> float:
 class AmplitudeInterval:
     """A 95 % interval of a peak-to-peak, mm, and the log-scale standard deviations it
     combines (``window``: the windows' spread or their own measurement error; ``scale``:
-    the depth and flow-gain scale); ``exposure_loss``: the largest share of the motion a
-    frame's exposure can have hidden at the tremor's frequency (0: none)."""
+    the depth and flow-gain scale); ``exposure_loss``: where the recording does not state
+    its exposure, the largest share of the motion a frame's exposure can have hidden at
+    the tremor's frequency, an exposure of one frame interval (0: stated, or none)."""
 
     low_mm: float
     high_mm: float
@@ -158,8 +159,8 @@ def exposure_response(frequency_hz: float, exposure_s: float) -> float:
 
 def exposure_loss(frequency_hz: float, exposure_max_s: float) -> float:
     """``1 - sinc(f T)``: the share of a sinusoid's amplitude at ``frequency_hz`` that a
-    frame exposed over ``exposure_max_s`` at most hides (the bound used when the
-    recording does not say how long its frames were exposed)."""
+    frame exposed over ``exposure_max_s`` at most hides (how far a recording that does
+    not say how long its frames were exposed can read below the motion)."""
     return 1.0 - exposure_response(frequency_hz, exposure_max_s)
 
 
@@ -184,15 +185,55 @@ def exposure_correction_sd(frequency_hz: float, exposure_s: float,
     return abs(1.0 - px / math.tan(px)) * exposure_rel_sd
 
 
+def mean_sinc(x: np.ndarray) -> np.ndarray:
+    """``(1 / x) ∫_0^x sinc(u) du = Si(π x) / (π x)`` elementwise (1 at ``x = 0``): the mean
+    of ``sinc`` over ``[0, x]``, with ``Si`` the sine integral (closed form)."""
+    from scipy.special import sici
+
+    px = np.pi * np.abs(np.asarray(x, float))
+    safe = np.where(px > 0, px, 1.0)
+    return np.where(px > 0, sici(safe)[0] / safe, 1.0)
+
+
+def expected_exposure_response(frequency_hz: float, exposure_max_s: float) -> float:
+    """``E[sinc(f T)]`` for an exposure ``T`` uniform on ``[0, exposure_max_s]``
+    (:func:`mean_sinc` at ``f · exposure_max_s``): what a recording that does not state
+    its exposure is divided by. A frame cannot integrate longer than its frame interval,
+    and nothing inside that range is known, so the exposure is taken as uniform over it
+    (first principles, not fitted on any recording). 1 without an exposure."""
+    if not (exposure_max_s > 0 and math.isfinite(exposure_max_s * frequency_hz)):
+        return 1.0
+    return float(mean_sinc(np.asarray(frequency_hz * exposure_max_s)))
+
+
 def _exposure_terms(scale_sd: float, frequency_hz: float | None, exposure_max_s: float,
-                    exposure_s: float | None) -> tuple[float, float]:
-    """The scale's sd with a stated exposure's correction uncertainty, and the share an
-    unstated exposure can have hidden (0 when stated)."""
+                    exposure_s: float | None) -> tuple[float, float, float, float]:
+    """The scale's sd with a stated exposure's correction uncertainty; for an unstated
+    one (values divided by :func:`expected_exposure_response`) the log distances from a
+    corrected value down to the motion at no exposure (``-ln E``) and up to it at one
+    frame interval (``ln(E / sinc(f T_max))``), and the share such a frame hides."""
     if not frequency_hz:
-        return scale_sd, 0.0
+        return scale_sd, 0.0, 0.0, 0.0
     if exposure_s is not None:
-        return math.hypot(scale_sd, exposure_correction_sd(frequency_hz, exposure_s)), 0.0
-    return scale_sd, exposure_loss(frequency_hz, exposure_max_s)
+        sd = math.hypot(scale_sd, exposure_correction_sd(frequency_hz, exposure_s))
+        return sd, 0.0, 0.0, 0.0
+    if not (exposure_max_s > 0 and math.isfinite(exposure_max_s)):
+        return scale_sd, 0.0, 0.0, 0.0
+    mean = expected_exposure_response(frequency_hz, exposure_max_s)
+    at_longest = exposure_response(frequency_hz, exposure_max_s)
+    up = math.log(mean / at_longest) if at_longest > 0 else math.inf
+    return scale_sd, -math.log(mean), up, 1.0 - at_longest
+
+
+def _bounds(value_mm: float, half: float, down: float, up: float
+            ) -> tuple[float, float]:
+    """``value_mm`` times ``exp(∓ half)`` moved out by the unstated exposure's log
+    distances ``down`` and ``up`` on their side. The exposure is a bound, not a random
+    error: added to the 95 % half-width (not in quadrature, which at an extreme exposure
+    would hold the truth only about half the time when the bound dominates) each side
+    keeps its 97.5 % for every exposure within the frame interval, the two extremes
+    included."""
+    return value_mm * math.exp(-(half + down)), value_mm * math.exp(half + up)
 
 
 def _t_quantile(dof: float) -> float:
@@ -219,9 +260,11 @@ def median_interval(values_mm: list[float], window_sds: list[float | None],
     * ``scale_sd``: the relative standard deviation of the mm scale (depth, flow gain);
     * the exposure: where the recording states it (``exposure_s``, the values already
       divided by its :func:`exposure_response`), the correction's own uncertainty
-      (:func:`exposure_correction_sd`) joins ``scale_sd``; where it does not, the upper
-      bound is raised by ``1 / (1 - loss)`` (:func:`exposure_loss` at
-      ``exposure_max_s``), the motion a frame can have hidden.
+      (:func:`exposure_correction_sd`) joins ``scale_sd``; where it does not, the values
+      are already divided by :func:`expected_exposure_response` at ``exposure_max_s``
+      (one frame interval) and each bound is moved out by the distance to the motion
+      under the extreme on its side (:func:`_bounds`): the lower to no exposure, the
+      upper to an exposure of ``exposure_max_s``.
 
     None when there is no positive value.
     """
@@ -242,11 +285,11 @@ def median_interval(values_mm: list[float], window_sds: list[float | None],
     else:
         window_sd = MEDIAN_SE_FACTOR * own_sd / math.sqrt(n) if vals.size > 1 else own_sd
         window_half = Z_95 * window_sd
-    scale_sd, loss = _exposure_terms(scale_sd, frequency_hz, exposure_max_s, exposure_s)
-    half = math.hypot(window_half, Z_95 * scale_sd)
-    return AmplitudeInterval(low_mm=med * math.exp(-half),
-                             high_mm=med * math.exp(half) / (1.0 - loss),
-                             window_sd=window_sd, scale_sd=scale_sd, exposure_loss=loss)
+    scale_sd, down, up, loss = _exposure_terms(scale_sd, frequency_hz, exposure_max_s,
+                                               exposure_s)
+    low, high = _bounds(med, math.hypot(window_half, Z_95 * scale_sd), down, up)
+    return AmplitudeInterval(low_mm=low, high_mm=high, window_sd=window_sd, scale_sd=scale_sd,
+                             exposure_loss=loss)
 
 
 def single_interval(value_mm: float, window_sd: float | None, scale_sd: float = 0.0,
@@ -258,8 +301,8 @@ def single_interval(value_mm: float, window_sd: float | None, scale_sd: float = 
     :func:`median_interval`). None without a measurement error or a positive value."""
     if window_sd is None or not value_mm > 0:
         return None
-    scale_sd, loss = _exposure_terms(scale_sd, frequency_hz, exposure_max_s, exposure_s)
-    half = Z_95 * math.hypot(window_sd, scale_sd)
-    return AmplitudeInterval(low_mm=value_mm * math.exp(-half),
-                             high_mm=value_mm * math.exp(half) / (1.0 - loss),
-                             window_sd=window_sd, scale_sd=scale_sd, exposure_loss=loss)
+    scale_sd, down, up, loss = _exposure_terms(scale_sd, frequency_hz, exposure_max_s,
+                                               exposure_s)
+    low, high = _bounds(value_mm, Z_95 * math.hypot(window_sd, scale_sd), down, up)
+    return AmplitudeInterval(low_mm=low, high_mm=high, window_sd=window_sd, scale_sd=scale_sd,
+                             exposure_loss=loss)

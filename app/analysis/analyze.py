@@ -71,7 +71,9 @@ __all__ = ["ALGORITHM_VERSION", "analyze_accelerometer", "analyze_accelerometer_
 #: by the shake's envelope.
 #: Where the manifest states the color frames' exposure (``color_exposure_us``)
 #: POFF divides each window's amplitudes and PSD by the exposure's ``sinc(f T)`` and its
-#: interval carries the exposure's uncertainty (without it the amplitudes read as under 2.0.0).
+#: interval carries the exposure's uncertainty; where it states none, by the mean of
+#: ``sinc(f T)`` over an exposure uniform within the frame interval, and the interval
+#: spans no exposure to one of a whole frame interval.
 ALGORITHM_VERSION = "poff-2.1.0"
 
 

@@ -272,7 +272,9 @@ def summarize(windows: list[WindowResult], absence_caveat: str | None = None, *,
     for POFF the depth's and the flow gain's) and ``exposure_max_s`` (the longest a video
     frame can have been exposed: 0 for sensors that sample the motion itself), or
     ``exposure_s`` where the recording states the exposure (the windows' amplitudes
-    already corrected for it; its uncertainty joins the scale's)."""
+    already corrected for it; its uncertainty joins the scale's). Without
+    ``exposure_s`` a positive ``exposure_max_s`` means the windows' amplitudes are
+    corrected for an exposure uniform up to it and the interval reaches both extremes."""
     verdict = method_verdict(windows, absence_caveat)
     good = [w for w in windows if w.usable and w.dominant_frequency_hz is not None]
     tremor = verdict.verdict == "tremor"

@@ -33,7 +33,12 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from app.analysis.amplitude import amplitude_metrics, exposure_response
+from app.analysis.amplitude import (
+    amplitude_metrics,
+    expected_exposure_response,
+    exposure_response,
+    mean_sinc,
+)
 from app.analysis.detection import Detection, NoTremorPeak, detect_tone
 from app.analysis.errors import InvalidSignal
 from app.analysis.filters import (
@@ -66,7 +71,7 @@ else:
 
 __all__ = ["DEFAULT_ESTIMATOR", "MIN_TRIMMED_SAMPLES", "PSD_STEP_HZ", "DisplacementPsd",
            "WindowMetrics", "analyse_window", "band_power_mm2", "displacement_psd",
-           "undo_exposure"]
+           "undo_expected_exposure", "undo_exposure"]
 
 Estimator = Literal["lsq", "burg"]
 
@@ -351,6 +356,11 @@ def analyse_window(
     )
 
 
+def _divide_response(m: WindowMetrics, gain: float, psd_gain: np.ndarray) -> WindowMetrics:
+    return replace(m, peak_to_peak_mm=m.peak_to_peak_mm / gain, rms_mm=m.rms_mm / gain,
+                   psd_power=np.asarray(m.psd_power, float) / psd_gain)
+
+
 def undo_exposure(m: WindowMetrics, exposure_s: float) -> WindowMetrics:
     """A window's metrics with a stated frame exposure ``exposure_s`` undone: a frame
     shows the motion's mean over its exposure, ``sinc(f T)`` of a sinusoid at ``f``
@@ -360,6 +370,18 @@ def undo_exposure(m: WindowMetrics, exposure_s: float) -> WindowMetrics:
     if exposure_s <= 0:
         return m
     gain = exposure_response(m.dominant_frequency_hz, exposure_s)
-    psd_gain = np.sinc(np.asarray(m.psd_frequency_hz, float) * exposure_s) ** 2
-    return replace(m, peak_to_peak_mm=m.peak_to_peak_mm / gain, rms_mm=m.rms_mm / gain,
-                   psd_power=np.asarray(m.psd_power, float) / psd_gain)
+    return _divide_response(m, gain,
+                            np.sinc(np.asarray(m.psd_frequency_hz, float) * exposure_s) ** 2)
+
+
+def undo_expected_exposure(m: WindowMetrics, exposure_max_s: float) -> WindowMetrics:
+    """A window's metrics divided as :func:`undo_exposure` does, by the exposure's
+    response averaged over an exposure uniform on ``[0, exposure_max_s]``
+    (:func:`~app.analysis.amplitude.expected_exposure_response`; its square for the PSD):
+    the recording does not state its exposure, and a frame can have been exposed for
+    anything up to its frame interval."""
+    if not (exposure_max_s > 0 and math.isfinite(exposure_max_s)):
+        return m
+    gain = expected_exposure_response(m.dominant_frequency_hz, exposure_max_s)
+    f = np.asarray(m.psd_frequency_hz, float)
+    return _divide_response(m, gain, mean_sinc(f * exposure_max_s) ** 2)

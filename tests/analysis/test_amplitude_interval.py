@@ -8,6 +8,7 @@ import pytest
 
 from app.analysis.amplitude import (
     amplitude_metrics,
+    expected_exposure_response,
     exposure_loss,
     measurement_sd,
     median_interval,
@@ -27,12 +28,16 @@ def test_measurement_sd_follows_the_peak_over_floor():
     assert exposure_loss(5.0, 0.0) == 0.0
 
 
-def test_exposure_raises_only_the_upper_bound():
+def test_an_unstated_exposure_widens_each_bound_towards_its_extreme():
     plain = median_interval([2.0, 2.1, 1.9], [0.05] * 3, 3.0, 0.02)
     blurred = median_interval([2.0, 2.1, 1.9], [0.05] * 3, 3.0, 0.02, 7.5, 1 / 30)
     assert plain is not None and blurred is not None
-    assert blurred.low_mm == pytest.approx(plain.low_mm)
-    assert blurred.high_mm == pytest.approx(plain.high_mm / (1 - exposure_loss(7.5, 1 / 30)))
+    mean = expected_exposure_response(7.5, 1 / 30)
+    down, up = -math.log(mean), math.log(mean / (1 - exposure_loss(7.5, 1 / 30)))
+    half = math.log(plain.high_mm / 2.0)
+    assert blurred.low_mm == pytest.approx(2.0 * math.exp(-(half + down)))
+    assert blurred.high_mm == pytest.approx(2.0 * math.exp(half + up))
+    assert blurred.exposure_loss == pytest.approx(exposure_loss(7.5, 1 / 30))
     one = single_interval(2.0, 0.05, 0.02)
     assert one is not None and one.low_mm < 2.0 < one.high_mm
     assert single_interval(2.0, None) is None and median_interval([], [], 1.0) is None

@@ -13,9 +13,11 @@ from pydantic import ValidationError
 from app.analysis.amplitude import (
     EXPOSURE_REL_SD,
     amplitude_metrics,
+    expected_exposure_response,
     exposure_correction_sd,
     exposure_loss,
     exposure_response,
+    mean_sinc,
     measurement_sd,
     median_interval,
     single_interval,
@@ -23,7 +25,7 @@ from app.analysis.amplitude import (
 from app.analysis.detection import detect_tone
 from app.analysis.filters import bandpass, trim_edges
 from app.analysis.phantom._render import exposure_response as phantom_response
-from app.analysis.window_metrics import analyse_window, undo_exposure
+from app.analysis.window_metrics import analyse_window, undo_expected_exposure, undo_exposure
 
 
 def _exposed(t_s: np.ndarray, amplitude_mm: float, freq_hz: float, exposure_s: float,
@@ -92,6 +94,67 @@ def test_a_stated_exposure_replaces_the_upper_bound_by_its_uncertainty():
     assert one.scale_sd == pytest.approx(stated.scale_sd)
 
 
+def test_the_expected_response_is_the_sinc_averaged_over_the_frame_interval():
+    from scipy.integrate import quad
+
+    for f in (1.5, 5.0, 7.5, 9.5):
+        for T in (1 / 250, 1 / 30, 1 / 15):
+            by_quad = quad(lambda t, f=f: float(np.sinc(f * t)), 0.0, T)[0] / T
+            assert expected_exposure_response(f, T) == pytest.approx(by_quad, rel=1e-10)
+            # between the two extremes, nearer no exposure (sinc is flat at 0)
+            s = exposure_response(f, T)
+            assert s < expected_exposure_response(f, T) < 1.0
+            assert (1.0 - expected_exposure_response(f, T)) < 0.5 * (1.0 - s)
+    assert expected_exposure_response(7.5, 1 / 30) == pytest.approx(0.9664, abs=1e-4)
+    assert expected_exposure_response(5.0, 0.0) == 1.0
+    x = np.array([0.0, 0.1, 0.25, 0.5])
+    np.testing.assert_allclose(mean_sinc(x), [1.0] + [expected_exposure_response(v, 1.0)
+                                                      for v in x[1:]])
+
+
+def test_undoing_the_expected_exposure_divides_by_its_mean_response():
+    fs, f = 30.0, 6.0
+    t = np.arange(int(6 * fs)) / fs
+    m = analyse_window(_exposed(t, 2.0, f, 1 / 60, phase=0.3), fs)
+    u = undo_expected_exposure(m, 1 / 30)
+    gain = expected_exposure_response(m.dominant_frequency_hz, 1 / 30)
+    assert u.peak_to_peak_mm == pytest.approx(m.peak_to_peak_mm / gain)
+    assert u.rms_mm == pytest.approx(m.rms_mm / gain)
+    fr = np.asarray(m.psd_frequency_hz)
+    np.testing.assert_allclose(np.asarray(u.psd_power) * mean_sinc(fr / 30) ** 2, m.psd_power)
+    assert undo_expected_exposure(m, 0.0) is m
+
+
+@pytest.mark.parametrize("freq_hz", [3.0, 6.0, 8.5])
+@pytest.mark.parametrize("exposure_s", [0.0, 1 / 30])
+def test_an_unstated_exposure_interval_holds_both_extremes(freq_hz, exposure_s):
+    """Frames at 30 fps exposed for nothing or a whole frame interval, the exposure not
+    stated: each window divided by the expected response (exposure uniform on
+    0..1/30 s) reads high at no exposure and low at 1/30 s, and the interval holds the
+    truth at both."""
+    rng = np.random.default_rng(int(100 * freq_hz) + int(exposure_s > 0))
+    fs, pp_true, frame_s = 30.0, 4.0, 1 / 30
+    t = np.arange(int(8 * fs)) / fs
+    x = _exposed(t, pp_true / 2, freq_hz, exposure_s, phase=0.7) if exposure_s > 0 else \
+        0.5 * pp_true * np.sin(2 * np.pi * freq_hz * t + 0.7)
+    x = x + rng.normal(0.0, 0.1, t.size)
+    pps, sds = [], []
+    for i0 in (0, 60, 120):
+        w = trim_edges(bandpass(x[i0:i0 + 120], fs, (1.0, 10.0)), fs)
+        pps.append(amplitude_metrics(w, fs, freq_hz).peak_to_peak_mm
+                   / expected_exposure_response(freq_hz, frame_s))
+        sds.append(measurement_sd(detect_tone(w, fs, (1.5, 9.5)).peak_over_floor_db))
+    ci = median_interval(pps, sds, 2.0, 0.0, freq_hz, frame_s)
+    assert ci is not None
+    assert ci.low_mm <= pp_true <= ci.high_mm
+    # the corrected reading is biased towards the other extreme (at 8.5 Hz 4 % high at
+    # no exposure, 9 % low at 1/30 s), which the interval has to hold
+    med = float(np.median(pps))
+    assert (med > pp_true) == (exposure_s == 0.0)
+    if freq_hz > 8.0:
+        assert abs(math.log(med / pp_true)) > 0.03
+
+
 @pytest.mark.slow
 def test_interval_covers_blurred_tones_with_the_exposure_stated():
     """Monte Carlo: 3 half-overlapping 4 s windows of a tone at 3-8 Hz seen through a
@@ -137,9 +200,10 @@ def test_the_manifest_states_an_exposure_of_at_most_a_fifteenth_of_a_second():
 @pytest.mark.slow
 def test_poff_undoes_the_exposure_the_manifest_states(tmp_path):
     """The same 1/30 s phantom with and without ``color_exposure_us`` in its manifest:
-    every window's peak-to-peak with it is the one without over sinc(f T) at the window's
-    own frequency; the interval then carries the exposure's uncertainty instead of its
-    bound, and holds the truth."""
+    every window's peak-to-peak with it is the frames' reading over sinc(f T) at the
+    window's own frequency, without it the same reading over the sinc's mean over an
+    exposure uniform within the frame interval; both intervals hold the truth, and the
+    report without it warns that the exposure was assumed."""
     from app.analysis import analyze_bundle
     from app.analysis.phantom import SimulationParams, simulate_bundle
 
@@ -156,17 +220,23 @@ def test_poff_undoes_the_exposure_the_manifest_states(tmp_path):
     report, report0 = analyze_bundle(bundle), analyze_bundle(unstated)
     with_t, without = report.methods.poff, report0.methods.poff
     assert not any("state its frames' exposure" in w for w in report.warnings)
-    assert any("does not state its frames' exposure" in w and "% below the motion" in w
+    assert any("does not state its frames' exposure" in w and "within the frame interval" in w
                for w in report0.warnings), report0.warnings
     pairs = [(a, b) for a, b in zip(with_t.windows, without.windows, strict=True)
              if a.peak_to_peak_mm is not None]
     assert pairs
     for a, b in pairs:
         assert a.dominant_frequency_hz == b.dominant_frequency_hz
-        assert a.peak_to_peak_mm * exposure_response(a.dominant_frequency_hz, T) == \
-            pytest.approx(b.peak_to_peak_mm, rel=1e-5)  # the report rounds
+        f = a.dominant_frequency_hz
+        assert a.peak_to_peak_mm * exposure_response(f, T) == \
+            pytest.approx(b.peak_to_peak_mm * expected_exposure_response(f, T),
+                          rel=1e-5)  # the report rounds
     s, s0 = with_t.summary, without.summary
     assert s.verdict == s0.verdict == "tremor"
     assert s.peak_to_peak_mm > s0.peak_to_peak_mm
     assert s.peak_to_peak_ci_mm is not None and s0.peak_to_peak_ci_mm is not None
     assert s.peak_to_peak_ci_mm[0] <= 6.0 <= s.peak_to_peak_ci_mm[1]
+    assert s0.peak_to_peak_ci_mm[0] <= 6.0 <= s0.peak_to_peak_ci_mm[1]
+    # the assumed exposure's range widens the interval beyond the stated one's
+    assert s0.peak_to_peak_ci_mm[0] < s.peak_to_peak_ci_mm[0] * s0.peak_to_peak_mm \
+        / s.peak_to_peak_mm

@@ -33,7 +33,12 @@ from app.analysis.report import (
     WindowResult,
 )
 from app.analysis.tracking import resample_uniform
-from app.analysis.window_metrics import WindowMetrics, analyse_window, undo_exposure
+from app.analysis.window_metrics import (
+    WindowMetrics,
+    analyse_window,
+    undo_expected_exposure,
+    undo_exposure,
+)
 from app.analysis.windows import WindowSpan
 
 #: Frequencies kept in the report's PSDs (the band of interest and some context).
@@ -143,7 +148,9 @@ def analyse_windows(ctx: SessionContext, signal_of: Callable[[WindowSpan], Windo
     :func:`~app.analysis.quality.summarize`); ``exposure_s``: the frames' exposure where
     the recording states it, undone in each window's amplitudes and PSD
     (:func:`~app.analysis.window_metrics.undo_exposure`) with its uncertainty carried
-    into the interval instead of ``exposure_max_s``'s bound."""
+    into the interval; without it, a positive ``exposure_max_s`` is undone as an
+    exposure uniform up to it (:func:`~app.analysis.window_metrics.
+    undo_expected_exposure`) and the interval spans its two extremes."""
     params, limb = ctx.params, ctx.limb
 
     def measure(f: WindowFacts) -> _Step:
@@ -155,6 +162,8 @@ def analyse_windows(ctx: SessionContext, signal_of: Callable[[WindowSpan], Windo
             m, t_first = spectral(signal, fs_hz, params)
             if exposure_s is not None:
                 m = undo_exposure(m, exposure_s)
+            elif exposure_max_s > 0:
+                m = undo_expected_exposure(m, exposure_max_s)
         except NoTremorPeak as exc:
             return _Step(signal, detection=exc.detection, no_peak=str(exc))
         except (ValueError, AnalysisError) as exc:

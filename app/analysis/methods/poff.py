@@ -18,8 +18,10 @@ depth's and the gain's uncertainty (the registration's, or the flow's where a wi
 reports the flow) (:func:`app.analysis.amplitude.poff_scale_sd`). A frame shows the
 motion's mean over its exposure (``sinc(f T)`` of a sinusoid): where the manifest states
 the exposure (``color_exposure_us``) each window's amplitudes are divided by it and its
-uncertainty joins the interval; where it does not, the interval's upper bound allows for
-the longest exposure a frame can have had (one frame interval).
+uncertainty joins the interval; where it does not, the exposure is only known to lie
+within the frame interval: the amplitudes are divided by the response's mean over an
+exposure uniform on that range, and the interval reaches from no exposure to one of a
+whole frame interval.
 """
 from __future__ import annotations
 
@@ -32,6 +34,7 @@ import numpy as np
 from app.analysis.amplitude import (
     FLOW_GAIN_SD,
     REGISTRATION_GAIN_SD,
+    expected_exposure_response,
     exposure_loss,
     poff_scale_sd,
 )
@@ -198,17 +201,21 @@ def stated_exposure_s(rec: Recording) -> float | None:
 
 
 def unstated_exposure_note(rec: Recording, frequency_hz: float | None) -> str | None:
-    """What an exposure the manifest does not state can have hidden of a tremor at
-    ``frequency_hz`` (at most one frame interval), None when it is stated, there is no
-    tremor frequency or it hides under 1 %."""
+    """What POFF assumed of an exposure the manifest does not state, at a tremor of
+    ``frequency_hz``: anywhere within the frame interval, None when it is stated, there
+    is no tremor frequency or a whole frame interval's exposure hides under 1 %."""
     if rec.manifest.color_exposure_us is not None or frequency_hz is None:
         return None
-    loss = exposure_loss(frequency_hz, 1.0 / float(rec.video.fps))
+    frame_s = 1.0 / float(rec.video.fps)
+    loss = exposure_loss(frequency_hz, frame_s)
     if not loss >= 0.01:
         return None
+    raised = 1.0 / expected_exposure_response(frequency_hz, frame_s) - 1.0
     return (f"the recording does not state its frames' exposure (color_exposure_us): "
-            f"{NAME.upper()}'s peak-to-peak is what the frames show, up to "
-            f"{100 * loss:.0f} % below the motion at {frequency_hz:.1f} Hz")
+            f"{NAME.upper()} assumed it within the frame interval (0-{1e3 * frame_s:.0f} ms) "
+            f"and raised the peak-to-peak by {100 * raised:.1f} % at {frequency_hz:.1f} Hz; "
+            f"its interval spans no exposure to a whole frame's, which hides "
+            f"{100 * loss:.0f} % of the motion")
 
 
 def _frames(rec: Recording, windows: list[_PoffWindow], mode: str, lo: int, hi: int
@@ -434,6 +441,10 @@ def run(ctx: SessionContext) -> MethodRun:
               and g.displacement != FLOW_NO_PEAK]
     registered = bool(peaked) and all(g.displacement == REGISTERED for g in peaked)
     gain_sd = REGISTRATION_GAIN_SD if registered else FLOW_GAIN_SD
+    # Without a stated exposure only physics bounds it: a frame cannot integrate longer
+    # than its frame interval (1/fps of the color timestamps), so the windows are
+    # corrected for an exposure uniform on [0, 1/fps] and the interval spans both ends
+    # (first principles; nothing chosen on the phantom or a recording).
     result, windows = analyse_windows(ctx, signal_of, ctx.fs_hz,
                                       absence_caveat=motion_codec_caveat(rec.video),
                                       scale_sd=poff_scale_sd(depth_m, gain_sd),
