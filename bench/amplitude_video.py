@@ -11,19 +11,21 @@ Reported per session: the median over windows of peak-to-peak / truth for each, 
 same over the truth times the exposure's sinc response (what the camera can show), the
 registration divided by that response at the stated exposure (what POFF reports when the
 manifest states ``color_exposure_us``: :func:`app.analysis.amplitude.exposure_response`)
-over the truth, and whether POFF's 95 % interval
-(:func:`app.analysis.amplitude.median_interval` with
-:func:`~app.analysis.amplitude.poff_scale_sd` at the registration's gain, the stated
-exposure's uncertainty) holds the truth.
+over the truth, the same divided by the response's mean over an exposure uniform within
+the frame interval instead (what POFF reports when the manifest does not state it:
+:func:`~app.analysis.amplitude.expected_exposure_response`), and whether POFF's 95 %
+interval (:func:`app.analysis.amplitude.median_interval` with
+:func:`~app.analysis.amplitude.poff_scale_sd` at the registration's gain; the stated
+exposure's uncertainty, or the unstated one's range) holds the truth in each case.
 
 Two grids: ``alone`` (each degradation alone at 2 mm, 6 Hz, 3 m, MJPEG) and ``all on``
 (1/30 s blur, 3 px defocus, low-light noise; per codec ``--sessions`` sessions drawn
 from 2-4 m, 1-15 mm log-uniform and 3-8 Hz by a seeded generator, the same draws for
-every codec). The draws are fixed before any run: nothing here is chosen on these
-sessions' results. Usage::
+every codec; ``--exposure-s`` sets the all-on exposure, 1/30 s by default). The draws
+are fixed before any run: nothing here is chosen on these sessions' results. Usage::
 
     OMP_NUM_THREADS=1 .venv/bin/python bench/amplitude_video.py [--seconds 8]
-        [--sessions 30] [--codecs mjpg,ffv1,h264,mp4v] [--skip-alone]
+        [--sessions 30] [--codecs mjpg,ffv1,h264,mp4v] [--skip-alone] [--exposure-s 0.004]
 """
 from __future__ import annotations
 
@@ -43,6 +45,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from app.analysis.amplitude import (  # noqa: E402
     REGISTRATION_GAIN_SD,
     amplitude_metrics,
+    expected_exposure_response,
     exposure_response,
     measurement_sd,
     median_interval,
@@ -159,13 +162,17 @@ def _measure(params: SimulationParams, sc, grays: list[np.ndarray], t: np.ndarra
         res[name] = float(np.median(pps)) / truth_pp
         res[name + "_shown"] = float(np.median(pps)) / shown
     res["reg_stated"] = res["reg_shown"]
+    mean_response = expected_exposure_response(params.freq_hz, 1.0 / fps)
+    res["reg_unstated"] = res["reg"] / mean_response
     n_indep = (len(rows) - 1) * HOP_S / WINDOW_S + 1.0
-    ci = median_interval([r["reg"][0] / response for r in rows],
-                         [measurement_sd(r["reg"][1]) for r in rows], n_indep,
-                         poff_scale_sd(z_mm * 1e-3, REGISTRATION_GAIN_SD), params.freq_hz,
-                         exposure_s=params.exposure_s)
-    res["ci"] = None if ci is None else (ci.low_mm, ci.high_mm)
-    res["covered"] = ci is not None and ci.low_mm <= truth_pp <= ci.high_mm
+    sds = [measurement_sd(r["reg"][1]) for r in rows]
+    scale_sd = poff_scale_sd(z_mm * 1e-3, REGISTRATION_GAIN_SD)
+    for key, gain, stated in (("", response, params.exposure_s),
+                              ("_unstated", mean_response, None)):
+        ci = median_interval([r["reg"][0] / gain for r in rows], sds, n_indep, scale_sd,
+                             params.freq_hz, exposure_max_s=1.0 / fps, exposure_s=stated)
+        res["ci" + key] = None if ci is None else (ci.low_mm, ci.high_mm)
+        res["covered" + key] = ci is not None and ci.low_mm <= truth_pp <= ci.high_mm
     return res
 
 
@@ -190,10 +197,12 @@ def all_on_draws(n: int, seed: int = 2020) -> list[tuple[float, float, float]]:
              round(float(rng.uniform(3.0, 8.0)), 2)) for _ in range(n)]
 
 
-def all_on_grid(codecs: list[str], n: int) -> list[tuple[str, list[str], dict]]:
+def all_on_grid(codecs: list[str], n: int, exposure_s: float = 1 / 30
+                ) -> list[tuple[str, list[str], dict]]:
     """Every draw rendered once and coded with each of ``codecs``."""
     return [(f"all on: {dist:g} m {pp:g} mm {f:g} Hz", codecs,
-             {**ALL_ON, "shake_s": 0.0, "distance_m": dist, "peak_to_peak_mm": pp,
+             {**ALL_ON, "exposure_s": exposure_s, "shake_s": 0.0, "distance_m": dist,
+              "peak_to_peak_mm": pp,
               "freq_hz": f, "codec": codecs[0], "seed": 100 + i})
             for i, (dist, pp, f) in enumerate(all_on_draws(n))]
 
@@ -203,15 +212,15 @@ def _wilson(k: int, n: int) -> str:
     return "-" if ci is None else f"{100 * ci.low:.0f}-{100 * ci.high:.0f} %"
 
 
-def _summary(label: str, rows: list[dict]) -> str:
-    """Median and range of the stated-exposure ratio, within 1 +/- 0.15 and the
-    interval's coverage with its Wilson interval."""
-    r = np.array([x["reg_stated"] for x in rows])
-    k = sum(bool(x["covered"]) for x in rows)
+def _summary(label: str, rows: list[dict], key: str) -> str:
+    """Median and range of the ratio ``key`` ("stated" or "unstated": the exposure POFF
+    divides by), its log sd, within 1 +/- 0.15 and the interval's coverage with its
+    Wilson interval."""
+    r = np.array([x["reg_" + key] for x in rows])
+    k = sum(bool(x["covered" + ("" if key == "stated" else "_" + key)]) for x in rows)
     within = int(np.sum(np.abs(r - 1.0) <= 0.15))
-    unst = np.array([x["reg"] for x in rows])
-    return (f"| {label} | {len(rows)} | {np.median(unst):.3f} ({unst.min():.3f}-"
-            f"{unst.max():.3f}) | {np.median(r):.3f} ({r.min():.3f}-{r.max():.3f}) | "
+    return (f"| {label} | {key} | {len(rows)} | {np.median(r):.3f} ({r.min():.3f}-"
+            f"{r.max():.3f}) | "
             f"{np.std(np.log(r), ddof=1) if r.size > 1 else float('nan'):.3f} | "
             f"{within}/{len(rows)} | {k}/{len(rows)} ({_wilson(k, len(rows))}) |")
 
@@ -222,33 +231,42 @@ def main() -> None:
     ap.add_argument("--sessions", type=int, default=30, help="all-on sessions per codec")
     ap.add_argument("--codecs", default="mjpg,ffv1,h264,mp4v")
     ap.add_argument("--skip-alone", action="store_true")
+    ap.add_argument("--exposure-s", type=float, default=1 / 30,
+                    help="the all-on sessions' exposure, s")
     args = ap.parse_args()
     t0 = time.time()
     print("| case | codec | windows | flow / truth | registration / truth | "
           "registration / shown | stated exposure / truth | 95 % interval (mm) | "
-          "holds truth |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "holds truth | unstated exposure / truth | 95 % interval (mm) | holds truth |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     cases = [] if args.skip_alone else alone_grid()
-    cases += all_on_grid(args.codecs.split(","), args.sessions)
+    cases += all_on_grid(args.codecs.split(","), args.sessions, args.exposure_s)
     done: dict[str, list[dict]] = {}
+
+    def interval(r: dict, key: str) -> str:
+        ci = r["ci" + key]
+        return (("-" if ci is None else f"{ci[0]:.2f}-{ci[1]:.2f}") + " | "
+                + ("yes" if r["covered" + key] else "no"))
+
     for label, codecs, kw in cases:
         for codec, r in session(SimulationParams(**kw), args.seconds, codecs).items():
-            ci = "-" if r["ci"] is None else f"{r['ci'][0]:.2f}-{r['ci'][1]:.2f}"
             print(f"| {label} | {codec} | {r['n_windows']} | {r['flow']:.3f} | "
-                  f"{r['reg']:.3f} | {r['reg_shown']:.3f} | {r['reg_stated']:.3f} | {ci} | "
-                  f"{'yes' if r['covered'] else 'no'} |", flush=True)
+                  f"{r['reg']:.3f} | {r['reg_shown']:.3f} | {r['reg_stated']:.3f} | "
+                  f"{interval(r, '')} | {r['reg_unstated']:.3f} | "
+                  f"{interval(r, '_unstated')} |", flush=True)
             group = f"{'alone' if label.startswith('alone') else 'all on'}, {codec}"
             done.setdefault(group, []).append(r)
-    print("\n| sessions | n | registration / truth, exposure not stated: median (range) | "
-          "stated exposure / truth: median (range) | sd of log ratio | within 1 ± 0.15 | "
-          "interval holds truth (Wilson 95 %) |")
+    print(f"\n(all-on exposure {1e3 * args.exposure_s:.1f} ms)\n")
+    print("| sessions | exposure | n | registration / truth: median (range) | "
+          "sd of log ratio | within 1 ± 0.15 | interval holds truth (Wilson 95 %) |")
     print("|---|---|---|---|---|---|---|")
-    for group, rows in done.items():
-        print(_summary(group, rows))
     pooled = [r for g, rows in done.items() if g in ("all on, mjpg", "all on, ffv1")
               for r in rows]
-    if pooled:
-        print(_summary("all on, MJPEG + FFV1", pooled))
+    for key in ("stated", "unstated"):
+        for group, rows in done.items():
+            print(_summary(group, rows, key))
+        if pooled:
+            print(_summary("all on, MJPEG + FFV1", pooled, key))
     print(f"\n{time.time() - t0:.0f} s", flush=True)
 
 
