@@ -37,6 +37,18 @@ def _exposed(t_s: np.ndarray, amplitude_mm: float, freq_hz: float, exposure_s: f
     return inst.mean(axis=1)
 
 
+def _three_windows(x: np.ndarray, fs: float, freq_hz: float, response: float
+                   ) -> tuple[list[float], list[float | None]]:
+    """Three half-overlapping 4 s windows measured as the pipeline does: each one's
+    peak-to-peak divided by ``response`` and its own measurement sd."""
+    pps, sds = [], []
+    for i0 in (0, 60, 120):
+        w = trim_edges(bandpass(x[i0:i0 + 120], fs, (1.0, 10.0)), fs)
+        pps.append(amplitude_metrics(w, fs, freq_hz).peak_to_peak_mm / response)
+        sds.append(measurement_sd(detect_tone(w, fs, (1.5, 9.5)).peak_over_floor_db))
+    return pps, sds
+
+
 def test_the_response_is_the_sinc_the_phantom_renders():
     for f in (1.5, 5.0, 9.5):
         for T in (0.0, 0.010, 1 / 30, 1 / 15):
@@ -138,12 +150,7 @@ def test_an_unstated_exposure_interval_holds_both_extremes(freq_hz, exposure_s):
     x = _exposed(t, pp_true / 2, freq_hz, exposure_s, phase=0.7) if exposure_s > 0 else \
         0.5 * pp_true * np.sin(2 * np.pi * freq_hz * t + 0.7)
     x = x + rng.normal(0.0, 0.1, t.size)
-    pps, sds = [], []
-    for i0 in (0, 60, 120):
-        w = trim_edges(bandpass(x[i0:i0 + 120], fs, (1.0, 10.0)), fs)
-        pps.append(amplitude_metrics(w, fs, freq_hz).peak_to_peak_mm
-                   / expected_exposure_response(freq_hz, frame_s))
-        sds.append(measurement_sd(detect_tone(w, fs, (1.5, 9.5)).peak_over_floor_db))
+    pps, sds = _three_windows(x, fs, freq_hz, expected_exposure_response(freq_hz, frame_s))
     ci = median_interval(pps, sds, 2.0, 0.0, freq_hz, frame_s)
     assert ci is not None
     assert ci.low_mm <= pp_true <= ci.high_mm
@@ -171,12 +178,7 @@ def test_interval_covers_blurred_tones_with_the_exposure_stated():
         x = _exposed(t, pp_true / 2, f, T, phase=rng.uniform(0, 2 * np.pi), nodes=16)
         x = x + rng.normal(0.0, 0.25, t.size)
         stated = T * 1.05 if rng.random() < 0.5 else T * 0.95
-        pps, sds = [], []
-        for i0 in (0, 60, 120):
-            w = trim_edges(bandpass(x[i0:i0 + 120], fs, (1.0, 10.0)), fs)
-            pps.append(amplitude_metrics(w, fs, f).peak_to_peak_mm
-                       / exposure_response(f, stated))
-            sds.append(measurement_sd(detect_tone(w, fs, (1.5, 9.5)).peak_over_floor_db))
+        pps, sds = _three_windows(x, fs, f, exposure_response(f, stated))
         ci = median_interval(pps, sds, 2.0, 0.0, f, exposure_s=stated)
         assert ci is not None
         covered += ci.low_mm <= pp_true <= ci.high_mm
