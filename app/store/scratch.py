@@ -27,7 +27,7 @@ import threading
 import time
 import uuid
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePath
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +44,13 @@ def worker_scratch(work_dir: Path | None) -> Scratch:
 #: The name of a process's own folder: this prefix and an id.
 PROCESS_PREFIX = "proc-"
 OWNER_FILE = ".owner"
+
+
+def is_process_lock(path: PurePath) -> bool:
+    """Whether ``path`` is a process's lock in its own folder (``proc-*/.owner``): there
+    while that process lives, so not a leftover."""
+    return path.name == OWNER_FILE and path.parent.name.startswith(PROCESS_PREFIX)
+
 
 #: This process's folder under each scratch root, with the descriptor holding its lock
 #: (kept open for the life of the process; a forked child makes its own).

@@ -18,6 +18,7 @@ from sqlalchemy import create_engine, func, select, text
 from app.core.db import session_scope
 from app.models import SessionStatus
 from app.models.analysis import AnalysisRun, AnalysisWindow, SessionSummary
+from app.store.scratch import is_process_lock
 from tests.pipeline.helpers import (
     WorkerProcess,
     free_port,
@@ -132,7 +133,7 @@ def test_worker_hosts_on_s3_kill_9_mid_session_then_done_with_exactly_one_run(
     # through its own mount namespace), and nothing leaked into the shared disk
     inside = Path(f"/proc/{second.proc.pid}/root") / hosts[1].relative_to("/")
     assert inside.is_dir()
-    assert [p for p in inside.rglob("*") if p.is_file()] == []
+    assert [p for p in inside.rglob("*") if p.is_file() and not is_process_lock(p)] == []
     second.stop()
     assert [list(h.iterdir()) for h in hosts] == [[], []]
 

@@ -21,7 +21,7 @@ from sqlalchemy.orm import Session
 
 from app.main import create_app
 from app.models import Patient, RecordingSession, StoredFile
-from app.store.scratch import OWNER_FILE, PROCESS_PREFIX
+from app.store.scratch import is_process_lock
 from tests.service.conftest import make_test_settings
 
 #: Limits of the ingest test app: small enough to cross cheaply in tests.
@@ -44,7 +44,7 @@ def data_files(data_dir: Path, *, include_uploads: bool = False) -> list[str]:
     running process's scratch lock, ``tmp/proc-*/.owner``, never)."""
     out = []
     for p in sorted(data_dir.rglob("*")):
-        if p.name == OWNER_FILE and p.parent.name.startswith(PROCESS_PREFIX):
+        if is_process_lock(p):
             continue
         if p.is_file() and (include_uploads or "uploads" not in p.relative_to(data_dir).parts):
             out.append(p.relative_to(data_dir).as_posix())

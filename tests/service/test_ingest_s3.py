@@ -17,6 +17,7 @@ from sqlalchemy import func, select
 from app.models import RecordingSession, StoredFile, UploadPart
 from app.pipeline.bundle import StoredEntry, materialise_bundle
 from app.store import open_store
+from app.store.scratch import is_process_lock
 from tests.service.ingest_helpers import make_ingest_app, pack, phantom_bundle_dir, row_counts
 
 TUS = {"Tus-Resumable": "1.0.0"}
@@ -47,7 +48,8 @@ def _patch(client: TestClient, loc: str, headers: dict, offset: int, data: bytes
 def _local_files(app: FastAPI) -> list[str]:
     """What the replica left in its own folder (scratch entries, stray objects)."""
     root: Path = app.state.settings.data_dir
-    return sorted(p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file())
+    return sorted(p.relative_to(root).as_posix() for p in root.rglob("*")
+                  if p.is_file() and not is_process_lock(p))
 
 
 def test_patches_on_alternating_replicas_store_the_identical_bundle_in_s3(

@@ -29,12 +29,13 @@ import subprocess
 import sys
 import time
 import uuid
-from pathlib import Path
+from pathlib import Path, PurePath
 from urllib.parse import urlsplit
 
 import pytest
 
 from app.pipeline.bundle import StoredEntry, materialise_bundle
+from app.store.scratch import is_process_lock
 from tests.conftest import require_service
 from tests.proxy import free_port, start_haproxy, wait_port
 from tests.service.ingest_helpers import pack, phantom_bundle_dir
@@ -92,7 +93,7 @@ class Replica:
         host = psutil.Process(self.proc.pid).children(recursive=True)[0].pid
         out = subprocess.run(["nsenter", "-t", str(host), "-m", "find", str(self.data),
                               "-type", "f"], capture_output=True, text=True, check=True)
-        return sorted(out.stdout.split())
+        return sorted(f for f in out.stdout.split() if not is_process_lock(PurePath(f)))
 
     def requests_served(self, method: str) -> int:
         return self.log.read_text(errors="replace").count(f'"{method} /api/v1/uploads/')
