@@ -35,6 +35,7 @@ from app.analysis.methods.accelerometer import (
     analyze_accelerometer_file,
 )
 from app.analysis.methods.context import (
+    Method,
     MethodRun,
     Progress,
     SessionContext,
@@ -148,6 +149,7 @@ def analyze_session(rec: Recording, params: AnalysisParameters | None = None,
     params = params or AnalysisParameters()
     progress = progress or no_progress
     warnings: list[str] = list(rec.notes)
+    method: Method
     for method in registered():
         if method.check is not None:
             method.check(rec)

@@ -12,7 +12,13 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from app.analysis.methods.registry import MethodName, by_method, clinical, registered
+from app.analysis.methods.registry import (
+    MethodName,
+    by_method,
+    clinical,
+    registered,
+    skeleton,
+)
 
 #: The version of these definitions. A stored report of another version means other
 #: things by its numbers and is not served (:func:`app.pipeline.repository.served_report`).
@@ -266,14 +272,6 @@ class Methods(_Model):
         return result
 
 
-def _skeleton_method() -> str:
-    """The Kinect skeleton's method, whose wrist track an alignment is found on first (the
-    reference of an alignment stored without one)."""
-    from app.analysis.methods import kinect
-
-    return kinect.NAME
-
-
 class Alignment(_Model):
     """Accelerometer clock against the Kinect clock.
 
@@ -292,7 +290,7 @@ class Alignment(_Model):
     ncc_peak: float
     drift_ppm: float | None
     reference: MethodName | Literal["color"] = Field(
-        default_factory=lambda: _skeleton_method(),
+        default_factory=lambda: skeleton().name,
         description="the track the offset was found on: 'color' (the shake in the color "
                     "frames, no skeleton latency), or the method whose track it was (reports "
                     "of earlier versions)")

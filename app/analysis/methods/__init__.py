@@ -50,6 +50,7 @@ from app.analysis.methods.registry import (
     register,
     registered,
     research_only,
+    skeleton,
     spec,
     unregister,
 )
@@ -72,6 +73,7 @@ __all__ = [
     "register",
     "registered",
     "research_only",
+    "skeleton",
     "spec",
     "unregister",
 ]

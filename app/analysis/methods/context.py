@@ -10,6 +10,7 @@ import numpy as np
 
 from app.analysis.detection import Detection
 from app.analysis.limb import LimbAtFrames
+from app.analysis.methods.registry import MethodSpec
 from app.analysis.recording import Recording
 from app.analysis.report import Alignment, AnalysisParameters, MethodResult, WindowResult
 from app.analysis.window_metrics import WindowMetrics
@@ -123,3 +124,8 @@ class SessionContext:
     def run_of(self, name: str) -> MethodRun | None:
         """The run of method ``name`` on this session, if it ran before this one."""
         return self.runs.get(name)
+
+
+#: A measurement method as the analysis runs it: given the session's context, returning
+#: its run (the registry holds every method with its own types; this is theirs).
+Method = MethodSpec[SessionContext, MethodRun]

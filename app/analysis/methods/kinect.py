@@ -32,6 +32,6 @@ def run(ctx: SessionContext) -> MethodRun:
 METHOD = MethodSpec(
     name=NAME, label="Kinect skeleton (baseline)", short="Kinect",
     legend="Kinect skeleton (baseline)", order=20, run_order=20,
-    colour="orange", dash="dash", symbol="square", faint=True,
+    colour="orange", dash="dash", symbol="square", faint=True, skeleton=True,
     fhir_text="Kinect skeleton", fhir_device="Kinect v2 body stream", run=run,
 )

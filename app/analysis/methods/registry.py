@@ -8,8 +8,10 @@ palette and words, the research table, the FHIR export, the research page) asks 
 registry at the time it lists them, so a method registered by :func:`register` (a test's)
 appears everywhere at once.
 
-This module imports nothing of the analysis at run time: the report schema asks it which
-methods exist without importing any method.
+This module imports no method and not what a method is given or returns
+(:mod:`.context`, which the report schema sits below): the report schema asks it which
+methods exist. A :class:`MethodSpec` is generic in the context its callables take and the
+run they return; :data:`app.analysis.methods.context.Method` names the analysis's own.
 """
 from __future__ import annotations
 
@@ -17,12 +19,11 @@ import importlib
 import pkgutil
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, Generic, Literal, TypeVar
 
 from pydantic import AfterValidator
 
 if TYPE_CHECKING:  # pragma: no cover
-    from app.analysis.methods.context import MethodRun, SessionContext
     from app.analysis.recording import Recording
 
 #: A line dash: Plotly's names (``solid``, ``dot``, ``dash``, ``longdash``, ``dashdot``,
@@ -47,9 +48,14 @@ class Stage:
 #: Reading the bundle (before any method): the first stage of every analysis.
 DECODE = Stage("decode", "decoding the video", 10.0)
 
+#: What a method's ``run`` and ``applies`` are given (the analysis's ``SessionContext``).
+Ctx = TypeVar("Ctx")
+#: What a method's ``run`` returns (the analysis's ``MethodRun``).
+Run = TypeVar("Run")
+
 
 @dataclass(frozen=True)
-class MethodSpec:
+class MethodSpec(Generic[Ctx, Run]):
     """What a measurement method declares.
 
     ``order``: where it is listed and drawn (report, store, history, exports, figures);
@@ -63,8 +69,10 @@ class MethodSpec:
     ``colour``, ``dash`` and ``symbol``: its own, on every figure (no two methods share
     one); ``faint``: drawn behind the others (a baseline read beside the clinical one).
     ``clinical``: the method the clinical summary, trends and verdicts are read from;
-    ``reference``: the ground truth the others are compared against; ``research_only``:
-    on a session's report and in research exports, kept out of the clinicians' trends.
+    ``reference``: the ground truth the others are compared against; ``skeleton``: the
+    body tracking's own wrist (the track of an alignment stored without its reference);
+    ``research_only``: on a session's report and in research exports, kept out of the
+    clinicians' trends.
     """
 
     name: str
@@ -77,14 +85,15 @@ class MethodSpec:
     symbol: str
     fhir_text: str
     fhir_device: str
-    run: Callable[[SessionContext], MethodRun]
-    applies: Callable[[SessionContext], bool] | None = None
+    run: Callable[[Ctx], Run]
+    applies: Callable[[Ctx], bool] | None = None
     check: Callable[[Recording], None] | None = None
     stages: tuple[Stage, ...] = ()
     legend: str | None = None
     faint: bool = False
     clinical: bool = False
     reference: bool = False
+    skeleton: bool = False
     research_only: bool = False
 
     @property
@@ -98,7 +107,7 @@ class MethodSpec:
         return self.legend or self.short
 
 
-_registered: dict[str, MethodSpec] = {}
+_registered: dict[str, MethodSpec[Any, Any]] = {}
 _loaded = False
 
 
@@ -116,7 +125,7 @@ def _load() -> None:
             register(spec)
 
 
-def register(spec: MethodSpec) -> None:
+def register(spec: MethodSpec[Any, Any]) -> None:
     """Add a method. Raises ``ValueError`` when its name, colour, dash or symbol is
     another method's."""
     for other in _registered.values():
@@ -132,7 +141,7 @@ def unregister(name: str) -> None:
     _registered.pop(name, None)
 
 
-def registered() -> tuple[MethodSpec, ...]:
+def registered() -> tuple[MethodSpec[Any, Any], ...]:
     """Every method, in listing order."""
     _load()
     return tuple(sorted(_registered.values(), key=lambda m: (m.order, m.name)))
@@ -143,32 +152,37 @@ def names() -> tuple[str, ...]:
     return tuple(m.name for m in registered())
 
 
-def in_run_order() -> tuple[MethodSpec, ...]:
+def in_run_order() -> tuple[MethodSpec[Any, Any], ...]:
     """Every method, in the order an analysis runs them."""
     return tuple(sorted(registered(), key=lambda m: (m.run_order, m.name)))
 
 
-def spec(name: str) -> MethodSpec:
+def spec(name: str) -> MethodSpec[Any, Any]:
     """The method called ``name``; ``KeyError`` when there is none."""
     _load()
     return _registered[name]
 
 
-def _only(flag: str) -> MethodSpec:
+def _only(flag: str) -> MethodSpec[Any, Any]:
     found = [m for m in registered() if getattr(m, flag)]
     if len(found) != 1:
         raise RuntimeError(f"exactly one method must be {flag}, found {[m.name for m in found]}")
     return found[0]
 
 
-def clinical() -> MethodSpec:
+def clinical() -> MethodSpec[Any, Any]:
     """The method the clinical summary, trends and verdicts are read from."""
     return _only("clinical")
 
 
-def reference() -> MethodSpec:
+def reference() -> MethodSpec[Any, Any]:
     """The ground truth other methods are compared against."""
     return _only("reference")
+
+
+def skeleton() -> MethodSpec[Any, Any]:
+    """The body tracking's own wrist (the track alignments were once found on)."""
+    return _only("skeleton")
 
 
 def research_only() -> tuple[str, ...]:
@@ -189,7 +203,8 @@ def analysis_stages() -> tuple[Stage, ...]:
 T = TypeVar("T")
 
 
-def by_method(data: Mapping[str, Any], fill: Callable[[MethodSpec], Any]) -> dict[str, Any]:
+def by_method(data: Mapping[str, Any], fill: Callable[[MethodSpec[Any, Any]], Any]
+              ) -> dict[str, Any]:
     """``data`` keyed by every method in listing order, ``fill(method)`` where it has no
     entry. Raises ``ValueError`` for a key that names no method."""
     known = names()
@@ -204,7 +219,7 @@ class ByMethod(Mapping[str, T]):
     """A read-only mapping from every method's name to ``value(method)``, read from the
     registry at each access (so a method registered later is in it)."""
 
-    def __init__(self, value: Callable[[MethodSpec], T]) -> None:
+    def __init__(self, value: Callable[[MethodSpec[Any, Any]], T]) -> None:
         self._value = value
 
     def __getitem__(self, name: str) -> T:
