@@ -16,6 +16,11 @@ from pathlib import Path
 
 import pytest
 
+#: The service fixtures (databases, the app, principals, Redis) for every directory that
+#: uses them; pytest takes ``pytest_plugins`` from the root conftest only. The module
+#: imports the service inside its fixtures, so a run that uses none of them skips that.
+pytest_plugins = ["tests.service.fixtures"]
+
 REPO_DIR = Path(__file__).resolve().parents[1]
 SAMPLES_DIR = REPO_DIR.parent / "shared" / "samples"
 REQUIRE_SERVICES = os.environ.get("TREMOR_REQUIRE_SERVICES") == "1"

@@ -25,7 +25,7 @@ def marker_session(live_server, tmp_path_factory) -> uuid.UUID:
     from app.core.security import hash_password, hash_station_key
     from app.models import Role, SessionStatus, Site, Station, User
     from tests.pipeline.helpers import store_report
-    from tests.service.conftest import add_patient, add_session
+    from tests.service.support import add_patient, add_session
 
     result = simulate_bundle(tmp_path_factory.mktemp("marker"), SimulationParams(
         width=960, height=540, seconds=10.0, distance_m=2.0, freq_hz=5.6, peak_to_peak_mm=8.0,

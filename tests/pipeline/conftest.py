@@ -16,15 +16,9 @@ from pathlib import Path
 import pytest
 from celery import Celery
 
-import tests.service.conftest as _service
 from app.analysis.io.bundle_writer import write_manifest_hashes
 from app.core.db import make_engine, make_sessionmaker
 from app.core.migrate import upgrade_head
-
-# Every fixture of the service tests (databases on both backends, the app, principals,
-# Redis) is reused here as is, private helpers included.
-globals().update({name: value for name, value in vars(_service).items()
-                  if type(value).__name__ == "FixtureFunctionDefinition"})
 
 #: Small and short: 320 x 180, 8 s at 30 fps (a few hundred kB), analysed in seconds.
 PHANTOM = dict(width=320, height=180, seconds=8.0, seed=7, freq_hz=5.0, peak_to_peak_mm=8.0)

@@ -32,7 +32,7 @@ from tests.pipeline.helpers import (
     wait_for,
     wait_terminal,
 )
-from tests.service.conftest import TEST_PASSWORD_HASH, make_test_settings
+from tests.service.support import TEST_PASSWORD_HASH, make_test_settings
 
 pytestmark = pytest.mark.slow
 

@@ -21,7 +21,7 @@ from app.pipeline.config import PipelineSettings
 from app.pipeline.requests import ensure_upload_request
 from app.pipeline.run import Run
 from tests.pipeline.helpers import small_report
-from tests.service.conftest import add_session
+from tests.service.support import add_session
 
 
 def _analyse(factory, session_id, report=None, request_id=None):

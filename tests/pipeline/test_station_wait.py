@@ -29,8 +29,8 @@ from app.pipeline.config import PipelineSettings
 from app.pipeline.inprocess import InProcessExecutor
 from app.store import LocalStore
 from tests.pipeline.conftest import PHANTOM
-from tests.service.conftest import make_test_settings
 from tests.service.ingest_helpers import live_server
+from tests.service.support import make_test_settings
 
 pytestmark = pytest.mark.slow
 

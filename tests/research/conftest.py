@@ -16,7 +16,6 @@ import pytest
 from sqlalchemy import update
 from sqlalchemy.orm import Session, sessionmaker
 
-import tests.service.conftest as _service
 from app.auth.sessions import issue_token
 from app.core.config import Settings
 from app.core.db import make_engine, make_sessionmaker, session_scope
@@ -32,11 +31,8 @@ from app.models.analysis import (
     SessionSummary,
 )
 from tests.research.bulk import insert_synthetic_cohort
-from tests.service.conftest import TEST_RESEARCH_KEY, TEST_SECRET, add_patient, add_session
 from tests.service.ingest_helpers import live_server as serve_app
-
-globals().update({name: value for name, value in vars(_service).items()
-                  if type(value).__name__ == "FixtureFunctionDefinition"})
+from tests.service.support import TEST_RESEARCH_KEY, TEST_SECRET, add_patient, add_session
 
 ALGORITHM = "poff-test-1"
 

@@ -16,7 +16,7 @@ from sqlalchemy import select
 from app.core.db import session_scope
 from app.models import AuditEvent, Outcome
 from app.research.pseudonym import patient_pseudonym, site_code
-from tests.service.conftest import TEST_RESEARCH_KEY
+from tests.service.support import TEST_RESEARCH_KEY
 
 URL = "/api/v1/research/sessions"
 KEY = TEST_RESEARCH_KEY.encode()

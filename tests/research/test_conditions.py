@@ -25,7 +25,7 @@ from app.research.export import ARROW_SCHEMA, COLUMNS
 from app.research.fhir import observation
 from app.research.schemas import RATING_COLUMNS, CohortRow
 from tests.research.conftest import add_analysed_session, summary
-from tests.service.conftest import add_patient
+from tests.service.support import add_patient
 
 URL = "/api/v1/research/sessions"
 AGREEMENT = "/api/v1/research/agreement"

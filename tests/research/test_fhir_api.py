@@ -13,7 +13,7 @@ from fhir.resources.R4B.bundle import Bundle
 from fhir.resources.R4B.observation import Observation
 
 from app.research.pseudonym import patient_pseudonym
-from tests.service.conftest import TEST_RESEARCH_KEY
+from tests.service.support import TEST_RESEARCH_KEY
 
 URL = "/api/v1/fhir/Observation"
 KEY = TEST_RESEARCH_KEY.encode()

@@ -13,7 +13,7 @@ from app.pipeline.config import PipelineSettings
 from app.pipeline.requests import ensure_upload_request
 from app.pipeline.run import Run
 from tests.pipeline.helpers import small_report
-from tests.service.conftest import add_patient, add_session
+from tests.service.support import add_patient, add_session
 
 
 def _with_marker(freq_hz: float, peak_to_peak_mm: float, marker_hz: float, marker_mm: float):

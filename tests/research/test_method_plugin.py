@@ -100,7 +100,7 @@ def test_a_plugin_flows_through_report_store_dashboard_and_exports(
     from app.pipeline.run import Run
     from app.pipeline.stages import stage_pct
     from app.research.table import compared_methods
-    from tests.service.conftest import add_patient, add_session
+    from tests.service.support import add_patient, add_session
 
     # the analysis runs it, in its run order, with its progress stage
     stages: list[str] = []

@@ -8,7 +8,7 @@ from app.pipeline.config import PipelineSettings
 from app.pipeline.requests import create_reprocess_request, ensure_upload_request
 from app.pipeline.run import Run
 from tests.pipeline.helpers import small_report
-from tests.service.conftest import add_patient, add_session
+from tests.service.support import add_patient, add_session
 
 
 def _analyse(factory, session_id, report, *, reprocess: bool = False) -> None:

@@ -22,7 +22,7 @@ from sqlalchemy.orm import Session
 from app.main import create_app
 from app.models import Patient, RecordingSession, StoredFile
 from app.store.scratch import OWNER_FILE, PROCESS_PREFIX
-from tests.service.conftest import make_test_settings
+from tests.service.support import make_test_settings
 
 #: Limits of the ingest test app: small enough to cross cheaply in tests.
 LIMITS = dict(max_bundle_bytes=8 << 20, max_upload_bytes=64 << 20, max_entries=300,

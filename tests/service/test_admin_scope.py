@@ -20,7 +20,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy import select
 
 from app.models import AuditEvent, Outcome
-from tests.service.conftest import TEST_PASSWORD, Actors, add_spares
+from tests.service.support import TEST_PASSWORD, Actors, add_spares
 
 ADMINS = ("owner", "admin", "admin_other_site")
 

@@ -11,7 +11,7 @@ from sqlalchemy import delete, select, update
 
 from app.core.db import session_scope
 from app.models import ActorType, AppendOnlyViolation, AuditEvent, Outcome
-from tests.service.conftest import Actors
+from tests.service.support import Actors
 
 # On SQLite as well as PostgreSQL (tests/conftest.py): the append-only audit triggers differ per
 # dialect.

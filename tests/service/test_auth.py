@@ -15,7 +15,7 @@ from app.auth import throttle
 from app.core.db import session_scope
 from app.core.security import hash_station_key, verify_password
 from app.models import AuditEvent, Outcome, SignInFailure, Station, User
-from tests.service.conftest import TEST_PASSWORD, TEST_SECRET, Actors
+from tests.service.support import TEST_PASSWORD, TEST_SECRET, Actors
 
 
 def _login(client: TestClient, email: str, password: str):

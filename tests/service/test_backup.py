@@ -25,14 +25,14 @@ from app.core.migrate import upgrade_head
 from app.main import create_app
 from app.models import Base
 from tests.conftest import REPO_DIR
-from tests.service.conftest import (
+from tests.service.ingest_helpers import pack, phantom_bundle_dir
+from tests.service.support import (
     TEST_PASSWORD,
     TEST_RESEARCH_KEY,
     TEST_SECRET,
     Actors,
     make_test_settings,
 )
-from tests.service.ingest_helpers import pack, phantom_bundle_dir
 
 # On SQLite as well as PostgreSQL (tests/conftest.py): the backup reads and restores each
 # dialect's tables.

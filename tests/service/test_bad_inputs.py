@@ -20,8 +20,8 @@ from app.analysis.io.manifest import MAX_MANIFEST_FILES, Manifest
 from app.core.db import session_scope
 from app.core.errors import MAX_LISTED_ERRORS, PROBLEM_MEDIA_TYPE
 from app.models import SessionStatus
-from tests.service.conftest import Actors, PatientData
 from tests.service.ingest_helpers import data_files, row_counts, zip_bytes
+from tests.service.support import Actors, PatientData
 
 DIGEST = "0" * 64
 

@@ -19,7 +19,7 @@ from app.core.db import session_scope
 from app.dashboard.context import ContextPoint, context_words, medication_response
 from app.dashboard.figures import limb_label
 from app.models import AuditEvent, Outcome, RecordingSession, SessionNote, SessionStatus
-from tests.service.conftest import add_patient, add_session
+from tests.service.support import add_patient, add_session
 from tests.service.test_ingest_api import bundle
 from tests.service.test_ingest_rejects import post_bundle
 

@@ -9,7 +9,7 @@ from fastapi.testclient import TestClient
 
 from app.cli import main
 from app.core.config import get_settings
-from tests.service.conftest import TEST_PASSWORD
+from tests.service.support import TEST_PASSWORD
 
 
 @pytest.fixture

@@ -11,7 +11,7 @@ from sqlalchemy import func, select
 
 from app.core.db import session_scope
 from app.models import AuditEvent, Outcome, SessionStatus
-from tests.service.conftest import add_patient, add_session
+from tests.service.support import add_patient, add_session
 
 
 def _n_events(app: FastAPI, action: str, outcome: Outcome | None = None) -> int:

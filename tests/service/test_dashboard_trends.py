@@ -17,7 +17,7 @@ from app.pipeline.config import PipelineSettings
 from app.pipeline.requests import create_reprocess_request, ensure_upload_request
 from app.pipeline.run import Run
 from tests.dashboard.synthetic import synthetic_report
-from tests.service.conftest import add_patient, add_session
+from tests.service.support import add_patient, add_session
 
 
 def _store(app: FastAPI, session_id: uuid.UUID, report, *, reprocess: bool = False) -> None:

@@ -6,7 +6,7 @@ from pathlib import Path
 from fastapi.testclient import TestClient
 
 from app.main import create_app
-from tests.service.conftest import make_test_settings
+from tests.service.support import make_test_settings
 
 
 def test_in_process_broker(client: TestClient) -> None:

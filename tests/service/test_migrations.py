@@ -34,7 +34,7 @@ def test_run_recording_facts_are_filled_from_the_stored_reports(tmp_path) -> Non
     from app.models import Site
     from app.models.analysis import AnalysisRun
     from tests.research.conftest import add_analysed_session, summary
-    from tests.service.conftest import _station, add_patient
+    from tests.service.support import _station, add_patient
 
     url = f"sqlite:///{tmp_path / 'm.db'}"
     upgrade_head(url)

@@ -130,7 +130,7 @@ def test_a_replica_killed_mid_upload_loses_nothing_and_the_other_finishes(
     import requests
 
     from app.core.migrate import upgrade_head
-    from tests.service.conftest import TEST_RESEARCH_KEY, TEST_SECRET
+    from tests.service.support import TEST_RESEARCH_KEY, TEST_SECRET
 
     for tool in ("haproxy", "unshare", "ss", "nsenter"):
         if shutil.which(tool) is None:

@@ -9,7 +9,7 @@ from sqlalchemy import select
 from app.core.db import session_scope
 from app.models import AuditEvent, Outcome
 from app.patients.service import get_or_create_patient
-from tests.service.conftest import Actors, PatientData, add_patient
+from tests.service.support import Actors, PatientData, add_patient
 
 
 def test_clinician_lists_only_own_site(client: TestClient, actors: Actors,

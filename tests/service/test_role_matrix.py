@@ -22,7 +22,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy import select
 
 from app.models import AuditEvent, Outcome
-from tests.service.conftest import (
+from tests.service.support import (
     ACTOR_NAMES,
     TEST_PASSWORD,
     Actors,

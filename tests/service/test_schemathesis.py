@@ -9,7 +9,7 @@ refused with a declared 4xx.
 
 Each operation is called as a principal that may use it (the owner for administration,
 a station for uploads, a clinician otherwise) with a fresh token, over the
-:func:`~tests.service.conftest.patient_data` rows, on PostgreSQL (the production
+:func:`~tests.service.fixtures.patient_data` rows, on PostgreSQL (the production
 database; about 20 s on an idle 2-core machine, hence ``slow``). The ``Allow`` of every
 405 and the statuses that bounded generation rarely reaches are checked in
 ``tests/service/test_security.py`` (section 11).
@@ -21,7 +21,7 @@ import schemathesis
 from hypothesis import HealthCheck, given, settings
 from schemathesis.specs.openapi.checks import positive_data_acceptance
 
-from tests.service.conftest import Actors
+from tests.service.support import Actors
 
 #: Examples generated per operation: bounded so the whole run stays under a minute.
 MAX_EXAMPLES = 12

@@ -48,7 +48,7 @@ from app.core.migrate import upgrade_head
 from app.core.security import create_access_token
 from app.main import create_app
 from app.models import AuditEvent, Outcome, RecordingSession, SessionStatus
-from tests.service.conftest import (
+from tests.service.support import (
     TEST_PASSWORD,
     TEST_RESEARCH_KEY,
     Actors,

@@ -10,7 +10,7 @@ from sqlalchemy import select
 
 from app.core.db import session_scope
 from app.models import AuditEvent, AuthSession, Outcome
-from tests.service.conftest import TEST_PASSWORD
+from tests.service.support import TEST_PASSWORD
 
 
 def _events(app: FastAPI, action: str) -> list[AuditEvent]:

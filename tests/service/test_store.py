@@ -21,7 +21,7 @@ from app.store import (
 from app.store.base import object_key
 from app.store.s3 import S3Store
 from tests.s3server import ACCESS_KEY, SECRET_KEY
-from tests.service.conftest import make_test_settings
+from tests.service.support import make_test_settings
 
 
 def _sha(data: bytes) -> str:
