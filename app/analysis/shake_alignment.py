@@ -37,9 +37,11 @@ tremor periods. Here nothing periodic and nothing from the skeleton sets the off
    peak has locked the lag is placed inside its lobe with each 0.5 s block weighted by
    its own agreement (:func:`block_scale`): bands and stretches where the flow's noise
    or smear outweighs the arm's motion do not scatter the lag.
-   The lag's standard error comes from the samples themselves (:func:`jackknife_lag_sd`,
-   on the same weights); an offset whose 95 % bound exceeds :data:`MAX_OFFSET_ERROR_S`
-   is refused.
+   The lag's standard error (:func:`offset_sd_s`) has two parts: what the samples
+   themselves say of its scatter (:func:`jackknife_lag_sd`, on the same weights, read
+   with the Student quantile of its few blocks) and an error common to every block,
+   which no resampling of blocks sees (:data:`COMMON_LAG_ERROR_S`); an offset whose
+   95 % bound exceeds :data:`MAX_OFFSET_ERROR_S` is refused.
 3. **Drift** (:func:`drift_on_track`): for sessions of at least
    :data:`~app.analysis.alignment.MIN_DRIFT_SPAN_S`, from the lag of an early and a late
    part of a lag-free track (POFF's windows), each searched within half a tremor period
@@ -92,11 +94,12 @@ from app.analysis.lazy_module import lazy_module
 from app.analysis.recording import AccelRecording
 
 if TYPE_CHECKING:
-    from scipy import interpolate, signal
+    from scipy import interpolate, signal, stats
     from scipy.interpolate import CubicSpline
 else:
     signal = lazy_module("scipy.signal")
     interpolate = lazy_module("scipy.interpolate")
+    stats = lazy_module("scipy.stats")
 
 __all__ = [
     "FINE_HALF_WIDTH_S",
@@ -113,8 +116,10 @@ __all__ = [
     "drift_on_track",
     "envelope_pick",
     "image_axis",
+    "jackknife_blocks",
     "jackknife_lag_sd",
     "offset_bound_s",
+    "offset_sd_s",
     "skeleton_lag",
     "tremor_share",
     "weighted",
@@ -162,6 +167,17 @@ MAX_OFFSET_ERROR_S = 5e-3
 #: ... at this many standard errors of the fine lag (two-sided 95 %): an offset whose
 #: 95 % bound exceeds :data:`MAX_OFFSET_ERROR_S` is refused, not served.
 OFFSET_BOUND_SIGMAS = 1.96
+#: The part of the fine lag's error common to all the shake's blocks, s: a delete-block
+#: jackknife sees only what differs between blocks, so an error every block shares
+#: (from the flow, the stop-bands or the weights, the same over the whole shake) is
+#: missing from it. Measured on the design phantoms (``bench/alignment_latency.py``,
+#: seeds 3000-3099 and 6000-6099, 198 sessions aligned): the errors' mean square
+#: exceeds the jackknife's mean variance by 0.41 ms², most plainly where the jackknife
+#: is smallest (its lowest quarter, 0.44-0.48 ms, holds errors of 0.73-0.84 ms rms),
+#: while longer blocks (1-1.5 s) cover the errors worse, not better. The square root of
+#: that excess, 0.64 ms, is this term: a moment estimate, not a value chosen for the
+#: coverage it gives.
+COMMON_LAG_ERROR_S = 0.64e-3
 #: Welch segment of the fine match's coherence weight (:func:`coherence_weight`), s: one
 #: second resolves 1 Hz, the tremor's stop-band half-width and its wander, and the
 #: shake's 4-6 s correlated give 7-11 half-overlapping segments. First principles, not
@@ -186,7 +202,7 @@ class ShakeAlignment:
     ``tremor_share``: the tremor's variance over the shake's (:func:`tremor_share`), and
     ``tremor_stopped``: whether the tremor's band was stopped out of the fine match (when
     the share reaches :data:`MAX_TREMOR_SHARE`); ``offset_sd_s``: the fine lag's
-    standard error (:func:`jackknife_lag_sd`).
+    standard error (:func:`offset_sd_s`).
     """
 
     offset_s: float
@@ -323,6 +339,28 @@ def jackknife_lag_sd(k: np.ndarray, t_k: np.ndarray, spline: CubicSpline, lag_s:
         j = int(np.argmax(ncc))
         out[b] = lags[j] + parabola_vertex(ncc, j)[0] / fs_hz
     return float(math.sqrt((m - 1) / m * float(np.sum((out - out.mean()) ** 2))))
+
+
+def jackknife_blocks(n_samples: int, fs_hz: float, block_s: float = JACKKNIFE_BLOCK_S) -> int:
+    """How many blocks :func:`jackknife_lag_sd` cuts ``n_samples`` at ``fs_hz`` into."""
+    return n_samples // max(1, round(block_s * fs_hz))
+
+
+def offset_sd_s(jackknife_sd_s: float, n_blocks: int,
+                common_s: float = COMMON_LAG_ERROR_S) -> float:
+    """The fine lag's standard error, s, from its delete-one-block jackknife
+    (:func:`jackknife_lag_sd`, ``n_blocks`` blocks) and the error all blocks share.
+
+    A jackknife over ``m`` blocks estimates the spread with ``m - 1`` degrees of
+    freedom, so the lag over it follows Student's t, whose 97.5 % quantile (2.31 at 9
+    blocks, 2.23 at 11) is above :data:`OFFSET_BOUND_SIGMAS`: the jackknife's part is
+    widened by their ratio, so that the 95 % bound (:func:`offset_bound_s`) stays
+    :data:`OFFSET_BOUND_SIGMAS` standard errors. The common part ``common_s``
+    (:data:`COMMON_LAG_ERROR_S`) adds in quadrature. ``inf`` with fewer than 3 blocks."""
+    if n_blocks < 3 or not math.isfinite(jackknife_sd_s):
+        return float("inf")
+    widen = float(stats.t.ppf(0.975, n_blocks - 1)) / OFFSET_BOUND_SIGMAS
+    return math.hypot(widen * jackknife_sd_s, common_s)
 
 
 def offset_bound_s(sd_s: float) -> float:
@@ -654,12 +692,14 @@ def align_on_shake(color: ColorMotion, accel: AccelRecording, *,
         raise AlignmentNotLocked(f"the shake's waveform matches poorly (NCC peak {m.peak:.2f}, "
                                  f"at least {MIN_FINE_NCC:.2f} is needed)")
     lag, scale = _block_weighted_lag(m, fs_hz, band_hz)
-    sd = jackknife_lag_sd(m.k * scale[:, None], m.t_k, m.spline, lag, fs_hz, scale=scale)
+    sd = offset_sd_s(jackknife_lag_sd(m.k * scale[:, None], m.t_k, m.spline, lag, fs_hz,
+                                      scale=scale), jackknife_blocks(m.k.shape[0], fs_hz))
     if not offset_bound_s(sd) <= max_offset_error_s:
         raise AlignmentNotLocked(
             f"the shake's lag is not known to {1e3 * max_offset_error_s:g} ms: its standard "
             f"error is {1e3 * sd:.1f} ms (jackknife over {JACKKNIFE_BLOCK_S:g} s blocks of the "
-            f"shake), so its 95 % bound is {1e3 * offset_bound_s(sd):.1f} ms")
+            f"shake, and {1e3 * COMMON_LAG_ERROR_S:g} ms common to them), so its 95 % bound is "
+            f"{1e3 * offset_bound_s(sd):.1f} ms")
     a_at = m.spline(m.t_k + lag)
     image_to_sensor = procrustes(m.k, np.where(np.isfinite(a_at), a_at, 0.0))
     return ShakeAlignment(offset_s=lag, drift_ppm=None, ncc_peak=m.peak, lag_s=m.lags,

@@ -13,12 +13,15 @@ from scipy.interpolate import CubicSpline
 from app.analysis.alignment import AlignmentNotLocked
 from app.analysis.color_motion import ColorMotion, color_motion
 from app.analysis.shake_alignment import (
+    COMMON_LAG_ERROR_S,
+    OFFSET_BOUND_SIGMAS,
     align_on_shake,
     block_scale,
     coherence_weight,
     drift_on_track,
     envelope_pick,
     image_axis,
+    offset_sd_s,
     skeleton_lag,
     weighted,
 )
@@ -226,15 +229,55 @@ def _offsets(noise_px: float, seeds: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_the_offsets_standard_error_follows_the_scatter_of_the_offset():
-    # the same shake seen through independent flow noise: the jackknife's standard error
-    # is the scatter the offsets show (0.7-2 x their rms error), and grows with the noise
+    # the same shake seen through independent flow noise only (nothing common to its
+    # blocks): the standard error's jackknife part, the common part taken out, is the
+    # scatter the offsets show (0.7-2 x their rms error), and grows with the noise
     rms, sd = {}, {}
     for noise_px in (0.03, 0.1):
         offsets, sds = _offsets(noise_px, 12)
         rms[noise_px] = float(np.sqrt(np.mean((offsets - OFFSET_S) ** 2)))
-        sd[noise_px] = float(np.median(sds))
+        sd[noise_px] = float(np.median(np.sqrt(sds ** 2 - COMMON_LAG_ERROR_S ** 2)))
         assert 0.7 <= sd[noise_px] / rms[noise_px] <= 2.0, (noise_px, sd, rms)
     assert sd[0.1] > 1.2 * sd[0.03]
+
+
+def _delete_one_sd(lags: np.ndarray) -> np.ndarray:
+    """The delete-one-block jackknife's spread (as :func:`jackknife_lag_sd` takes it) of
+    the mean of each row's block lags."""
+    m = lags.shape[1]
+    reps = (lags.sum(axis=1, keepdims=True) - lags) / (m - 1)
+    return np.sqrt((m - 1) / m * np.sum((reps - reps.mean(axis=1, keepdims=True)) ** 2, axis=1))
+
+
+@pytest.mark.parametrize("n_blocks", [9, 11])
+def test_the_95_percent_bound_covers_95_percent_of_the_errors(n_blocks):
+    # synthetic scatter of the kind the shake's lag shows: per session, 9 or 11 blocks
+    # each placing the lag with its own noise (0.5-4 ms, the session's), and an error
+    # every block shares (COMMON_LAG_ERROR_S rms). The jackknife alone, at 1.96, covers
+    # too few; with Student's quantile for its blocks and the common part, 95 %.
+    rng = np.random.default_rng(20)
+    n = 4000
+    block_sd_s = rng.uniform(0.5e-3, 4e-3, n)[:, None]
+    common_s = rng.normal(0.0, COMMON_LAG_ERROR_S, n)
+    blocks = common_s[:, None] + rng.normal(0.0, 1.0, (n, n_blocks)) * block_sd_s
+    err = blocks.mean(axis=1)
+    jk = _delete_one_sd(blocks)
+    old = np.mean(np.abs(err) <= OFFSET_BOUND_SIGMAS * jk)
+    sd = np.array([offset_sd_s(s, n_blocks) for s in jk])
+    new = np.mean(np.abs(err) <= OFFSET_BOUND_SIGMAS * sd)
+    assert old < 0.90, old
+    assert 0.935 <= new <= 0.965, new
+    # without the common error, Student's quantile alone holds 95 %
+    err0 = (blocks - common_s[:, None]).mean(axis=1)
+    sd0 = np.array([offset_sd_s(s, n_blocks, common_s=0.0) for s in jk])
+    assert 0.935 <= np.mean(np.abs(err0) <= OFFSET_BOUND_SIGMAS * sd0) <= 0.965
+    assert np.mean(np.abs(err0) <= OFFSET_BOUND_SIGMAS * jk) < 0.935
+
+
+def test_a_jackknife_of_too_few_blocks_bounds_nothing():
+    assert offset_sd_s(1e-3, 2) == math.inf
+    assert offset_sd_s(math.inf, 9) == math.inf
+    assert offset_sd_s(0.0, 9) == pytest.approx(COMMON_LAG_ERROR_S)
 
 
 def test_an_offset_whose_bound_exceeds_the_limit_is_refused_not_served():
