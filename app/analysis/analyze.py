@@ -66,10 +66,13 @@ __all__ = ["ALGORITHM_VERSION", "analyze_accelerometer", "analyze_accelerometer_
 #: frames (the skeleton's lag reported apart); fusion only on a clock it can verify; POFF
 #: reports the forearm's rigid registration where it and the flow agree on a tremor.
 #: 2.1.0: a session's detection limits are the peak-to-peak called ``tremor`` with
-#: probability 0.95 (0.9 under 2.0.0), so the limits read higher; verdicts are unchanged.
-#: The shake's offset carries its standard error (``offset_sd_s``) and is refused where
-#: its 95 % bound exceeds 5 ms; close lobes of the shake's waveform match are told apart
-#: by the shake's envelope.
+#: probability 0.95 (0.9 under 2.0.0), from a floor fitted without the tremor's lobes,
+#: harmonics and skirts; verdicts are unchanged.
+#: The shake's offset carries its standard error (``offset_sd_s``: Student's quantile on
+#: the jackknife's blocks and an error common to all blocks) and is refused where its
+#: 95 % bound exceeds 5 ms; close candidates of the coarse match are decided by the fine
+#: match, each band and block weighted by its coherence; close lobes of the shake's
+#: waveform match are told apart by the shake's envelope.
 #: Where the manifest states the color frames' exposure (``color_exposure_us``)
 #: POFF divides each window's amplitudes and PSD by the exposure's ``sinc(f T)`` and its
 #: interval carries the exposure's uncertainty; where it states none, by the mean of
