@@ -57,6 +57,9 @@ from tests.service.support import (
     make_test_settings,
 )
 
+#: Every finding is shown on both databases (the issue's "done when").
+pytestmark = pytest.mark.both_databases
+
 ADMIN, CLINICIAN, OWNER = "admin@a.example", "clinician@a.example", "owner@a.example"
 RESEARCHER = "researcher@b.example"
 TOKEN_URL = "/api/v1/auth/token"
