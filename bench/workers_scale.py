@@ -21,6 +21,7 @@ Usage (root, beside PostgreSQL and Redis)::
 
     nice -n 10 .venv/bin/python bench/workers_scale.py                # 20 sessions
     nice -n 10 .venv/bin/python bench/workers_scale.py --sessions 6
+    .venv/bin/python bench/workers_scale.py --width 640 --duration-s 20   # larger sessions
 """
 from __future__ import annotations
 
@@ -105,6 +106,9 @@ def run(n_workers: int, n_sessions: int, *, db_url: str, broker_url: str, s3: Se
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sessions", type=int, default=20)
+    ap.add_argument("--width", type=int, default=PHANTOM["width"],
+                    help="frame width of the phantom (px; its height follows at 16:9)")
+    ap.add_argument("--duration-s", type=float, default=PHANTOM["seconds"])
     ap.add_argument("--database-server", default=os.environ.get(
         "TREMOR_TEST_DATABASE_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/postgres"))
     ap.add_argument("--broker", default=os.environ.get("TREMOR_TEST_BROKER_URL",
@@ -123,14 +127,17 @@ def main() -> int:
     try:
         s3.start()
         s3.make_bucket("tremor")
-        bundle = simulate_bundle(work / "sim", SimulationParams(**PHANTOM)).bundle_dir
+        params = {**PHANTOM, "width": args.width, "height": args.width * 9 // 16,
+                  "seconds": args.duration_s}
+        bundle = simulate_bundle(work / "sim", SimulationParams(**params)).bundle_dir
         rows = [run(n, args.sessions, db_url=db_url, broker_url=args.broker, s3=s3,
                     bundle=bundle, work=work) for n in (1, 2)]
     finally:
         s3.stop()
         drop_database(args.database_server, name)
         shutil.rmtree(work, ignore_errors=True)
-    print(f"{args.sessions} phantom sessions (320x180, 8 s), workers `--pool solo` each in "
+    print(f"{args.sessions} phantom sessions ({args.width}x{args.width * 9 // 16}, "
+          f"{args.duration_s:g} s), workers `--pool solo` each in "
           f"its own mount namespace, bundles in SeaweedFS; {os.cpu_count()} cores.\n")
     print("| workers | wall clock (s) | sessions done | load average (1 min) before / after |")
     print("|---|---|---|---|")
