@@ -13,6 +13,7 @@ import zipfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import uvicorn
 from fastapi import FastAPI
@@ -49,6 +50,20 @@ def data_files(data_dir: Path, *, include_uploads: bool = False) -> list[str]:
         if p.is_file() and (include_uploads or "uploads" not in p.relative_to(data_dir).parts):
             out.append(p.relative_to(data_dir).as_posix())
     return out
+
+
+def partial_patch(base: str, path: str, headers: dict, offset: int, data: bytes,
+                  send: int) -> socket.socket:
+    """A raw tus PATCH that announces ``len(data)`` bytes and sends only the first
+    ``send`` of them, its socket left open (the caller drops it, or a process dies)."""
+    u = urlsplit(base)
+    sock = socket.create_connection((u.hostname, u.port))
+    head = [f"PATCH {path} HTTP/1.1", f"Host: {u.hostname}:{u.port}",
+            f"Content-Length: {len(data)}", f"Upload-Offset: {offset}",
+            "Content-Type: application/offset+octet-stream", "Tus-Resumable: 1.0.0"]
+    head += [f"{k}: {v}" for k, v in headers.items()]
+    sock.sendall(("\r\n".join(head) + "\r\n\r\n").encode() + data[:send])
+    return sock
 
 
 # --------------------------------------------------------------------------- archives

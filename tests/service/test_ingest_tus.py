@@ -5,7 +5,6 @@ from __future__ import annotations
 import base64
 import hashlib
 import itertools
-import socket
 import time
 from pathlib import Path
 from urllib.parse import urlsplit
@@ -23,6 +22,7 @@ from tests.service.ingest_helpers import (
     data_files,
     live_server,
     pack,
+    partial_patch,
     phantom_bundle_dir,
     rehash,
     row_counts,
@@ -178,13 +178,7 @@ def _kept_offset(base: str, location: str, headers: dict, timeout_s: float = 20.
 
 def _cut_patch(base: str, path: str, headers: dict, offset: int, data: bytes, send: int) -> None:
     """A PATCH that announces ``len(data)`` bytes, sends ``send`` of them and drops."""
-    u = urlsplit(base)
-    sock = socket.create_connection((u.hostname, u.port))
-    head = [f"PATCH {path} HTTP/1.1", f"Host: {u.hostname}:{u.port}",
-            f"Content-Length: {len(data)}", f"Upload-Offset: {offset}",
-            "Content-Type: application/offset+octet-stream", "Tus-Resumable: 1.0.0"]
-    head += [f"{k}: {v}" for k, v in headers.items()]
-    sock.sendall(("\r\n".join(head) + "\r\n\r\n").encode() + data[:send])
+    sock = partial_patch(base, path, headers, offset, data, send)
     time.sleep(0.3)
     sock.close()
 

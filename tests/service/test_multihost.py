@@ -24,7 +24,6 @@ import hashlib
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -38,7 +37,7 @@ from app.pipeline.bundle import StoredEntry, materialise_bundle
 from app.store.scratch import is_process_lock
 from tests.conftest import require_service
 from tests.proxy import free_port, start_haproxy, wait_port
-from tests.service.ingest_helpers import pack, phantom_bundle_dir
+from tests.service.ingest_helpers import pack, partial_patch, phantom_bundle_dir
 
 pytestmark = [pytest.mark.postgres, pytest.mark.slow]
 
@@ -114,18 +113,6 @@ def _station(database_url: str) -> str:
     return key
 
 
-def _half_patch(base: str, path: str, headers: dict, offset: int, data: bytes) -> socket.socket:
-    """A PATCH announcing ``len(data)`` bytes that sends only half of them (for now)."""
-    u = urlsplit(base)
-    sock = socket.create_connection((u.hostname, u.port))
-    head = [f"PATCH {path} HTTP/1.1", f"Host: {u.hostname}:{u.port}",
-            f"Content-Length: {len(data)}", f"Upload-Offset: {offset}",
-            "Content-Type: application/offset+octet-stream", "Tus-Resumable: 1.0.0"]
-    head += [f"{k}: {v}" for k, v in headers.items()]
-    sock.sendall(("\r\n".join(head) + "\r\n\r\n").encode() + data[:len(data) // 2])
-    return sock
-
-
 def test_a_replica_killed_mid_upload_loses_nothing_and_the_other_finishes(
         throwaway_postgres, s3_server, broker_url: str, tmp_path: Path) -> None:
     import requests
@@ -176,7 +163,8 @@ def test_a_replica_killed_mid_upload_loses_nothing_and_the_other_finishes(
             assert r.status_code == 204, r.text
             offset += len(piece)
         # a PATCH in flight; the replica serving it loses power
-        sock = _half_patch(base, path, st, offset, bundle[offset:offset + chunk])
+        part = bundle[offset:offset + chunk]
+        sock = partial_patch(base, path, st, offset, part, len(part) // 2)
         deadline = time.monotonic() + 10
         victim = None
         while victim is None and time.monotonic() < deadline:
