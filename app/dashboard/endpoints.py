@@ -37,10 +37,8 @@ from app.dashboard.schemas import (
     VisitSummary,
 )
 from app.models import RecordingSession, Role
+from app.research import fhir
 from app.sessions.scope import visible_session
-
-#: The media type of FHIR resources (JSON).
-FHIR_MEDIA_TYPE = "application/fhir+json"
 
 router = APIRouter(prefix="/dashboard", tags=["dashboard"], responses=PROBLEM_RESPONSES)
 
@@ -109,7 +107,7 @@ def dashboard_visit(session_id: uuid.UUID, access: VisitReader) -> VisitSummary:
 
 
 @router.get("/visits/{session_id}/fhir", responses={200: {
-    "content": {FHIR_MEDIA_TYPE: {}},
+    "content": {fhir.MEDIA_TYPE: {}},
     "description": "the visit as a FHIR R4 DiagnosticReport referencing its Observations"}})
 def visit_diagnostic_report(session_id: uuid.UUID, access: VisitReportReader) -> Response:
     """The visit as a FHIR R4 ``DiagnosticReport``: its ``result`` references the
@@ -120,7 +118,7 @@ def visit_diagnostic_report(session_id: uuid.UUID, access: VisitReportReader) ->
         raise access.not_found(f"no session {session_id}", session_id=session_id)
     body = visits.fhir_report(visit, access.principal.site_id)
     access.allowed(patient_id=visit.patient_id, session_id=session_id)
-    return Response(json.dumps(body), media_type=FHIR_MEDIA_TYPE)
+    return Response(json.dumps(body), media_type=fhir.MEDIA_TYPE)
 
 
 # --------------------------------------------------------------------------- notes, ratings

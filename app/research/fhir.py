@@ -22,6 +22,8 @@ from typing import Any
 
 from app.analysis.methods import spec
 
+#: The media type of a FHIR JSON resource (FHIR R4, "Resource Formats").
+MEDIA_TYPE = "application/fhir+json"
 SNOMED = "http://snomed.info/sct"
 UCUM = "http://unitsofmeasure.org"
 DATA_ABSENT = "http://terminology.hl7.org/CodeSystem/data-absent-reason"

@@ -22,8 +22,6 @@ from app.research.endpoints import filters_detail, research_key
 from app.research.repository import StoredRow
 from app.research.schemas import CohortRow, FhirQuery
 
-FHIR_MEDIA_TYPE = "application/fhir+json"
-
 router = APIRouter(prefix="/fhir", tags=["fhir"], responses=PROBLEM_RESPONSES)
 
 ObservationReader = Annotated[AuditedAccess, audited("fhir.observation", Role.clinician,
@@ -54,7 +52,7 @@ def _page_url(request: Request, cursor: str | None) -> str:
     return str(request.url.replace(query=query))
 
 
-@router.get("/Observation", responses={200: {"content": {FHIR_MEDIA_TYPE: {}},
+@router.get("/Observation", responses={200: {"content": {fhir.MEDIA_TYPE: {}},
                                              "description": "a searchset Bundle"}})
 def search_observations(request: Request, settings: SettingsDep, access: ObservationReader,
                         query: Annotated[FhirQuery, Query()]) -> JSONResponse:
@@ -70,4 +68,4 @@ def search_observations(request: Request, settings: SettingsDep, access: Observa
         self_url=_page_url(request, query.cursor),
         next_url=_page_url(request, next_cursor) if next_cursor else None)
     access.allowed(detail=f"{filters_detail(query)} {len(rows)} observations")
-    return JSONResponse(bundle, media_type=FHIR_MEDIA_TYPE)
+    return JSONResponse(bundle, media_type=fhir.MEDIA_TYPE)
