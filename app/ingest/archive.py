@@ -17,6 +17,9 @@ checked as the stream goes. Sizes that cannot be known in advance (tar.gz) are e
 while decompressing, so a bomb stops after at most one chunk past the bound. Data is
 copied in bounded chunks (stored zip entries and plain tar members with
 ``os.copy_file_range``, in the kernel), so memory stays flat whatever the archive size.
+A tar or tar.gz can also be extracted as it is read from a stream
+(:func:`extract_tar_stream`: an upload's parts read from the object store), with no
+archive file on disk.
 Each file's SHA-256 comes out of the extraction when it costs no extra read: members
 that pass through Python (decompressed) are hashed as they are written
 (:attr:`ExtractedFile.sha256`); members copied in the kernel are hashed by the bundle
@@ -28,6 +31,7 @@ discard ``dest`` as a whole.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import stat
@@ -37,7 +41,7 @@ import zipfile
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, BinaryIO, Literal, cast
+from typing import Any, BinaryIO, Literal, Protocol, cast
 
 from app.analysis.errors import Problem
 from app.analysis.io.manifest import check_bundle_path
@@ -107,10 +111,18 @@ class _Abort(Exception):
     """A limit was crossed: stop reading the archive (the problem is already recorded)."""
 
 
+#: Leading bytes :func:`detect_format_of` needs (a tar header's ``ustar`` magic ends at 262).
+FORMAT_HEAD_BYTES = 512
+
+
 def detect_format(path: Path) -> ArchiveFormat | None:
     """The archive format from its leading bytes (not its name), or ``None``."""
     with open(path, "rb") as f:
-        head = f.read(512)
+        return detect_format_of(f.read(FORMAT_HEAD_BYTES))
+
+
+def detect_format_of(head: bytes) -> ArchiveFormat | None:
+    """The archive format from its first :data:`FORMAT_HEAD_BYTES` bytes, or ``None``."""
     if head[:4] in (_ZIP_LOCAL_MAGIC, b"PK\x05\x06"):
         return "zip"
     if head[:2] == b"\x1f\x8b":
@@ -372,10 +384,16 @@ def _extract_zip(path: Path, ex: _Extractor) -> None:
                 ex.result.files.append(ExtractedFile(name, info.file_size, sha256))
 
 
+class ReadStream(Protocol):
+    """What a streamed extraction reads: ``read(n)``, at most ``n`` bytes, ``b""`` at the end."""
+
+    def read(self, n: int = -1, /) -> bytes: ...
+
+
 class _CountingReader:
     """File wrapper counting the compressed bytes tarfile has pulled from disk."""
 
-    def __init__(self, f: BinaryIO):
+    def __init__(self, f: ReadStream):
         self._f = f
         self.bytes_read = 0
 
@@ -412,10 +430,11 @@ def _tar_target(member: tarfile.TarInfo, ex: _Extractor) -> str | None:
     return name
 
 
-def _copy_tar_gz_entry(tf: tarfile.TarFile, member: tarfile.TarInfo, name: str, fd: int,
-                       ex: _Extractor, counter: _CountingReader) -> str:
-    """One entry of a compressed stream, decompressed and hashed on the way (its
-    SHA-256), the stream's compression ratio checked as it grows."""
+def _copy_streamed_entry(tf: tarfile.TarFile, member: tarfile.TarInfo, name: str, fd: int,
+                         ex: _Extractor, counter: _CountingReader) -> str:
+    """One entry of a tar read as a stream (compressed, or not seekable), through Python
+    and hashed on the way (its SHA-256), the stream's compression ratio checked as it
+    grows (about 1 for a plain tar)."""
     src = tf.extractfile(member)
     assert src is not None
     digest = hashlib.sha256()
@@ -427,47 +446,57 @@ def _copy_tar_gz_entry(tf: tarfile.TarFile, member: tarfile.TarInfo, name: str, 
     return digest.hexdigest()
 
 
-def _open_tar(raw: BinaryIO, counter: _CountingReader, ex: _Extractor,
-              compressed: bool) -> tarfile.TarFile:
+def _open_tar(raw: ReadStream, counter: _CountingReader, ex: _Extractor,
+              compressed: bool, seekable: bool) -> tarfile.TarFile:
+    """``raw`` as a tar: random access (``r:``) for a plain tar in a file, else a stream
+    through ``counter``: compressed (``r|gz``) in tarfile's small blocks, so that a bomb
+    is caught within a few of them, or plain (``r|``) in :data:`CHUNK_BYTES` blocks."""
     try:
-        return (tarfile.open(fileobj=counter, mode="r|gz") if compressed  # type: ignore[call-overload]
-                else tarfile.open(fileobj=raw, mode="r:"))
+        if compressed:
+            return tarfile.open(fileobj=cast(Any, counter), mode="r|gz")
+        if seekable:
+            return tarfile.open(fileobj=cast(BinaryIO, raw), mode="r:")
+        return tarfile.open(fileobj=cast(Any, counter), mode="r|", bufsize=CHUNK_BYTES)
     except (tarfile.TarError, OSError, EOFError) as exc:
         ex.problem("", f"not a readable {'tar.gz' if compressed else 'tar'} archive: {exc}")
         raise _Abort from None
 
 
-def _extract_tar(path: Path, ex: _Extractor, compressed: bool) -> None:
-    with open(path, "rb") as raw:
-        counter = _CountingReader(raw)
-        tf = _open_tar(raw, counter, ex, compressed)
-        if not compressed:
-            _refuse_too_many_members(raw.fileno(), ex)
-        try:
-            while (member := tf.next()) is not None:
-                if not compressed:
-                    cast(Any, tf).members.clear()  # random-access mode keeps every header: don't
-                ex.count_entry()
-                if compressed:  # the stream so far, headers and skipped data included
-                    ex.check_stream_ratio(member.name, member.offset, counter.bytes_read)
-                name = _tar_target(member, ex)
-                if name is None:
-                    continue
-                fd = ex.open_target(name)
-                sha256 = None
-                try:
-                    if compressed:
-                        sha256 = _copy_tar_gz_entry(tf, member, name, fd, ex, counter)
-                    else:  # the file is exactly this range of the archive
-                        _copy_range(raw.fileno(), fd, member.offset_data, member.size)
-                finally:
-                    os.close(fd)
-                ex.result.files.append(ExtractedFile(name, member.size, sha256))
-        except (tarfile.TarError, EOFError, zlib.error) as exc:
-            ex.problem("", f"corrupt archive: {exc}")
-            raise _Abort from None
-        finally:
-            tf.close()
+def _extract_tar(raw: ReadStream, ex: _Extractor, compressed: bool, seekable: bool) -> None:
+    """Every entry of the tar ``raw``: a plain tar in a file (``seekable``) is counted
+    first and its members copied in the kernel; a compressed or streamed one goes
+    through Python, each member hashed as it is written."""
+    streamed = compressed or not seekable
+    counter = _CountingReader(raw)
+    tf = _open_tar(raw, counter, ex, compressed, seekable)
+    fd = cast(BinaryIO, raw).fileno() if not streamed else -1  # seekable: a file
+    if not streamed:
+        _refuse_too_many_members(fd, ex)
+    try:
+        while (member := tf.next()) is not None:
+            if not compressed:
+                cast(Any, tf).members.clear()  # the tar keeps every header: don't
+            ex.count_entry()
+            if streamed:  # the stream so far, headers and skipped data included
+                ex.check_stream_ratio(member.name, member.offset, counter.bytes_read)
+            name = _tar_target(member, ex)
+            if name is None:
+                continue
+            out = ex.open_target(name)
+            sha256 = None
+            try:
+                if streamed:
+                    sha256 = _copy_streamed_entry(tf, member, name, out, ex, counter)
+                else:  # the file is exactly this range of the archive
+                    _copy_range(fd, out, member.offset_data, member.size)
+            finally:
+                os.close(out)
+            ex.result.files.append(ExtractedFile(name, member.size, sha256))
+    except (tarfile.TarError, EOFError, zlib.error) as exc:
+        ex.problem("", f"corrupt archive: {exc}")
+        raise _Abort from None
+    finally:
+        tf.close()
 
 
 def extract_archive(archive: Path, dest: Path, limits: ArchiveLimits | None = None
@@ -503,7 +532,29 @@ def extract_archive(archive: Path, dest: Path, limits: ArchiveLimits | None = No
         if fmt == "zip":
             _extract_zip(archive, ex)
         else:
-            _extract_tar(archive, ex, compressed=(fmt == "tar.gz"))
+            with open(archive, "rb") as raw:
+                _extract_tar(raw, ex, compressed=(fmt == "tar.gz"), seekable=True)
     except _Abort:
         pass
+    return result
+
+
+def extract_tar_stream(stream: ReadStream, fmt: Literal["tar", "tar.gz"], dest: Path,
+                       compressed_bytes: int, limits: ArchiveLimits | None = None
+                       ) -> Extraction:
+    """:func:`extract_archive` for a tar or tar.gz read once, front to back, from
+    ``stream`` (only its ``read`` is used): no archive file on disk.
+
+    The same checks, entry by entry (a plain tar's entry count is checked as it goes,
+    not before the first entry is written), and every member's SHA-256 comes out of the
+    extraction (:attr:`ExtractedFile.sha256`). ``compressed_bytes``: the archive's size,
+    for the compression ratio. ``stream`` may hold more after the end of the archive;
+    it is not read to its end.
+    """
+    limits = limits or ArchiveLimits()
+    result = Extraction(format=fmt)
+    ex = _Extractor(dest, limits, compressed_bytes=compressed_bytes)
+    ex.result = result
+    with contextlib.suppress(_Abort):
+        _extract_tar(stream, ex, compressed=(fmt == "tar.gz"), seekable=False)
     return result

@@ -1,11 +1,15 @@
-"""``ingest_bundle``: from an uploaded archive on disk to a stored, queued session.
+"""``ingest_bundle`` / ``ingest_source``: from an uploaded archive (a file on disk, or a
+tus upload's parts read from the object store: a :class:`BundleSource`) to a stored,
+queued session.
 
 The order matters:
 
 1. **Same archive.** If this station already uploaded these very bytes (the archive's
    SHA-256), the existing session is returned (``duplicate=True``) and nothing else
-   happens. (Another station's session is never revealed: its upload goes on to
-   validation, which refuses the foreign ``station_id``.)
+   happens; a source whose SHA-256 is only known once it was read (an upload's parts,
+   hashed while they are extracted) is looked up right after the extraction. (Another
+   station's session is never revealed: its upload goes on to validation, which refuses
+   the foreign ``station_id``.)
 2. **Validation, all of it, before anything is kept.** Safe extraction into a scratch
    folder (:mod:`app.ingest.archive`), then the readers' complete bundle check
    (:func:`app.analysis.io.bundle.check_bundle`) with the uploading station's id. Any
@@ -35,6 +39,7 @@ import json
 import logging
 import os
 import threading
+from abc import ABC, abstractmethod
 from pathlib import Path
 
 from fastapi import Request
@@ -50,7 +55,7 @@ from app.auth.principal import Principal
 from app.core.config import Settings, get_settings
 from app.core.db import after_commit, after_rollback
 from app.core.errors import AppError, UnprocessableContent
-from app.ingest.archive import ArchiveLimits, ExtractedFile, extract_archive
+from app.ingest.archive import ArchiveLimits, ExtractedFile, Extraction, extract_archive
 from app.models import (
     Outcome,
     RecordingSession,
@@ -132,18 +137,61 @@ def _flush_files(root: Path, files: list[ExtractedFile]) -> None:
             os.close(fd)
 
 
-def validate_bundle(archive_path: Path, scratch: Path, station: Station,
-                    limits: ArchiveLimits) -> tuple[Manifest, list[tuple[str, int]]]:
-    """Extract ``archive_path`` into ``scratch`` and check all of it.
+class BundleSource(ABC):
+    """An uploaded archive as :func:`ingest_source` takes it: a file on this host's
+    scratch (:class:`ArchiveFile`), or read once from where the upload left it (a tus
+    upload's parts in the object store, :class:`app.ingest.tus.upload.UploadedParts`)."""
 
-    The digests of the members hashed while being decompressed are handed to
+    #: The archive's size in bytes.
+    size_bytes: int
+
+    @abstractmethod
+    def known_sha256(self) -> str | None:
+        """The archive's SHA-256 before it is extracted, if it costs no pass of its own."""
+
+    @abstractmethod
+    def extract(self, dest: Path, limits: ArchiveLimits) -> Extraction:
+        """Safe extraction into the empty folder ``dest`` (:mod:`app.ingest.archive`);
+        afterwards :attr:`sha256` is the archive's, problems or not."""
+
+    @property
+    @abstractmethod
+    def sha256(self) -> str:
+        """The archive's SHA-256 (once known: before, or after :meth:`extract`)."""
+
+
+class ArchiveFile(BundleSource):
+    """An archive complete in a file; its SHA-256 computed here unless given."""
+
+    def __init__(self, path: Path, sha256: str | None = None):
+        self.path, self.size_bytes = path, path.stat().st_size
+        self._sha256 = sha256 or sha256_file(path)
+
+    def known_sha256(self) -> str:
+        return self._sha256
+
+    def extract(self, dest: Path, limits: ArchiveLimits) -> Extraction:
+        return extract_archive(self.path, dest, limits)
+
+    @property
+    def sha256(self) -> str:
+        return self._sha256
+
+
+def validate_bundle(source: BundleSource, scratch: Path, station: Station,
+                    limits: ArchiveLimits, *, flush: bool = True
+                    ) -> tuple[Manifest, list[tuple[str, int]]]:
+    """Extract ``source`` into ``scratch`` and check all of it.
+
+    The digests of the members hashed while being extracted are handed to
     ``check_bundle`` as ``known_digests``, so those files are not read back just to be
-    hashed.
+    hashed. ``flush``: write the extracted files back to disk while the check reads
+    them (a local store keeps these very files).
 
     Returns the manifest and the extracted files as ``(bundle path, size)``; raises
     :class:`BundleRejected` with every problem found.
     """
-    extraction = extract_archive(archive_path, scratch, limits)
+    extraction = source.extract(scratch, limits)
     if extraction.problems:
         raise BundleRejected(extraction.problems)
     from app.analysis.io.bundle import check_bundle
@@ -152,13 +200,15 @@ def validate_bundle(archive_path: Path, scratch: Path, station: Station,
     # (from the page cache): the fsync before each object appears is then short.
     flusher = threading.Thread(target=_flush_files, args=(scratch, extraction.files),
                                name="ingest-flush", daemon=True)
-    flusher.start()
+    if flush:
+        flusher.start()
     try:
         known = {f.path: f.sha256 for f in extraction.files if f.sha256 is not None}
         problems = check_bundle(scratch, expected_station_id=station.station_id,
                                 known_digests=known)
     finally:
-        flusher.join()
+        if flush:
+            flusher.join()
     if problems:
         raise BundleRejected(list(problems))
     try:
@@ -166,6 +216,12 @@ def validate_bundle(archive_path: Path, scratch: Path, station: Station,
     except (OSError, ValidationError, json.JSONDecodeError) as exc:  # check_bundle let it by
         raise BundleRejected([Problem("manifest.json", f"invalid manifest: {exc}")]) from exc
     return manifest, [(f.path, f.size) for f in extraction.files]
+
+
+def _own_duplicate(db: Session, station: Station, sha256: str) -> RecordingSession | None:
+    """This station's session of these very archive bytes (another station's never)."""
+    existing = _find_duplicate(db, sha256)
+    return existing if existing is not None and existing.station_id == station.id else None
 
 
 def ingest_bundle(
@@ -207,18 +263,31 @@ def ingest_bundle(
     StoreUnavailable
         503: the object store could not be reached; nothing was kept.
     """
+    return ingest_source(db, station, ArchiveFile(archive_path, sha256), settings=settings,
+                         request=request)
+
+
+def ingest_source(
+    db: Session, station: Station, source: BundleSource, *,
+    settings: Settings | None = None, request: Request | None = None,
+) -> tuple[RecordingSession, bool]:
+    """:func:`ingest_bundle` for any :class:`BundleSource`. The same archive is looked
+    for before the extraction when its SHA-256 is known then, else right after it
+    (only a valid bundle can have been stored before, so the outcome is the same)."""
     from app.audit.service import record_event
 
     settings = settings or get_settings()
-    sha256 = sha256 or sha256_file(archive_path)
     principal = _station_principal(station)
 
-    existing = _find_duplicate(db, sha256)
-    if existing is not None and existing.station_id == station.id:
+    def duplicate(existing: RecordingSession) -> tuple[RecordingSession, bool]:
         record_event(db, request, principal, UPLOAD_ACTION, Outcome.allowed,
                      patient_id=existing.patient_id, session_id=existing.id,
                      detail="duplicate upload: same bundle SHA-256")
         return existing, True
+
+    known = source.known_sha256()
+    if known is not None and (existing := _own_duplicate(db, station, known)) is not None:
+        return duplicate(existing)
 
     store = open_store(settings)
     scratch_space = Scratch(settings.data_dir)
@@ -228,12 +297,16 @@ def ingest_bundle(
     after_commit(db, created.forget)
     try:
         try:
-            manifest, files = validate_bundle(archive_path, scratch, station,
-                                              archive_limits(settings))
+            manifest, files = validate_bundle(source, scratch, station,
+                                              archive_limits(settings),
+                                              flush=store.keeps_scratch_files)
         except BundleRejected as exc:
             record_event(db, request, principal, UPLOAD_ACTION, Outcome.denied,
                          detail=f"invalid bundle: {exc.detail}")
             raise
+        sha256 = source.sha256
+        if known is None and (existing := _own_duplicate(db, station, sha256)) is not None:
+            return duplicate(existing)
 
         digests = {path: manifest.files.get(path) or sha256_file(scratch / path)
                    for path, _ in files}
@@ -254,7 +327,7 @@ def ingest_bundle(
             last_dose_at=manifest.last_dose_at, stimulation=manifest.stimulation,
             operator_notes=manifest.notes,
             bundle_sha256=sha256, content_sha256=content,
-            bundle_size_bytes=archive_path.stat().st_size,
+            bundle_size_bytes=source.size_bytes,
         )
         try:
             with db.begin_nested():

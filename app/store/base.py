@@ -105,6 +105,9 @@ class ObjectStore(ABC):
 
     #: Where, in words, for messages: ``folder /srv/data`` or ``s3://bucket/prefix at …``.
     description: str
+    #: :meth:`put_file` keeps the very scratch file (linked into the store's folder), so
+    #: writing it back to disk early pays off; a remote store only reads it once.
+    keeps_scratch_files: bool = False
 
     # -- objects -------------------------------------------------------------------------
     @abstractmethod

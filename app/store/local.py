@@ -63,6 +63,8 @@ def _file_chunks(path: Path) -> Iterator[bytes]:
 class LocalStore(ObjectStore):
     """Objects and upload parts in a local folder."""
 
+    keeps_scratch_files = True
+
     def __init__(self, data_dir: Path | str):
         self.data_dir = Path(data_dir)
         self.objects_dir = self.data_dir / "objects"

@@ -9,7 +9,13 @@ from pathlib import Path
 
 import pytest
 
-from app.ingest.archive import ArchiveLimits, detect_format, extract_archive
+from app.ingest.archive import (
+    ArchiveLimits,
+    detect_format,
+    detect_format_of,
+    extract_archive,
+    extract_tar_stream,
+)
 from app.store import CreatedObjects, LocalStore
 from app.store.scratch import Scratch
 from tests.service.ingest_helpers import tar_bytes, tar_special, zip_bytes, zip_symlink
@@ -46,6 +52,66 @@ def test_good_archive_extracts_every_file_byte_for_byte(tmp_path: Path, fmt: str
     assert {f.path: f.size for f in result.files} == {n: len(b) for n, b in files.items()}
     for name, body in files.items():
         assert (dest / name).read_bytes() == body
+
+
+class _OneWay:
+    """Only ``read``, in pieces of at most ``piece`` bytes: no seek, no fileno."""
+
+    def __init__(self, data: bytes, piece: int):
+        self._data, self._at, self._piece = data, 0, piece
+
+    def read(self, n: int = -1) -> bytes:
+        n = self._piece if n is None or n < 0 else min(n, self._piece)
+        out = self._data[self._at:self._at + n]
+        self._at += len(out)
+        return out
+
+
+def _extract_stream(tmp_path: Path, data: bytes, limits: ArchiveLimits | None = None,
+                    name: str = "s", piece: int = 777_777):
+    dest = tmp_path / f"{name}.out"
+    dest.mkdir()
+    fmt = detect_format_of(data[:512])
+    assert fmt in ("tar", "tar.gz")
+    return extract_tar_stream(_OneWay(data, piece), fmt, dest, len(data), limits), dest
+
+
+@pytest.mark.parametrize("gz", [False, True])
+def test_a_tar_read_as_a_stream_extracts_as_the_file_does_with_every_digest(
+        tmp_path: Path, gz: bool) -> None:
+    files = {"manifest.json": b"{}", "kinect/frames.csv": b"frame,timestamp_us\n0,1\n",
+             "kinect/depth/0.png": PAYLOAD, "empty.txt": b""}
+    data = tar_bytes([(tarfile.TarInfo("./" + n), b) for n, b in files.items()], gz=gz)
+    from_file, _ = _extract(tmp_path, data, name="file")
+    streamed, dest = _extract_stream(tmp_path, data)
+    assert streamed.ok, streamed.problems
+    assert streamed.format == ("tar.gz" if gz else "tar")
+    assert [(f.path, f.size) for f in streamed.files] == \
+        [(f.path, f.size) for f in from_file.files]
+    assert {f.path: f.sha256 for f in streamed.files} == \
+        {n: hashlib.sha256(b).hexdigest() for n, b in files.items()}
+    for name, body in files.items():
+        assert (dest / name).read_bytes() == body
+
+
+def test_a_streamed_tar_refuses_what_the_file_refuses(tmp_path: Path) -> None:
+    hostile = tar_bytes([(tarfile.TarInfo("manifest.json"), b"{}"),
+                         tar_special("s", tarfile.SYMTYPE, "/etc/passwd"),
+                         (tarfile.TarInfo("../up.txt"), b"x"),
+                         tar_special("fifo", tarfile.FIFOTYPE)])
+    msgs = _messages(_extract_stream(tmp_path, hostile, name="h")[0])
+    assert msgs == _messages(_extract(tmp_path, hostile, name="hf")[0])
+    assert "symbolic link" in msgs["s"] and "'..'" in msgs["../up.txt"]
+    assert not (tmp_path / "up.txt").exists()
+
+    many = tar_bytes([(tarfile.TarInfo(f"f{i}.txt"), b"x") for i in range(12)])
+    result, _ = _extract_stream(tmp_path, many, ArchiveLimits(max_entries=10), "many")
+    assert "more than 10 entries" in result.problems[0].message
+    big = tar_bytes([(tarfile.TarInfo("big.bin"), PAYLOAD)])
+    result, _ = _extract_stream(tmp_path, big, ArchiveLimits(max_total_bytes=1 << 20), "big")
+    assert _messages(result)["big.bin"].startswith("total uncompressed size exceeds")
+    cut = tar_bytes([(tarfile.TarInfo("big.bin"), PAYLOAD)])[:len(PAYLOAD) // 2]
+    assert "corrupt archive" in _extract_stream(tmp_path, cut, name="cut")[0].problems[0].message
 
 
 def test_every_hostile_zip_entry_is_named(tmp_path: Path) -> None:

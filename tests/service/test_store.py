@@ -191,8 +191,8 @@ def test_an_unreachable_store_is_unavailable_not_an_error(tmp_path: Path) -> Non
     assert line is not None and "unreachable" in line and "\n" not in line
 
 
-def test_assembly_verifies_every_part_it_reads(store: ObjectStore, tmp_path: Path) -> None:
-    from app.ingest.tus.upload import assemble
+def test_reading_the_parts_back_verifies_every_part(store: ObjectStore) -> None:
+    from app.ingest.tus.upload import PartsReader
     from app.models import UploadPart
 
     upload_id = uuid.uuid4().hex
@@ -205,11 +205,22 @@ def test_assembly_verifies_every_part_it_reads(store: ObjectStore, tmp_path: Pat
                                 sha256=_sha(piece), key=key))
         offset += len(piece)
     whole = b"".join(pieces)
-    assert assemble(store, parts, len(whole), tmp_path / "a") == _sha(whole)
-    assert (tmp_path / "a").read_bytes() == whole
+    reader = PartsReader(store, parts, len(whole))
+    got = reader.read(7) + reader.read(1500) + reader.read(-1)
+    assert got == whole and reader.read(10) == b""
+    reader.drain()
+    assert reader.hexdigest() == _sha(whole)
+    reader = PartsReader(store, parts, len(whole))
+    reader.read(100)
+    with pytest.raises(ValueError):  # not read to its end: no digest of the whole yet
+        reader.hexdigest()
+    reader.drain()
+    assert reader.hexdigest() == _sha(whole)
     parts[1].sha256 = _sha(b"not what was stored")  # the store's copy no longer matches
     with pytest.raises(DamagedObject, match="byte 1100"):
-        assemble(store, parts, len(whole), tmp_path / "b")
+        PartsReader(store, parts, len(whole)).drain()
     with pytest.raises(DamagedObject, match="hold 1100 of"):  # a part missing at the end
-        assemble(store, parts[:1], len(whole), tmp_path / "c")
+        PartsReader(store, parts[:1], len(whole)).drain()
+    with pytest.raises(DamagedObject, match="gap at byte 0"):  # the first part missing
+        PartsReader(store, parts[1:], len(whole)).drain()
     store.delete_parts(upload_id)

@@ -18,8 +18,9 @@ Modules
 -------
 protocol   the tus headers: parsing, answering, errors (:class:`TusError`)
 state      the one owner of an upload's state: its rows, parts, offset, outcome, expiry
-upload     a PATCH body into parts (:class:`PartWriter`), the parts into one archive
-endpoints  the routes; the last PATCH assembles and ingests
+upload     a PATCH body into parts (:class:`PartWriter`), the parts read back as one
+           archive (:class:`PartsReader`, :class:`UploadedParts`)
+endpoints  the routes; the last PATCH reads the parts back and ingests
 """
 from app.ingest.tus.endpoints import router
 

@@ -1,8 +1,8 @@
 """The tus routes under ``/api/v1/uploads/``.
 
-When the last byte arrives, the parts are assembled on this host's scratch and the
-archive goes through the same :func:`~app.ingest.service.ingest_bundle` as ``POST
-/sessions``, in that PATCH request; the upload's outcome is recorded in the same
+When the last byte arrives, the parts are read back from the object store and the
+archive goes through the same ingest (:func:`~app.ingest.service.ingest_source`) as
+``POST /sessions``, in that PATCH request; the upload's outcome is recorded in the same
 transaction as the session. Its answer carries ``Tremor-Session-Id``,
 ``Tremor-Session-Status``, ``Tremor-Duplicate`` and ``Tremor-Bundle-Sha256`` (also on
 later ``HEAD``s, and as JSON from ``GET /api/v1/uploads/{id}``); a bad bundle answers
@@ -33,7 +33,7 @@ from app.core.config import Settings
 from app.core.db import after_commit
 from app.core.errors import PROBLEM_RESPONSES, ErrorItem, problem_response, problem_responses
 from app.ingest.schemas import UploadOut
-from app.ingest.service import BundleRejected, ingest_bundle, storage_full
+from app.ingest.service import BundleRejected, ingest_source
 from app.ingest.streaming import ThreadedSink, TooLarge, spool_body
 from app.ingest.tus.protocol import (
     TUS_VERSION,
@@ -61,7 +61,7 @@ from app.ingest.tus.state import (
 from app.ingest.tus.upload import (
     PartWriter,
     StreamedPartWriter,
-    assemble,
+    UploadedParts,
     part_writer,
     upload_headers,
 )
@@ -314,36 +314,27 @@ def _delete_parts_quietly(store: ObjectStore, upload_id: str) -> None:
 
 async def _ingest(upload: Upload, request: Request, db: Session, settings: Settings,
                   store: ObjectStore, principal: Principal) -> Response:
-    """The last byte: the parts assembled on this host's scratch, then ingested exactly
-    as ``POST /sessions`` does; the outcome recorded in the session's transaction."""
+    """The last byte: the parts read back from the store and ingested exactly as ``POST
+    /sessions`` does (a tar extracted as it is read, a zip assembled on this host's
+    scratch first); the outcome recorded in the session's transaction."""
     assert principal.station is not None
-    scratch = Scratch(settings.data_dir)
-    archive = scratch.new_file_path(".upload")
     upload_id = upload.id
+    parts = await run_in_threadpool(part_rows, db, upload_id)
+    await run_in_threadpool(db.rollback)
+    source = UploadedParts(store, parts, upload.length, Scratch(settings.data_dir))
     try:
-        parts = await run_in_threadpool(part_rows, db, upload_id)
-        await run_in_threadpool(db.rollback)
-        try:
-            sha256 = await run_in_threadpool(assemble, store, parts, upload.length, archive)
-        except OSError as exc:
-            if (full := storage_full(exc)) is None:
-                raise
-            raise full from exc
-        try:
-            session, duplicate = await run_in_threadpool(
-                ingest_bundle, db, principal.station, archive, sha256,
-                settings=settings, request=request)
-        except BundleRejected as exc:
-            if not record_outcome(db, upload_id, sha256=sha256, errors=exc.errors):
-                return _finished_response(db, load_upload(db, principal.id, upload_id))
-            after_commit(db, lambda: _delete_parts_quietly(store, upload_id))
-            return _rejected_response(upload, list(exc.errors))
-        if not record_outcome(db, upload_id, sha256=sha256, session_id=session.id,
-                              duplicate=duplicate):  # another request finished it first
+        session, duplicate = await run_in_threadpool(
+            ingest_source, db, principal.station, source, settings=settings, request=request)
+    except BundleRejected as exc:
+        if not record_outcome(db, upload_id, sha256=source.sha256, errors=exc.errors):
             return _finished_response(db, load_upload(db, principal.id, upload_id))
         after_commit(db, lambda: _delete_parts_quietly(store, upload_id))
-    finally:
-        scratch.remove(archive)
+        return _rejected_response(upload, list(exc.errors))
+    sha256 = source.sha256
+    if not record_outcome(db, upload_id, sha256=sha256, session_id=session.id,
+                          duplicate=duplicate):  # another request finished it first
+        return _finished_response(db, load_upload(db, principal.id, upload_id))
+    after_commit(db, lambda: _delete_parts_quietly(store, upload_id))
     headers = upload_headers(upload, upload.length) | {
         "Tremor-Session-Id": str(session.id), "Tremor-Duplicate": str(duplicate).lower(),
         "Tremor-Bundle-Sha256": sha256, "Tremor-Session-Status": session.status.value}

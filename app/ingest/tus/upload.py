@@ -1,5 +1,6 @@
 """One PATCH body into upload parts (:func:`part_writer`), and a finished upload's parts
-back into one archive on this host's scratch (:func:`assemble`).
+read back as one archive (:class:`PartsReader`) and extracted as they are read, or
+first assembled into one file on this host's scratch (:class:`UploadedParts`).
 
 A body whose size and SHA-256 the client announces (``Content-Length`` and
 ``Upload-Checksum: sha256``, as ``tremor upload`` sends every chunk) is streamed into
@@ -18,17 +19,26 @@ from __future__ import annotations
 
 import hashlib
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from email.utils import format_datetime
 from pathlib import Path
-from typing import Any
 
+from app.ingest.archive import (
+    FORMAT_HEAD_BYTES,
+    ArchiveLimits,
+    Extraction,
+    detect_format_of,
+    extract_archive,
+    extract_tar_stream,
+)
+from app.ingest.service import BundleSource
 from app.ingest.tus.protocol import CHECKSUM_ALGORITHMS, TUS_VERSION
 from app.ingest.tus.state import PartRef, current_offset, new_part_key
 from app.models import Upload, UploadPart
 from app.store import ObjectStore
-from app.store.base import DamagedObject
+from app.store.base import CHUNK_BYTES, DamagedObject
+from app.store.scratch import Scratch
 
 #: The largest part one PATCH writes (the rest of its body goes into further parts).
 SEGMENT_BYTES = 16 << 20
@@ -213,30 +223,177 @@ def part_writer(store: ObjectStore, upload_id: str, start: int, body_bytes: int 
     return PartWriter(store, upload_id, start, checksum)
 
 
-def assemble(store: ObjectStore, parts: list[UploadPart], length: int, dest: Path,
-             on_chunk: Callable[[bytes], Any] | None = None) -> str:
-    """Write the upload's parts in order into the new file ``dest``; its SHA-256.
+class PartsReader:
+    """An upload's parts read in order from the object store as one stream (``read``),
+    each verified against its recorded size and SHA-256 as its last byte is read, the
+    whole hashed on the way (:meth:`hexdigest`, the archive's SHA-256).
 
-    Every part is verified against its recorded SHA-256 as it is read; the parts must
-    tile ``[0, length)`` exactly.
+    The parts must tile ``[0, length)`` exactly. :class:`DamagedObject` is raised by the
+    ``read`` that reaches the end of a part whose bytes do not match, or a gap; so bytes
+    of a damaged part may have been returned before it is found out: the caller keeps
+    nothing it read until the stream ended cleanly (:meth:`drain`).
     """
-    bundle = hashlib.sha256()
-    expected = 0
-    with open(dest, "xb") as out:
-        for part in parts:
-            if part.offset != expected:
-                raise DamagedObject(f"upload parts leave a gap at byte {expected}")
-            digest, size = hashlib.sha256(), 0
-            for chunk in store.part_chunks(part.key):
-                digest.update(chunk)
-                bundle.update(chunk)
-                out.write(chunk)
-                size += len(chunk)
-                if on_chunk is not None:
-                    on_chunk(chunk)
-            if size != part.size or digest.hexdigest() != part.sha256:
-                raise DamagedObject(f"upload part at byte {part.offset} is damaged in the store")
-            expected += size
-    if expected != length:
-        raise DamagedObject(f"upload parts hold {expected} of {length} bytes")
-    return bundle.hexdigest()
+
+    def __init__(self, store: ObjectStore, parts: list[UploadPart], length: int):
+        self._store, self._parts, self.length = store, list(parts), length
+        self._whole = hashlib.sha256()
+        self._next = 0  # index of the next part to open
+        self._chunks: Iterator[bytes] | None = None
+        self._part: UploadPart | None = None
+        self._part_hash = hashlib.sha256()
+        self._part_bytes = 0
+        self._expected = 0  # offset of the next part
+        self._pending = memoryview(b"")
+        self.position = 0
+        self.ended = False  # every part read and verified
+        self._closed = False
+
+    def _open_next(self) -> bool:
+        """The next part's chunks; ``False`` when every part was read."""
+        if self._next == len(self._parts):
+            if self._expected != self.length:
+                raise DamagedObject(f"upload parts hold {self._expected} of {self.length} bytes")
+            return False
+        part = self._parts[self._next]
+        if part.offset != self._expected:
+            raise DamagedObject(f"upload parts leave a gap at byte {self._expected}")
+        self._next += 1
+        self._part, self._part_hash, self._part_bytes = part, hashlib.sha256(), 0
+        self._chunks = iter(self._store.part_chunks(part.key))
+        return True
+
+    def _close_part(self) -> None:
+        part = self._part
+        assert part is not None
+        if self._part_bytes != part.size or self._part_hash.hexdigest() != part.sha256:
+            raise DamagedObject(f"upload part at byte {part.offset} is damaged in the store")
+        self._expected += part.size
+        self._part, self._chunks = None, None
+
+    def _fill(self) -> bool:
+        """The next chunk into ``_pending``; ``False`` at the end of the last part."""
+        while True:
+            if self._chunks is None and not self._open_next():
+                self.ended = True
+                return False
+            assert self._chunks is not None
+            chunk = next(self._chunks, None)
+            if chunk is None:
+                self._close_part()
+                continue
+            if not chunk:
+                continue
+            self._part_hash.update(chunk)
+            self._whole.update(chunk)
+            self._part_bytes += len(chunk)
+            self._pending = memoryview(chunk)
+            return True
+
+    def read(self, n: int = -1) -> bytes:
+        """At most ``n`` bytes (fewer only at the end); ``b""`` once every part was read."""
+        if n is None or n < 0:
+            n = self.length
+        out: list[memoryview] = []
+        got = 0
+        while got < n:
+            if not self._pending and (self.ended or self._closed or not self._fill()):
+                break
+            take = self._pending[:n - got]
+            self._pending = self._pending[len(take):]
+            out.append(take)
+            got += len(take)
+        self.position += got
+        return b"".join(out)
+
+    def drain(self) -> None:
+        """Read (and verify) the rest: after it, :meth:`hexdigest` is the archive's."""
+        if self._closed:
+            raise ValueError("the parts reader was closed")
+        while self._pending or (not self.ended and self._fill()):
+            self.position += len(self._pending)
+            self._pending = memoryview(b"")
+
+    def close(self) -> None:
+        """Stop reading: the part being read is closed (its connection released)."""
+        close = getattr(self._chunks, "close", None)
+        if close is not None:
+            close()
+        self._chunks, self._pending, self._closed = None, memoryview(b""), True
+
+    def hexdigest(self) -> str:
+        """The SHA-256 of every part, in order (only once :meth:`drain` returned)."""
+        if not self.ended or self._pending:
+            raise ValueError("the parts were not read to their end")
+        return self._whole.hexdigest()
+
+
+class UploadedParts(BundleSource):
+    """A finished upload's parts as the archive to ingest, read once from the store.
+
+    A tar or tar.gz is extracted as its parts are read (:func:`extract_tar_stream`): no
+    archive is written on this host. A zip needs its central directory, at the end, so
+    its parts are first assembled into one file on this host's scratch (removed once
+    extracted); so is anything else, which the extraction then refuses. The archive's
+    SHA-256 comes from that same read (the rest after the archive's end is read too).
+    """
+
+    def __init__(self, store: ObjectStore, parts: list[UploadPart], length: int,
+                 scratch: Scratch):
+        self.store, self.parts, self.size_bytes, self.scratch = store, parts, length, scratch
+        self._sha256: str | None = None
+
+    def known_sha256(self) -> None:
+        return None
+
+    @property
+    def sha256(self) -> str:
+        if self._sha256 is None:
+            raise ValueError("the upload's parts were not read yet")
+        return self._sha256
+
+    def extract(self, dest: Path, limits: ArchiveLimits) -> Extraction:
+        reader = PartsReader(self.store, self.parts, self.size_bytes)
+        try:
+            head = reader.read(FORMAT_HEAD_BYTES)
+            fmt = detect_format_of(head)
+            if fmt == "tar" or fmt == "tar.gz":
+                extraction = extract_tar_stream(_Prefixed(head, reader), fmt, dest,
+                                                self.size_bytes, limits)
+            else:
+                extraction = self._extract_assembled(head, reader, dest, limits)
+            reader.drain()
+        finally:
+            reader.close()
+        self._sha256 = reader.hexdigest()
+        return extraction
+
+    def _extract_assembled(self, head: bytes, reader: PartsReader, dest: Path,
+                           limits: ArchiveLimits) -> Extraction:
+        archive = self.scratch.new_file_path(".upload")
+        try:
+            with open(archive, "xb") as out:
+                out.write(head)
+                while chunk := reader.read(CHUNK_BYTES):
+                    out.write(chunk)
+            return extract_archive(archive, dest, limits)
+        finally:
+            self.scratch.remove(archive)
+
+
+class _Prefixed:
+    """``head`` (already read from ``rest``), then the rest: a stream's ``read``."""
+
+    def __init__(self, head: bytes, rest: PartsReader):
+        self._head, self._rest = memoryview(head), rest
+
+    def read(self, n: int = -1) -> bytes:
+        if not self._head:
+            return self._rest.read(n)
+        if n is None or n < 0 or n >= len(self._head):
+            out = bytes(self._head)
+            self._head = memoryview(b"")
+            more = self._rest.read(-1 if n is None or n < 0 else n - len(out))
+            return out + more
+        out = bytes(self._head[:n])
+        self._head = self._head[n:]
+        return out
