@@ -11,7 +11,9 @@ the bundle and samples the server's resident memory (psutil, every 20 ms):
 * ``proxy-s3``: the same client through HAProxy onto two API replicas on a throwaway
   PostgreSQL database, a broker, and the S3 store on a local SeaweedFS (auth on): the
   layout of ``docker-compose.yml``, PATCHes spread round-robin. Peak RSS and CPU are
-  given per replica, and the S3 server's own CPU apart.
+  given per replica, and the S3 server's own CPU apart; then the CPU of each process
+  (replicas, S3 server, HAProxy, client) by phase: the PATCH path, and the last PATCH
+  (read-back, validation, storage).
 
 The machine's 1-minute load average before and after each upload is printed with it:
 other processes share the cores, so only runs at similar load compare. The server's
@@ -271,14 +273,17 @@ def run_proxy_s3(work: Path, archive: Path, chunk_mb: int, *, database_server: s
                                     server_timeout_s=600)
         weed = psutil.Process(s3.proc.pid) if s3.proc is not None else None
         weed_cpu0 = _tree_cpu_s(weed)
+        processes = {f"replica {i}": srv.ps for i, srv in enumerate(servers)}
+        processes |= {"S3 server": weed, "HAProxy": psutil.Process(proxy.pid)}
         os.sync()
         load = os.getloadavg()[0]
         t0 = time.perf_counter()
         sha = sha256_file(archive)
         t1, c1 = time.perf_counter(), client_cpu_s()
         state = UploadStateFile.load(work / f"state-{uuid.uuid4().hex[:6]}.json")
-        result = _Session(archive, sha, f"http://127.0.0.1:{port}", key, chunk_mb * MiB, state,
-                          retries=3, backoff_s=0.5, progress=Progress("none")).run()
+        with PatchPhases(processes) as phases:
+            result = _Session(archive, sha, f"http://127.0.0.1:{port}", key, chunk_mb * MiB,
+                              state, retries=3, backoff_s=0.5, progress=Progress("none")).run()
         t2, c2 = time.perf_counter(), client_cpu_s()
         weed_cpu = _tree_cpu_s(weed) - weed_cpu0
     finally:
@@ -297,12 +302,55 @@ def run_proxy_s3(work: Path, archive: Path, chunk_mb: int, *, database_server: s
              "seconds": t2 - t1, "peak_rss": max(srv.peak_rss for srv in servers),
              "baseline_rss": max(srv.baseline_rss for srv in servers), "hash_s": t1 - t0,
              "cpu_s": sum(srv.cpu_used_s for srv in servers), "client_cpu_s": c2 - c1,
-             "load": (load, load_after), "store_cpu_s": weed_cpu}]
+             "load": (load, load_after), "store_cpu_s": weed_cpu,
+             "phases": phases.split(), "patches": phases.patches}]
     rows += [{"path": f"... replica {i}", "seconds": t2 - t1, "peak_rss": srv.peak_rss,
               "baseline_rss": srv.baseline_rss, "hash_s": 0.0, "cpu_s": srv.cpu_used_s,
               "client_cpu_s": c2 - c1, "load": (load, load_after)}
              for i, srv in enumerate(servers)]
     return rows
+
+
+class PatchPhases:
+    """CPU seconds of each process in the two phases of a tus upload: the PATCH path
+    (from the first PATCH to the start of the one carrying the last byte) and the last
+    PATCH (its bytes, then the server's read-back, validation and storage), taken at
+    the client's PATCH calls (``requests.patch``, wrapped while in use)."""
+
+    def __init__(self, processes: dict[str, psutil.Process | None]):
+        self.processes = processes
+        self.marks: list[tuple[int, dict[str, float]]] = []  # (body bytes, CPU at the start)
+        self.patches = 0
+
+    def _snapshot(self) -> dict[str, float]:
+        return {name: _tree_cpu_s(p) for name, p in self.processes.items()} | {
+            "client": client_cpu_s()}
+
+    def __enter__(self) -> PatchPhases:
+        import requests
+
+        self._patch = requests.patch
+
+        def patch(url: str, data: bytes = b"", **kwargs):
+            self.marks.append((len(data), self._snapshot()))
+            return self._patch(url, data=data, **kwargs)
+
+        requests.patch = patch
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        import requests
+
+        requests.patch = self._patch
+        self.end = self._snapshot()
+        self.patches = sum(1 for n, _ in self.marks if n)
+
+    def split(self) -> dict[str, tuple[float, float]]:
+        """Per process: (CPU s of the PATCH path, CPU s of the last PATCH)."""
+        with_bytes = [cpu for n, cpu in self.marks if n]
+        first, last = with_bytes[0], with_bytes[-1]
+        return {name: (last[name] - first[name], self.end[name] - last[name])
+                for name in first}
 
 
 def _tree_cpu_s(proc: psutil.Process | None) -> float:
@@ -356,6 +404,18 @@ def table(rows: list[dict], size: int) -> str:
                      f"{r['peak_rss'] / 1e6:.0f} | {r['baseline_rss'] / 1e6:.0f} | "
                      f"{r['cpu_s']:.1f} | {r['client_cpu_s']:.1f} | "
                      f"{r['load'][0]:.1f} / {r['load'][1]:.1f} |")
+    for r in rows:
+        if "phases" not in r:
+            continue
+        mib = size / MiB
+        lines += ["", f"CPU by phase ({r['patches']} PATCHes): the PATCH path (each PATCH's "
+                      "body into a part) and the last PATCH (the parts read back, extracted, "
+                      "checked, stored as objects).", "",
+                  "| process | PATCH path (s) | (ms/MiB) | last PATCH (s) | (ms/MiB) |",
+                  "|---|---:|---:|---:|---:|"]
+        for name, (patching, last) in r["phases"].items():
+            lines.append(f"| {name} | {patching:.2f} | {patching / mib * 1000:.1f} | "
+                         f"{last:.2f} | {last / mib * 1000:.1f} |")
     stores = [r["store_cpu_s"] for r in rows if "store_cpu_s" in r]
     if stores:
         lines += ["", f"The S3 server (SeaweedFS `weed server`, one process) used {stores[0]:.1f} "
