@@ -183,14 +183,22 @@ def _cut_patch(base: str, path: str, headers: dict, offset: int, data: bytes, se
     sock.close()
 
 
-@pytest.mark.parametrize("kind", ["zip", "tar"])
+@pytest.fixture(scope="module")
+def bundle_tar_gz(tmp_path_factory: pytest.TempPathFactory) -> bytes:
+    """A valid phantom bundle of the test station ``station-a-1``, as a tar.gz."""
+    return pack(phantom_bundle_dir(tmp_path_factory.mktemp("tus-tar-gz")), "tar.gz")
+
+
+@pytest.mark.parametrize("kind", ["zip", "tar", "tar.gz"])
 def test_upload_cut_off_halfway_resumes_to_the_identical_bundle(
         ingest_app: FastAPI, actors, tmp_path: Path, kind: str, request) -> None:
-    """Cut inside the large payload member (tar), or anywhere (zip)."""
+    """Cut inside the large payload member (tar), or anywhere (zip, tar.gz). A zip is
+    assembled before it is extracted, a tar or tar.gz extracted as its parts are read:
+    each across the 1 MiB parts of the resumed upload."""
     import requests
 
-    if kind == "zip":
-        bundle = request.getfixturevalue("bundle_zip")
+    if kind in ("zip", "tar.gz"):
+        bundle = request.getfixturevalue("bundle_zip" if kind == "zip" else "bundle_tar_gz")
         cut = len(bundle) // 2
     else:
         bundle, (start, size) = request.getfixturevalue("bundle_tar")
