@@ -244,7 +244,6 @@ class PartsReader:
         self._part_bytes = 0
         self._expected = 0  # offset of the next part
         self._pending = memoryview(b"")
-        self.position = 0
         self.ended = False  # every part read and verified
         self._closed = False
 
@@ -302,7 +301,6 @@ class PartsReader:
             self._pending = self._pending[len(take):]
             out.append(take)
             got += len(take)
-        self.position += got
         return b"".join(out)
 
     def drain(self) -> None:
@@ -310,7 +308,6 @@ class PartsReader:
         if self._closed:
             raise ValueError("the parts reader was closed")
         while self._pending or (not self.ended and self._fill()):
-            self.position += len(self._pending)
             self._pending = memoryview(b"")
 
     def close(self) -> None:
