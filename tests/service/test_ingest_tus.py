@@ -573,3 +573,25 @@ def test_the_client_reads_each_chunk_and_its_digest_ahead_or_on_demand(tmp_path:
             assert digest == hashlib.sha256(body).digest()
     finally:
         chunks.close()
+
+
+def test_the_same_tar_again_without_its_sha256_announced_is_the_same_session(
+        ingest_client: TestClient, ingest_app: FastAPI, actors, bundle_tar) -> None:
+    """Its SHA-256, known only once the parts are read back, names the session the first
+    upload stored: nothing is stored twice."""
+    bundle, _ = bundle_tar
+    st = actors.headers("station")
+    answers = []
+    for _ in range(2):
+        loc = _create(ingest_client, st, len(bundle))
+        half = len(bundle) // 2
+        for start, end in ((0, half), (half, len(bundle))):
+            r = ingest_client.patch(loc, content=bundle[start:end], headers=st | TUS | OCTETS | {
+                "Upload-Offset": str(start), "Upload-Checksum": _b64sha(bundle[start:end])})
+            assert r.status_code == 204, r.text
+        answers.append(r.headers)
+    sha = hashlib.sha256(bundle).hexdigest()
+    assert [a["Tremor-Duplicate"] for a in answers] == ["false", "true"]
+    assert answers[0]["Tremor-Session-Id"] == answers[1]["Tremor-Session-Id"]
+    assert answers[0]["Tremor-Bundle-Sha256"] == answers[1]["Tremor-Bundle-Sha256"] == sha
+    assert _session_count(ingest_app) == 1
