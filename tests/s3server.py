@@ -5,6 +5,12 @@ ports of its own, with one identity configured, so every request is signed and c
 (auth on: a wrong secret is refused). It runs under ``timeout -k`` so that it never
 outlives a crashed test run, and :meth:`SeaweedS3.stop` / :meth:`SeaweedS3.start` take
 it away and bring it back on the same ports and data (the object-store outage fault).
+
+Stopping is a SIGKILL: ``weed`` does not finish a SIGTERM within 5 s (its volume server
+waits ``preStopSeconds``), so a gentler stop only ended in the same kill 5 s later. A
+restarted single master re-elects itself within ``-master.electionTimeout`` (1 s here,
+10 s by default, which made every restart ~20 s), and the server counts as up once the
+probe object written at its first start reads back (the volume server has registered).
 """
 from __future__ import annotations
 
@@ -23,6 +29,10 @@ ACCESS_KEY = "tremor-test"
 SECRET_KEY = "tremor-test-secret"
 #: The longest a test session keeps the server (it is killed after this, whatever).
 LIFETIME_S = 3600
+#: The bucket and key of the object whose read-back says the server is up (not ``tremor``,
+#: whose listings the tests check).
+PROBE_BUCKET, PROBE_KEY = "ready-probe", "probe"
+PROBE_BODY = b"up"
 
 
 def weed_binary() -> str | None:
@@ -53,11 +63,13 @@ class SeaweedS3:
             "s3.grpc", "s3.iceberg", "s3.lance")}
         self.endpoint = f"http://127.0.0.1:{self.ports['s3']}"
         self.proc: subprocess.Popen | None = None
+        self._probe_written = False
 
     def start(self, timeout_s: float = 60.0) -> None:
         args = ["timeout", "-k", "5", str(LIFETIME_S), self.binary, "server",
                 "-ip=127.0.0.1", "-ip.bind=127.0.0.1", f"-dir={self.data}",
-                "-master.telemetry=false", "-master.volumeSizeLimitMB=256", "-volume.max=20",
+                "-master.telemetry=false", "-master.electionTimeout=1s",
+                "-master.volumeSizeLimitMB=256", "-volume.max=20",
                 "-filer", "-s3", f"-s3.config={self.config}"]
         args += [f"-{name}.port={port}" if "." not in name
                  else f"-{name.split('.')[0]}.port.{name.split('.')[1]}={port}"
@@ -69,7 +81,9 @@ class SeaweedS3:
         self._wait_ready(timeout_s)
 
     def _wait_ready(self, timeout_s: float) -> None:
-        """Up when a signed bucket listing answers (the gateway and the filer are both up)."""
+        """Up when the probe object reads back through a signed request: the gateway, the
+        filer, the master and the volume server holding the data are all up. The first
+        start writes the probe; a restart reads the one written before it."""
         client = self.client()
         deadline = time.monotonic() + timeout_s
         last: Exception | None = None
@@ -79,11 +93,20 @@ class SeaweedS3:
                 raise RuntimeError(f"weed exited with {self.proc.returncode}; see "
                                    f"{self.root / 'weed.log'}")
             try:
-                client.list_buckets()
-                return
+                if self._probe_written:
+                    body = client.get_object(Bucket=PROBE_BUCKET, Key=PROBE_KEY)["Body"].read()
+                    if body == PROBE_BODY:
+                        return
+                else:
+                    client.list_buckets()
+                    with contextlib.suppress(client.exceptions.BucketAlreadyOwnedByYou):
+                        client.create_bucket(Bucket=PROBE_BUCKET)
+                    client.put_object(Bucket=PROBE_BUCKET, Key=PROBE_KEY, Body=PROBE_BODY)
+                    self._probe_written = True
+                    continue
             except Exception as exc:  # not up yet
                 last = exc
-                time.sleep(0.3)
+            time.sleep(0.3)
         self.stop()
         raise RuntimeError(f"weed did not answer within {timeout_s} s: {last}")
 
@@ -91,12 +114,8 @@ class SeaweedS3:
         if self.proc is None:
             return
         with contextlib.suppress(ProcessLookupError):
-            os.killpg(self.proc.pid, signal.SIGTERM)
-        try:
-            self.proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
             os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait()
+        self.proc.wait()
         self.proc = None
 
     def client(self, secret: str = SECRET_KEY):
