@@ -97,6 +97,7 @@ def _analysed_session(ingest_app: FastAPI, client: TestClient, actors: Actors,
     return session_id
 
 
+@pytest.mark.slow  # five CLI processes and a second app: 7 s per database (idle)
 def test_backup_of_a_live_service_restores_identically(
         ingest_app: FastAPI, ingest_client: TestClient, actors: Actors, database_url: str,
         other_database: str, tmp_path: Path) -> None:
@@ -174,6 +175,7 @@ def test_a_damaged_backup_is_refused_before_anything_is_loaded(
     assert all(not rows for rows in _all_rows(other_database).values())
 
 
+@pytest.mark.slow  # CLI processes over the S3 server: 11 s on the idle machine
 @pytest.mark.postgres
 def test_backup_check_and_restore_cover_an_s3_store(
         database_url: str, clean_db, actors: Actors, s3_server, other_database: str,

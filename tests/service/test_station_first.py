@@ -23,7 +23,7 @@ from fastapi import FastAPI
 
 from app.cli import main
 from app.client.errors import INTERRUPTED_EXIT, ServiceNotFound, UsageError
-from app.client.service import ASK_DEADLINE_S
+from app.client.service import ASK_DEADLINE_S, ask_service
 from tests.analysis.bundle_factory import make_bundle
 from tests.service.ingest_helpers import HoldingProxy, data_files, live_server, row_counts
 
@@ -91,7 +91,9 @@ def test_a_url_without_scheme_is_a_usage_error_at_once(tmp_path: Path, capsys) -
 @pytest.mark.parametrize("answer", [
     b"\x00\x00\x00\x08\x04\xd2\x16/",  # a binary protocol (PostgreSQL's SSL request shape)
     b"SSH-2.0-OpenSSH_9.6\r\n",
-    None,  # accepts and never answers
+    # accepts and never answers: waits out the whole 10 s deadline (slow; the same
+    # silence under a short deadline is the fast test below)
+    pytest.param(None, marks=pytest.mark.slow),
 ], ids=["binary", "ssh", "silent"])
 def test_a_port_that_is_not_http_is_exit_4_within_the_deadline(
         tmp_path: Path, capsys, answer: bytes | None) -> None:
@@ -105,6 +107,15 @@ def test_a_port_that_is_not_http_is_exit_4_within_the_deadline(
     assert elapsed_s < ASK_DEADLINE_S + 1.0
     assert "check --url" in lines[-1]
     assert not any("checking" in ln or "packing" in ln for ln in lines)  # nothing read
+
+
+def test_a_silent_port_is_not_found_within_a_short_deadline() -> None:
+    with _raw_server(None) as port:
+        started = time.monotonic()
+        with pytest.raises(ServiceNotFound, match="no HTTP answer within 1.5 s"):
+            ask_service(f"http://127.0.0.1:{port}", "tsk_x", deadline_s=1.5)
+        elapsed_s = time.monotonic() - started
+    assert 1.0 < elapsed_s < 1.5 + 1.0
 
 
 def test_stations_me_names_the_keys_station_and_site(ingest_client, actors) -> None:
@@ -168,6 +179,7 @@ def test_ctrl_c_at_start_up_is_one_line_and_exit_130(tmp_path: Path) -> None:
     assert sum("interrupted" in ln for ln in lines) == 1
 
 
+@pytest.mark.slow  # three renders interrupted after 1.5, 2 and 2.5 s: 6 s
 @pytest.mark.skipif(os.name == "nt", reason="SIGINT to a child process is POSIX")
 def test_ctrl_c_while_the_phantom_renders_is_exit_130_every_time(tmp_path: Path) -> None:
     """The renderer's video thread and encoder are interrupted too: the process still
