@@ -57,6 +57,18 @@ def sqlite_copy_of_a_postgres_test(item: pytest.Item) -> bool:
             and item.get_closest_marker("postgres") is not None)
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    """Passwords are hashed at Argon2id's lowest cost in the test processes (one pass over
+    8 KiB: microseconds instead of 0.13 s per sign-in); the subprocesses the tests start
+    hash at the production cost, which ``test_auth.py`` checks."""
+    import dataclasses
+
+    from app.core.security import PRODUCTION_HASH_PARAMETERS, use_hash_parameters
+
+    use_hash_parameters(dataclasses.replace(PRODUCTION_HASH_PARAMETERS, time_cost=1,
+                                            memory_cost=8, parallelism=1))
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     left_out = [item for item in items if sqlite_copy_of_a_postgres_test(item)
                 or (not ALL_BACKENDS and on_sqlite_only_by_choice(item))]

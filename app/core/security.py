@@ -22,8 +22,9 @@ from datetime import UTC, datetime, timedelta
 from typing import Any, TypeVar
 
 import jwt
-from argon2 import PasswordHasher
+from argon2 import Parameters, PasswordHasher, extract_parameters
 from argon2.exceptions import InvalidHashError, VerificationError, VerifyMismatchError
+from argon2.profiles import RFC_9106_LOW_MEMORY
 
 #: Station keys start with this prefix, which tells them apart from JWTs in a Bearer header.
 STATION_KEY_PREFIX = "tsk_"
@@ -32,9 +33,32 @@ _TOKEN_TYPE = "access"
 #: Tolerated difference between the issuing and the checking clock.
 _CLOCK_SKEW = timedelta(minutes=1)
 
-_hasher = PasswordHasher()  # argon2id with the library's current recommended parameters
+#: The cost of every password hash a deployment makes and checks: RFC 9106's
+#: low-memory recommendation (Argon2id, 3 passes over 64 MiB, 4 lanes), the library's
+#: default; about 0.13 s of one core per hash on the 2-core test machine.
+PRODUCTION_HASH_PARAMETERS: Parameters = RFC_9106_LOW_MEMORY
+
+_hasher = PasswordHasher.from_parameters(PRODUCTION_HASH_PARAMETERS)
 #: Verified against when the user does not exist, so that path costs the same time.
 _DUMMY_HASH = _hasher.hash(secrets.token_urlsafe(16))
+
+
+def use_hash_parameters(parameters: Parameters) -> None:
+    """Hash (and check unknown users) with ``parameters`` from now on, in this process.
+
+    The test suite's seam (``tests/conftest.py`` sets the cheapest cost, so that a
+    sign-in costs microseconds instead of 0.13 s); no deployment calls it. A stored hash
+    is always checked with the parameters written in it, and one made with other
+    parameters than the current ones is replaced at the next sign-in.
+    """
+    global _hasher, _DUMMY_HASH
+    _hasher = PasswordHasher.from_parameters(parameters)
+    _DUMMY_HASH = _hasher.hash(secrets.token_urlsafe(16))
+
+
+def hash_parameters() -> Parameters:
+    """The parameters new hashes are made with in this process."""
+    return extract_parameters(_DUMMY_HASH)
 
 #: Argon2 computations running at once per process (each uses every core it is given).
 MAX_CONCURRENT_HASHES = 1

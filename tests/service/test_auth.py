@@ -2,19 +2,23 @@
 audit, station keys."""
 from __future__ import annotations
 
+import subprocess
+import sys
 import uuid
 from datetime import UTC, datetime, timedelta
 
 import jwt
 import pytest
-from argon2 import PasswordHasher
+from argon2 import PasswordHasher, extract_parameters
+from argon2.profiles import RFC_9106_LOW_MEMORY
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 
 from app.auth import throttle
 from app.core.db import session_scope
-from app.core.security import hash_station_key, verify_password
+from app.core.security import PRODUCTION_HASH_PARAMETERS, hash_station_key, verify_password
 from app.models import AuditEvent, Outcome, SignInFailure, Station, User
+from tests.conftest import REPO_DIR
 from tests.service.support import TEST_PASSWORD, TEST_SECRET, Actors
 
 
@@ -67,6 +71,21 @@ def test_old_hash_is_replaced_on_login(app, client: TestClient, actors: Actors) 
     assert stored != weak
     ok, again = verify_password(TEST_PASSWORD, stored)
     assert ok and again is None  # current parameters: no further rehash
+
+
+def test_a_deployment_hashes_at_the_production_cost() -> None:
+    """A fresh interpreter, as a deployment starts (the test processes hash cheaply,
+    ``tests/conftest.py``): RFC 9106's low-memory Argon2id, 3 passes over 64 MiB."""
+    made = subprocess.run(
+        [sys.executable, "-c", "from app.core.security import hash_password, verify_password;"
+         "h = hash_password('pw'); print(h); print(verify_password('pw', h))"],
+        cwd=REPO_DIR, capture_output=True, text=True, timeout=60, check=True)
+    stored, verified = made.stdout.splitlines()
+    assert extract_parameters(stored) == PRODUCTION_HASH_PARAMETERS == RFC_9106_LOW_MEMORY
+    assert stored.startswith("$argon2id$v=19$m=65536,t=3,p=4$")
+    assert verified == "(True, None)"
+    # a hash is checked with the parameters written in it, whatever this process's own
+    assert verify_password("pw", stored)[0] and not verify_password("other", stored)[0]
 
 
 def test_unknown_user_still_verifies_a_hash() -> None:
