@@ -22,7 +22,7 @@ from datetime import UTC, datetime, timedelta
 from typing import Any, TypeVar
 
 import jwt
-from argon2 import Parameters, PasswordHasher, extract_parameters
+from argon2 import Parameters, PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError, VerifyMismatchError
 from argon2.profiles import RFC_9106_LOW_MEMORY
 
@@ -35,12 +35,14 @@ _CLOCK_SKEW = timedelta(minutes=1)
 
 #: The cost of every password hash a deployment makes and checks: RFC 9106's
 #: low-memory recommendation (Argon2id, 3 passes over 64 MiB, 4 lanes), the library's
-#: default; about 0.13 s of one core per hash on the 2-core test machine.
+#: default; about 0.13 s per hash on the 2-core test machine.
 PRODUCTION_HASH_PARAMETERS: Parameters = RFC_9106_LOW_MEMORY
 
 _hasher = PasswordHasher.from_parameters(PRODUCTION_HASH_PARAMETERS)
-#: Verified against when the user does not exist, so that path costs the same time.
-_DUMMY_HASH = _hasher.hash(secrets.token_urlsafe(16))
+#: Verified against when the user does not exist, so that path costs the same time;
+#: made at the process's first password check, whoever it is for (not at import: every
+#: process start, the CLI's included, would pay a hash).
+_dummy_hash: str | None = None
 
 
 def use_hash_parameters(parameters: Parameters) -> None:
@@ -51,14 +53,9 @@ def use_hash_parameters(parameters: Parameters) -> None:
     is always checked with the parameters written in it, and one made with other
     parameters than the current ones is replaced at the next sign-in.
     """
-    global _hasher, _DUMMY_HASH
-    _hasher = PasswordHasher.from_parameters(parameters)
-    _DUMMY_HASH = _hasher.hash(secrets.token_urlsafe(16))
+    global _hasher, _dummy_hash
+    _hasher, _dummy_hash = PasswordHasher.from_parameters(parameters), None
 
-
-def hash_parameters() -> Parameters:
-    """The parameters new hashes are made with in this process."""
-    return extract_parameters(_DUMMY_HASH)
 
 #: Argon2 computations running at once per process (each uses every core it is given).
 MAX_CONCURRENT_HASHES = 1
@@ -115,9 +112,12 @@ def hash_password(password: str) -> str:
 
 
 def _verify(password: str, password_hash: str | None) -> tuple[bool, str | None]:
+    global _dummy_hash
+    if _dummy_hash is None:
+        _dummy_hash = _hasher.hash(secrets.token_urlsafe(16))
     if password_hash is None:
         with contextlib.suppress(VerificationError):
-            _hasher.verify(_DUMMY_HASH, password)
+            _hasher.verify(_dummy_hash, password)
         return False, None
     try:
         _hasher.verify(password_hash, password)
