@@ -18,7 +18,6 @@ from celery import Celery
 
 from app.analysis.io.bundle_writer import write_manifest_hashes
 from app.core.db import make_engine, make_sessionmaker
-from app.core.migrate import upgrade_head
 
 #: Small and short: 320 x 180, 8 s at 30 fps (a few hundred kB), analysed in seconds.
 PHANTOM = dict(width=320, height=180, seconds=8.0, seed=7, freq_hz=5.0, peak_to_peak_mm=8.0)
@@ -52,11 +51,9 @@ def bad_bundle(phantom_bundle: Path, tmp_path_factory: pytest.TempPathFactory) -
 
 
 @pytest.fixture
-def pg_url(throwaway_postgres) -> str:
+def pg_url(migrated_postgres) -> str:
     """A fresh migrated PostgreSQL database for this test (workers sweep all of it)."""
-    url = throwaway_postgres()
-    upgrade_head(url)
-    return url
+    return migrated_postgres()
 
 
 @pytest.fixture
@@ -91,10 +88,9 @@ def sender(broker_url: str, queue_name: str) -> Iterator[Celery]:
 def any_factory(request: pytest.FixtureRequest, tmp_path: Path):
     """A fresh migrated database on each backend (for the claim and store rules)."""
     if request.param == "sqlite":
-        url = f"sqlite:///{tmp_path / 'tremor.db'}"
+        url = request.getfixturevalue("migrated_sqlite")(tmp_path / "tremor.db")
     else:
-        url = request.getfixturevalue("throwaway_postgres")()
-    upgrade_head(url)
+        url = request.getfixturevalue("migrated_postgres")()
     engine = make_engine(url)
     yield make_sessionmaker(engine)
     engine.dispose()

@@ -76,11 +76,12 @@ def throwaway_postgres(postgres_server_url: URL):
     admin = create_engine(postgres_server_url, isolation_level="AUTOCOMMIT")
     created: list[str] = []
 
-    def make() -> str:
+    def make(template: str | None = None) -> str:
         # the xdist worker in the name: which process left a database behind, if one did
         name = f"tremor_test_{XDIST_WORKER or 'main'}_{uuid.uuid4().hex[:12]}"
+        copy_of = f' TEMPLATE "{template}"' if template else ""
         with admin.connect() as connection:
-            connection.execute(text(f'CREATE DATABASE "{name}"'))
+            connection.execute(text(f'CREATE DATABASE "{name}"{copy_of}'))
         created.append(name)
         return postgres_server_url.set(database=name).render_as_string(hide_password=False)
 
@@ -89,6 +90,39 @@ def throwaway_postgres(postgres_server_url: URL):
         for name in created:
             connection.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
     admin.dispose()
+
+
+@pytest.fixture(scope="session")
+def migrated_postgres(throwaway_postgres):
+    """A factory of PostgreSQL databases at the head revision, each dropped at the end
+    of the session: copies (``CREATE DATABASE ... TEMPLATE``, ~40 ms) of one database
+    migrated once per session, instead of every migration per database (~0.3 s)."""
+    from sqlalchemy import make_url
+
+    from app.core.migrate import upgrade_head
+
+    template_url = throwaway_postgres()
+    upgrade_head(template_url)  # disposes its engine: no connection blocks the copies
+    template = make_url(template_url).database
+    return lambda: throwaway_postgres(template=template)
+
+
+@pytest.fixture(scope="session")
+def migrated_sqlite(tmp_path_factory: pytest.TempPathFactory):
+    """A factory of SQLite files at the head revision: copies of one migrated once per
+    session (closed, so its write-ahead log is checkpointed into the file)."""
+    import shutil
+
+    from app.core.migrate import upgrade_head
+
+    template = tmp_path_factory.mktemp("sqlite-template") / "tremor.db"
+    upgrade_head(f"sqlite:///{template}")
+
+    def make(path: Path) -> str:
+        shutil.copyfile(template, path)
+        return f"sqlite:///{path}"
+
+    return make
 
 
 @pytest.fixture(scope="session", params=["sqlite", pytest.param("postgresql",
