@@ -84,11 +84,16 @@ def other_database(database_url: str, request: pytest.FixtureRequest, tmp_path: 
     return request.getfixturevalue("throwaway_postgres")()
 
 
+@pytest.fixture(scope="module")
+def bundle_zip(tmp_path_factory: pytest.TempPathFactory) -> bytes:
+    """One small phantom bundle for the module (each test uploads it to its own database)."""
+    return pack(phantom_bundle_dir(tmp_path_factory.mktemp("backup-bundle")))
+
+
 def _analysed_session(ingest_app: FastAPI, client: TestClient, actors: Actors,
-                      tmp_path: Path) -> uuid.UUID:
+                      bundle: bytes) -> uuid.UUID:
     from tests.pipeline.helpers import small_report, store_report
 
-    bundle = pack(phantom_bundle_dir(tmp_path / "phantom"))
     response = client.post("/api/v1/sessions", headers=actors.headers("station"),
                            files={"bundle": ("b.zip", bundle, "application/zip")})
     assert response.status_code == 202, response.text
@@ -100,8 +105,8 @@ def _analysed_session(ingest_app: FastAPI, client: TestClient, actors: Actors,
 @pytest.mark.slow  # five CLI processes and a second app: 7 s per database (idle)
 def test_backup_of_a_live_service_restores_identically(
         ingest_app: FastAPI, ingest_client: TestClient, actors: Actors, database_url: str,
-        other_database: str, tmp_path: Path) -> None:
-    session_id = _analysed_session(ingest_app, ingest_client, actors, tmp_path)
+        other_database: str, bundle_zip: bytes, tmp_path: Path) -> None:
+    session_id = _analysed_session(ingest_app, ingest_client, actors, bundle_zip)
     login = ingest_client.post("/api/v1/auth/token", data={"username": "clinician@a.example",
                                                            "password": TEST_PASSWORD})
     headers = {"Authorization": f"Bearer {login.json()['access_token']}"}
@@ -142,8 +147,8 @@ def test_backup_of_a_live_service_restores_identically(
 
 def test_check_finds_a_damaged_or_missing_file(
         ingest_app: FastAPI, ingest_client: TestClient, actors: Actors, database_url: str,
-        tmp_path: Path) -> None:
-    _analysed_session(ingest_app, ingest_client, actors, tmp_path)
+        bundle_zip: bytes, tmp_path: Path) -> None:
+    _analysed_session(ingest_app, ingest_client, actors, bundle_zip)
     data_dir = ingest_app.state.settings.data_dir
     assert _tremor(database_url, data_dir, "check").returncode == 0
     objects = sorted(p for p in (data_dir / "objects").rglob("*") if p.is_file())
@@ -162,8 +167,8 @@ def test_check_finds_a_damaged_or_missing_file(
 
 def test_a_damaged_backup_is_refused_before_anything_is_loaded(
         ingest_app: FastAPI, ingest_client: TestClient, actors: Actors, database_url: str,
-        other_database: str, tmp_path: Path) -> None:
-    _analysed_session(ingest_app, ingest_client, actors, tmp_path)
+        other_database: str, bundle_zip: bytes, tmp_path: Path) -> None:
+    _analysed_session(ingest_app, ingest_client, actors, bundle_zip)
     dest = tmp_path / "backup"
     assert _tremor(database_url, ingest_app.state.settings.data_dir, "backup",
                    str(dest)).returncode == 0
@@ -179,7 +184,7 @@ def test_a_damaged_backup_is_refused_before_anything_is_loaded(
 @pytest.mark.postgres
 def test_backup_check_and_restore_cover_an_s3_store(
         database_url: str, clean_db, actors: Actors, s3_server, other_database: str,
-        tmp_path: Path) -> None:
+        bundle_zip: bytes, tmp_path: Path) -> None:
     """On the real SeaweedFS: the backup lists the bucket's objects and verifies each by
     SHA-256, a restore puts them into an empty bucket prefix, ``check`` reads them back."""
     from tests.service.ingest_helpers import make_ingest_app
@@ -189,7 +194,7 @@ def test_backup_check_and_restore_cover_an_s3_store(
     app = make_ingest_app(database_url, tmp_path / "data", **source)
     try:
         with TestClient(app) as client:
-            _analysed_session(app, client, actors, tmp_path)
+            _analysed_session(app, client, actors, bundle_zip)
     finally:
         app.state.engine.dispose()
     client = s3_server.client()
