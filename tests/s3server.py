@@ -6,8 +6,8 @@ ports of its own, with one identity configured, so every request is signed and c
 outlives a crashed test run, and :meth:`SeaweedS3.stop` / :meth:`SeaweedS3.start` take
 it away and bring it back on the same ports and data (the object-store outage fault).
 
-Stopping is a SIGKILL: ``weed`` does not finish a SIGTERM within 5 s (its volume server
-waits ``preStopSeconds``), so a gentler stop only ended in the same kill 5 s later. A
+Stopping is a SIGKILL: ``weed`` took up to 25 s to finish a SIGTERM, so under
+``timeout -k 5`` a gentler stop only ended in the same kill 5 s later. A
 restarted single master re-elects itself within ``-master.electionTimeout`` (1 s here,
 10 s by default, which made every restart ~20 s), and the server counts as up once the
 probe object written at its first start reads back (the volume server has registered).
