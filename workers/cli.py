@@ -30,6 +30,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from workers.compute import one_thread_environment, prepare_analysis_process
+
+    one_thread_environment(os.environ)  # before NumPy or OpenCV loads (workers.compute)
     from app.core.config import PublicSecret, get_settings, refuse_public_secrets
     from app.store import check_store
 
@@ -63,5 +66,7 @@ def run(args: argparse.Namespace) -> int:
         argv.append(f"--concurrency={args.concurrency}")
     if args.hostname:
         argv.append(f"--hostname={args.hostname}")
+    if args.pool != "prefork":  # analyses run in this process (prefork: workers.signals)
+        prepare_analysis_process()
     celery_app.worker_main(argv=argv)
     return 0

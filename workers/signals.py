@@ -1,5 +1,6 @@
-"""Worker lifecycle: a fresh engine per child, the recovery sweeper in the main process,
-and a warm shutdown that interrupts the running analysis so its lease is released.
+"""Worker lifecycle: a fresh engine and the science stack loaded per child, the recovery
+sweeper in the main process, and a warm shutdown that interrupts the running analysis
+so its lease is released.
 
 Celery's warm shutdown (SIGTERM) waits for the running task; an analysis takes
 minutes, longer than a service manager waits before SIGKILL, which would leave the
@@ -19,6 +20,7 @@ import signal
 from billiard import process as billiard_process
 from celery.signals import worker_process_init, worker_ready, worker_shutdown, worker_shutting_down
 
+from workers.compute import prepare_analysis_process
 from workers.runtime import runtime
 
 #: ``tremor worker --sweep-every`` sets this for the worker's main process.
@@ -28,6 +30,7 @@ SWEEP_EVERY_ENV = "TREMOR_PIPELINE_SWEEP_EVERY_S"
 @worker_process_init.connect
 def _fresh_engine(**_: object) -> None:
     runtime()  # the engine is made lazily per pid; nothing inherited is reused
+    prepare_analysis_process()  # before the child's first message (workers.compute)
 
 
 @worker_ready.connect
