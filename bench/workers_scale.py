@@ -8,6 +8,11 @@ and the bucket with the other (root needed). The sessions are stored as the API 
 them (objects in the bucket, ``queued`` rows) and one message per session is published;
 the clock runs from the first message to the last session ``done``, with the workers
 already up (their start-up, about the same for 1 and 2, is not analysis capacity).
+The wait polls one count query every 0.1 s, so the bench itself takes little of the
+CPU it measures; the CPU seconds each party used in the timed window (the worker
+processes, SeaweedFS, this database's PostgreSQL backends, Redis, the bench, the rest
+of the machine) are printed after the table, to show what a second worker competes
+with on a machine of few cores.
 
 Goal (issue 25): 2 workers take at most 0.6 x the wall-clock time of 1. A worker is
 one process on one core, so the ratio reaches 0.5 only with a free core per worker:
@@ -39,8 +44,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from app.analysis.phantom import SimulationParams, simulate_bundle  # noqa: E402
-from app.core.db import make_engine, make_sessionmaker  # noqa: E402
-from app.models import SessionStatus  # noqa: E402
+from app.core.db import make_engine, make_sessionmaker, session_scope  # noqa: E402
+from app.models import RecordingSession, SessionStatus  # noqa: E402
 from app.store.s3 import S3Store  # noqa: E402
 from bench.pipeline import drop_database, setup_database  # noqa: E402
 from tests.pipeline.conftest import PHANTOM  # noqa: E402
@@ -49,7 +54,6 @@ from tests.pipeline.helpers import (  # noqa: E402
     make_clinic,
     store_session,
     wait_for,
-    wait_terminal,
     worker_env,
 )
 from tests.s3server import ACCESS_KEY, SECRET_KEY, SeaweedS3, weed_binary  # noqa: E402
@@ -60,8 +64,61 @@ PIPELINE = {"lease_s": "120", "requeue_after_s": "600", "sweep_every_s": "60",
             "progress_interval_s": "1"}
 
 
-def run(n_workers: int, n_sessions: int, *, db_url: str, broker_url: str, s3: SeaweedS3,
-        bundle: Path, work: Path) -> dict:
+ENDED = (SessionStatus.done, SessionStatus.failed)
+
+
+def wait_ended(factory, sids: list[uuid.UUID], timeout_s: float) -> dict[uuid.UUID, SessionStatus]:
+    """Poll (one count query every 0.1 s) until every session is done or failed."""
+    from sqlalchemy import func, select
+
+    deadline = time.monotonic() + timeout_s
+    open_ = select(func.count()).select_from(RecordingSession).where(
+        RecordingSession.id.in_(sids), RecordingSession.status.not_in(ENDED))
+    while time.monotonic() < deadline:
+        with session_scope(factory) as db:
+            if db.scalar(open_) == 0:
+                break
+        time.sleep(0.1)
+    with session_scope(factory) as db:
+        rows = db.execute(select(RecordingSession.id, RecordingSession.status)
+                          .where(RecordingSession.id.in_(sids)))
+        return {r.id: r.status for r in rows}
+
+
+def cpu_by_party(database: str, workers: list, weed_pid: int) -> dict[str, float]:
+    """CPU seconds (user + system) so far of each party's processes, and of the machine."""
+    import psutil
+
+    def tree(pid: int) -> set[int]:
+        try:
+            root = psutil.Process(pid)
+            return {pid, *(c.pid for c in root.children(recursive=True))}
+        except psutil.NoSuchProcess:
+            return set()
+
+    worker_pids = set().union(*(tree(w.proc.pid) for w in workers))
+    weed_pids = tree(weed_pid)
+    out = dict.fromkeys(("worker processes", "SeaweedFS", "PostgreSQL (bench database)", "Redis",
+                         "bench"), 0.0)
+    for p in psutil.process_iter(["cmdline", "name", "cpu_times"]):
+        t = p.info["cpu_times"]
+        if t is None:
+            continue
+        cmd = " ".join(p.info["cmdline"] or ())
+        party = ("worker processes" if p.pid in worker_pids else "SeaweedFS" if p.pid in weed_pids
+                 else "bench" if p.pid == os.getpid()
+                 else "PostgreSQL (bench database)" if cmd.startswith("postgres:")
+                 and f" {database} " in cmd
+                 else "Redis" if (p.info["name"] or "").startswith("redis-server") else None)
+        if party:
+            out[party] += t.user + t.system
+    m = psutil.cpu_times()
+    out["machine"] = m.user + m.nice + m.system + m.irq + m.softirq + getattr(m, "steal", 0.0)
+    return out
+
+
+def run(n_workers: int, n_sessions: int, *, db_url: str, database: str, broker_url: str,
+        s3: SeaweedS3, bundle: Path, work: Path) -> dict:
     """Wall-clock seconds for ``n_sessions`` on ``n_workers`` worker hosts."""
     from celery import Celery
 
@@ -87,20 +144,24 @@ def run(n_workers: int, n_sessions: int, *, db_url: str, broker_url: str, s3: Se
             wait_for(lambda w=w: " ready." in w.log(), 300, f"{w.log_path.name} ready",
                      lambda w=w: w.log()[-3000:])
         sender = Celery("tremor-bench-sender", broker=broker_url)
+        assert s3.proc is not None
         load = os.getloadavg()[0]
+        cpu0 = cpu_by_party(database, workers, s3.proc.pid)
         t0 = time.perf_counter()
         for sid in sids:
             sender.send_task("tremor.process_session", args=[str(sid)], queue=queue)
-        states = wait_terminal(factory, sids, 3600,
-                               lambda: "\n".join(w.log()[-3000:] for w in workers))
+        states = wait_ended(factory, sids, 3600)
         elapsed = time.perf_counter() - t0
+        cpu1 = cpu_by_party(database, workers, s3.proc.pid)
         sender.close()
     finally:
         for w in workers:
             w.stop()
-    done = sum(1 for s in states.values() if s[0] is SessionStatus.done)
+    done = sum(1 for s in states.values() if s is SessionStatus.done)
+    cpu = {k: cpu1[k] - cpu0[k] for k in cpu1}
+    cpu["rest of the machine"] = cpu.pop("machine") - sum(cpu.values())
     return {"workers": n_workers, "seconds": elapsed, "done": done,
-            "load": (load, os.getloadavg()[0])}
+            "load": (load, os.getloadavg()[0]), "cpu": cpu}
 
 
 def main() -> int:
@@ -130,8 +191,8 @@ def main() -> int:
         params = {**PHANTOM, "width": args.width, "height": args.width * 9 // 16,
                   "seconds": args.duration_s}
         bundle = simulate_bundle(work / "sim", SimulationParams(**params)).bundle_dir
-        rows = [run(n, args.sessions, db_url=db_url, broker_url=args.broker, s3=s3,
-                    bundle=bundle, work=work) for n in (1, 2)]
+        rows = [run(n, args.sessions, db_url=db_url, database=name, broker_url=args.broker,
+                    s3=s3, bundle=bundle, work=work) for n in (1, 2)]
     finally:
         s3.stop()
         drop_database(args.database_server, name)
@@ -144,6 +205,12 @@ def main() -> int:
     for r in rows:
         print(f"| {r['workers']} | {r['seconds']:.1f} | {r['done']}/{args.sessions} | "
               f"{r['load'][0]:.1f} / {r['load'][1]:.1f} |")
+    print("\nCPU seconds (user + system) in the timed window, by party:\n")
+    print("| workers | " + " | ".join(rows[0]["cpu"]) + " | machine's capacity |")
+    print("|---|" + "---:|" * (len(rows[0]["cpu"]) + 1))
+    for r in rows:
+        print(f"| {r['workers']} | " + " | ".join(f"{v:.1f}" for v in r["cpu"].values())
+              + f" | {r['seconds'] * (os.cpu_count() or 1):.1f} |")
     ratio = rows[1]["seconds"] / rows[0]["seconds"]
     print(f"\n2 workers / 1 worker: {ratio:.2f} (goal <= 0.60: "
           f"{'met' if ratio <= 0.6 else 'not met'})")
