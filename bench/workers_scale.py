@@ -22,10 +22,11 @@ little (the 1-minute load average before and after each run is printed with it).
 The phantom is the pipeline tests' own (320 x 180, 8 s at 30 fps, 5 Hz, 8 mm), small
 enough that N sessions run in minutes; each session is a distinct stored copy.
 
-Usage (root, beside PostgreSQL and Redis)::
+Usage (root, beside PostgreSQL and Redis; the workers lower their own priority to
+nice 10, so an outer ``nice`` would put them below the bench and the services)::
 
-    nice -n 10 .venv/bin/python bench/workers_scale.py                # 20 sessions
-    nice -n 10 .venv/bin/python bench/workers_scale.py --sessions 6
+    .venv/bin/python bench/workers_scale.py                # 20 sessions
+    .venv/bin/python bench/workers_scale.py --sessions 6
     .venv/bin/python bench/workers_scale.py --width 640 --duration-s 20   # larger sessions
 """
 from __future__ import annotations
