@@ -6,9 +6,9 @@ core. Sessions are independent, so processes side by side keep every core busy; 
 libraries' own thread pools (OpenBLAS or OpenMP under NumPy and SciPy, OpenCV's
 ``parallel_for_`` pool, FFmpeg's decoder threads) would only put more threads on the
 same cores, competing with the other workers' analyses and spinning while they wait.
-On the pipeline phantom the first analysis of a process took 7.8 CPU s with the
-default pools and 5.0 s with one thread each, in about the same wall time; later
-analyses took the same CPU time either way (``docs/benchmarks.md``, "Workers across
+On the pipeline phantom OpenCV's default pool took 1.77 CPU s per analysis against
+1.3 on one thread, and OpenBLAS's 7.8 CPU s for a process's first analysis against
+5.0, each in about the same wall time (``docs/benchmarks.md``, "Workers across
 hosts").
 
 :func:`one_thread_environment` must run before NumPy or OpenCV is imported (the pools
