@@ -42,8 +42,20 @@ export function tokenExpiryMs(token) {
   }
 }
 
+// The page leaves for the login page once: a request that fails while it leaves (an
+// answer to the token being revoked by a sign-out, say) must not start a second
+// navigation, which would abort the first and lose its reason.
+let leaving = false;
+let signingOut = false;
+
 export function backToLogin(reason) {
   clearToken();
+  if (leaving || signingOut) return;
+  leaveForLogin(reason);
+}
+
+function leaveForLogin(reason) {
+  leaving = true;
   const here = location.pathname + location.search;
   const params = new URLSearchParams();
   if (here !== "/") params.set("next", here);
@@ -53,6 +65,8 @@ export function backToLogin(reason) {
 
 // End the session on the server (its token stops working at once), then forget it here.
 export async function signOut() {
+  if (signingOut || leaving) return;
+  signingOut = true;
   const token = sessionStorage.getItem(TOKEN_KEY);
   if (token) {
     try {
@@ -66,7 +80,8 @@ export async function signOut() {
   for (const key of Object.keys(sessionStorage)) {
     if (key.startsWith(DRAFT_PREFIX)) sessionStorage.removeItem(key);
   }
-  backToLogin("signed-out");
+  clearToken();
+  leaveForLogin("signed-out");
 }
 
 // Call on every page but the login page: leaves for the login page when there is no

@@ -49,3 +49,30 @@ def test_sign_out_ends_the_token_on_the_server(page, live_server) -> None:
     me = httpx.get(f"{base}/api/v1/auth/me", headers={"Authorization": f"Bearer {token}"})
     assert me.status_code == 401
     screenshot(page, "signed-out")
+
+
+def test_a_slow_login_page_after_sign_out_is_still_reached_with_its_reason(
+        page, live_server) -> None:
+    """The page leaves once: while the login page loads (held here for 2.5 s, longer than
+    the 1 s renewal check, which finds no token any more), no second navigation to
+    "expired" may abort the first."""
+    import time
+
+    base = live_server.base_url
+    _sign_in(page, base, "")
+    page.wait_for_url(f"{base}/patients*")
+    page.wait_for_load_state("load")
+
+    def hold(route) -> None:
+        time.sleep(2.5)
+        route.continue_()
+
+    page.route("**/?*reason=*", hold)
+    navigations: list[str] = []
+    page.on("framenavigated", lambda frame: navigations.append(frame.url))
+    page.click("#logout")
+    page.wait_for_url(f"{base}/?*reason=signed-out*", timeout=15_000)
+    page.wait_for_load_state("load")
+    page.wait_for_timeout(1500)
+    assert "reason=signed-out" in page.url, navigations
+    assert not any("reason=expired" in url for url in navigations), navigations
