@@ -272,7 +272,7 @@ def run_proxy_s3(work: Path, archive: Path, chunk_mb: int, *, database_server: s
                                            enumerate(servers)}, lifetime_s=3600,
                                     server_timeout_s=600)
         weed = psutil.Process(s3.proc.pid) if s3.proc is not None else None
-        weed_cpu0 = _tree_cpu_s(weed)
+        weed_cpu0 = tree_cpu_s(weed)
         processes = {f"replica {i}": srv.ps for i, srv in enumerate(servers)}
         processes |= {"S3 server": weed, "HAProxy": psutil.Process(proxy.pid)}
         os.sync()
@@ -285,7 +285,7 @@ def run_proxy_s3(work: Path, archive: Path, chunk_mb: int, *, database_server: s
             result = _Session(archive, sha, f"http://127.0.0.1:{port}", key, chunk_mb * MiB,
                               state, retries=3, backoff_s=0.5, progress=Progress("none")).run()
         t2, c2 = time.perf_counter(), client_cpu_s()
-        weed_cpu = _tree_cpu_s(weed) - weed_cpu0
+        weed_cpu = tree_cpu_s(weed) - weed_cpu0
     finally:
         for srv in servers:
             srv.stop()
@@ -323,7 +323,7 @@ class PatchPhases:
         self.patches = 0
 
     def _snapshot(self) -> dict[str, float]:
-        return {name: _tree_cpu_s(p) for name, p in self.processes.items()} | {
+        return {name: tree_cpu_s(p) for name, p in self.processes.items()} | {
             "client": client_cpu_s()}
 
     def __enter__(self) -> PatchPhases:
@@ -353,7 +353,7 @@ class PatchPhases:
                 for name in first}
 
 
-def _tree_cpu_s(proc: psutil.Process | None) -> float:
+def tree_cpu_s(proc: psutil.Process | None) -> float:
     """CPU seconds (user + system) of ``proc`` and its children (``timeout`` runs weed)."""
     if proc is None:
         return 0.0

@@ -40,23 +40,12 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from app.store.s3 import S3Store  # noqa: E402
+from bench.ingest import tree_cpu_s  # noqa: E402
 from tests.s3server import SeaweedS3, weed_binary  # noqa: E402
 
 MiB = 1 << 20
 PART_BYTES = 64 * MiB
 BUCKET = "bench"
-
-
-def tree_cpu_s(proc: psutil.Process) -> float:
-    """CPU seconds (user + system) of ``proc`` and its children."""
-    total = 0.0
-    for p in [proc, *proc.children(recursive=True)]:
-        try:
-            t = p.cpu_times()
-        except psutil.Error:
-            continue
-        total += t.user + t.system
-    return total
 
 
 def own_cpu_s() -> float:
