@@ -67,6 +67,18 @@ def pytest_configure(config: pytest.Config) -> None:
 
     use_hash_parameters(dataclasses.replace(PRODUCTION_HASH_PARAMETERS, time_cost=1,
                                             memory_cost=8, parallelism=1))
+    interrupt_as_in_the_foreground()
+
+
+def interrupt_as_in_the_foreground() -> None:
+    """A run started in the background (a shell's ``&``) inherits SIGINT ignored, and an
+    ignored signal stays ignored across ``exec``: the CLI children of the Ctrl-C tests
+    (``test_station_first.py``) would never see their interrupt. Handled here as a
+    foreground run handles it, the children start with SIGINT at its default again."""
+    import signal
+
+    if os.name == "posix" and signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
