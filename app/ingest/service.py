@@ -198,16 +198,16 @@ def validate_bundle(source: BundleSource, scratch: Path, station: Station,
 
     # The disk writes the extracted files back while the check reads and hashes them
     # (from the page cache): the fsync before each object appears is then short.
-    flusher = threading.Thread(target=_flush_files, args=(scratch, extraction.files),
-                               name="ingest-flush", daemon=True)
-    if flush:
+    flusher = (threading.Thread(target=_flush_files, args=(scratch, extraction.files),
+                                name="ingest-flush", daemon=True) if flush else None)
+    if flusher is not None:
         flusher.start()
     try:
         known = {f.path: f.sha256 for f in extraction.files if f.sha256 is not None}
         problems = check_bundle(scratch, expected_station_id=station.station_id,
                                 known_digests=known)
     finally:
-        if flush:
+        if flusher is not None:
             flusher.join()
     if problems:
         raise BundleRejected(list(problems))
