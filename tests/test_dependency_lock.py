@@ -77,6 +77,7 @@ def project() -> dict:
 
 
 @pytest.mark.parametrize("lock", sorted(LOCKS))
+@pytest.mark.slow  # 1.1 s on the idle machine (fast tier: under 1 s a test)
 def test_each_lock_pins_what_pyproject_declares(project: dict, lock: str) -> None:
     path = REPO_DIR / "requirements" / f"{lock}.lock"
     problems = disagreements(project, LOCKS[lock], read_lock(path))
@@ -104,6 +105,7 @@ def test_the_check_finds_a_widened_or_missing_dependency(project: dict) -> None:
                for p in disagreements(project, LOCKS["dev"], missing))
 
 
+@pytest.mark.slow  # 2.3 s on the idle machine (fast tier: under 1 s a test)
 def test_the_locks_are_for_this_interpreter() -> None:
     header = (REPO_DIR / "requirements" / "dev.lock").read_text().splitlines()[1]
     assert f"CPython {sys.version_info.major}.{sys.version_info.minor} " in header, header

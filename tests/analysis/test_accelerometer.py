@@ -132,6 +132,7 @@ def _imu(samples_dir, subject):
     return AccelRecording(data[:, 0], data[:, 1:4] * scale, f"imu_tremor/{subject}")
 
 
+@pytest.mark.slow  # 2.3 s on the idle machine (fast tier: under 1 s a test)
 def test_real_wrist_imu_against_each_recordings_own_peak(samples_dir):
     """The accelerometer method with its usable rules and verdict (the report's summary),
     against each recording's own spectral peak (``bench/accuracy_imu.py``'s documented

@@ -51,6 +51,7 @@ def _amplitude_error(rec, sim, truth_mm, f, axis, use_gyroscope):
     return ratio - 1, d
 
 
+@pytest.mark.slow  # 1.4 s on the idle machine (fast tier: under 1 s a test)
 def test_gyroscope_removes_the_tremor_s_own_gravity_leakage():
     """At 3 Hz a 6 mm tremor turns the forearm by 0.6°: gravity's share of the measured
     acceleration is g / (L (2 pi f)^2) = 9 % of the linear one, in phase with it."""
@@ -62,6 +63,7 @@ def test_gyroscope_removes_the_tremor_s_own_gravity_leakage():
     assert abs(with_gyro) < 0.01
 
 
+@pytest.mark.slow  # 1.3 s on the idle machine (fast tier: under 1 s a test)
 def test_gyroscope_removes_the_leakage_of_a_forearm_roll():
     """A slow 20° roll of the forearm, along the forearm normal (the session's axis)."""
     rec, sim, truth = _imu(5.0, 20.0)
@@ -72,6 +74,7 @@ def test_gyroscope_removes_the_leakage_of_a_forearm_roll():
     assert abs(with_gyro) < 0.01
 
 
+@pytest.mark.slow  # 1.2 s on the idle machine (fast tier: under 1 s a test)
 def test_without_gyroscope_the_chain_is_unchanged():
     rec, _, _ = _imu(5.0, 0.0)
     bare = dataclasses.replace(rec, gyro_times_s=None, gyro_rad_s=None)
@@ -94,6 +97,7 @@ def test_a_gyroscope_that_does_not_cover_the_record_is_left_out_with_a_note():
         d.displacement_mm, accelerometer_displacement_mm(rec, use_gyroscope=False).displacement_mm)
 
 
+@pytest.mark.slow  # 1.0 s on the idle machine (fast tier: under 1 s a test)
 def test_a_gyroscope_at_its_own_rate_is_resampled_onto_the_accelerometer_s_grid():
     rec, sim, truth = _imu(3.0, 0.0)
     # the same rate signal at 400 Hz on its own instants (linear interpolation of 200 Hz)

@@ -267,6 +267,7 @@ def test_a_noisy_imu_does_not_inflate_a_small_tremor():
     assert np.mean(ratios) == pytest.approx(1.0, abs=0.06)
 
 
+@pytest.mark.slow  # 1.5 s on the idle machine (fast tier: under 1 s a test)
 def test_a_still_camera_and_a_noisy_imu_invent_no_tremor():
     """No motion: the camera reads its noise, the IMU its noise and a drifting bias.
     The fused windows show no peak above their noise floor."""
@@ -342,6 +343,7 @@ def _clock_window(seed: int, delta_s: float, *, tremor_m: float, f_hz: float,
     (4.0, 1e-3, 0.3, 0.5e-3),    # a noisy IMU (0.03 g) and camera
     (3.0, 1e-3, 0.3, 0.3e-3),    # slow and noisy: the innovations' size alone misses 50 ms
 ])
+@pytest.mark.slow  # 2.7 s on the idle machine (fast tier: under 1 s a test)
 def test_a_clock_error_is_refused_or_harmless(f_hz, tremor_m, accel_sigma, camera_sigma):
     """Clock errors 0-70 ms: the fused amplitude is within 5 % of what the same window
     fuses on the true clock, or the innovation test refuses the window with a reason.
@@ -373,6 +375,7 @@ def test_a_clock_error_is_refused_or_harmless(f_hz, tremor_m, accel_sigma, camer
         assert reason is not None
 
 
+@pytest.mark.slow  # 1.1 s on the idle machine (fast tier: under 1 s a test)
 def test_a_sound_clock_within_the_alignment_error_is_not_refused():
     """A clock off by 2 ms (one CLOCK_SIGMA_S) on a fast tremor: the innovations stay
     consistent in most windows (the test refuses 1 % of consistent ones)."""

@@ -12,6 +12,8 @@ import ast
 import re
 from pathlib import Path
 
+import pytest
+
 from app.analysis.methods import names
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -57,6 +59,7 @@ def _offenders(root: Path = ROOT) -> dict[str, set[str]]:
     return found
 
 
+@pytest.mark.slow  # 1.5 s on the idle machine (fast tier: under 1 s a test)
 def test_method_names_are_written_only_in_their_modules() -> None:
     assert _offenders() == {}
 

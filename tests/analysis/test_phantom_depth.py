@@ -68,6 +68,7 @@ def test_noise_grows_with_depth_squared_and_edges_drop_out() -> None:
     assert (frames[:, ~edge] == 0).mean() < 0.05
 
 
+@pytest.mark.slow  # 1.6 s on the idle machine (fast tier: under 1 s a test)
 def test_cli_simulate_depth_writes_a_valid_bundle_with_depth_frames(tmp_path, capsys) -> None:
     import json
 

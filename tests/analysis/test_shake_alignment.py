@@ -85,6 +85,7 @@ def test_the_image_map_carries_the_tremor_direction_into_the_sensor():
     assert abs(float(axis @ expected)) > 0.95
 
 
+@pytest.mark.slow  # 1.1 s on the idle machine (fast tier: under 1 s a test)
 def test_no_shake_is_refused_with_its_reason():
     m, acc = _session(shake_s=0.0, amplitude_mm=3.0)
     with pytest.raises(AlignmentNotLocked, match="no clear match of the shake"):
@@ -228,6 +229,7 @@ def _offsets(noise_px: float, seeds: int) -> tuple[np.ndarray, np.ndarray]:
     return (np.array([f.offset_s for f in found]), np.array([f.offset_sd_s for f in found]))
 
 
+@pytest.mark.slow  # 1.5 s on the idle machine (fast tier: under 1 s a test)
 def test_the_offsets_standard_error_follows_the_scatter_of_the_offset():
     # the same shake seen through independent flow noise only (nothing common to its
     # blocks): the standard error's jackknife part, the common part taken out, is the

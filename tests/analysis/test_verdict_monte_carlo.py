@@ -90,6 +90,7 @@ def test_a_tone_at_the_limit_of_recorded_sensor_noise_is_a_tremor():
     assert hits >= 36, hits
 
 
+@pytest.mark.slow  # 2.1 s on the idle machine (fast tier: under 1 s a test)
 def test_a_tone_well_below_the_limit_is_rarely_a_tremor():
     """The other side, so the tests above can fail: a tone at a fifth of the limit is
     no louder than noise for the rule (a tremor in at most 3 of 20 sessions)."""

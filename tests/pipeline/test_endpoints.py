@@ -41,6 +41,7 @@ def _events(factory, action):
                           .where(AuditEvent.action == action).order_by(AuditEvent.id)).all()
 
 
+@pytest.mark.slow  # 1.2 s on the idle machine (fast tier: under 1 s a test)
 def test_report_latest_or_by_number_and_researchers_refused(
         app, client, actors, patient_data):
     factory = app.state.sessionmaker

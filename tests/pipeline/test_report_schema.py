@@ -49,6 +49,7 @@ def _migrated_from_schema_1(database_url: str, engine: sa.Engine) -> None:
 
 # downgrades and upgrades the schema on its own connections: real commits
 @pytest.mark.commits
+@pytest.mark.slow  # 1.4 s on the idle machine (fast tier: under 1 s a test)
 def test_schema_1_runs_are_reprocessed_not_served(app, client, actors, patient_data,
                                                   database_url):
     factory, engine = app.state.sessionmaker, app.state.engine

@@ -38,6 +38,7 @@ def _plot_points(pg, selector: str) -> list[dict]:
         ".map(t => ({name: t.name, x: t.x, y: t.y})))"))
 
 
+@pytest.mark.slow  # 7.7 s on the idle machine (fast tier: under 1 s a test)
 def test_researcher_filters_exports_and_sees_the_agreement(page, research_server,  # noqa: F811
                                                            tmp_path: Path) -> None:
     base = research_server.base_url
@@ -92,6 +93,7 @@ def test_researcher_filters_exports_and_sees_the_agreement(page, research_server
     screenshot(page, "research-filtered")
 
 
+@pytest.mark.slow  # 4.0 s on the idle machine (fast tier: under 1 s a test)
 def test_a_bad_filter_is_explained_and_clinicians_are_refused(
         page, research_server, traffic) -> None:  # noqa: F811
     base = research_server.base_url

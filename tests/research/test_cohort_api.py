@@ -181,6 +181,7 @@ def _csv_rows(text: str) -> list[dict[str, str]]:
     return list(csv.DictReader(io.StringIO(text, newline="")))
 
 
+@pytest.mark.slow  # 1.1 s on the idle machine (fast tier: under 1 s a test)
 def test_csv_is_rfc4180_and_matches_json(client, actors, cohort) -> None:
     response = _get(client, actors, {"format": "csv"})
     assert response.status_code == 200

@@ -38,6 +38,7 @@ def _peak_bytes(factory, write) -> tuple[int, int]:
 
 
 @pytest.mark.postgres
+@pytest.mark.slow  # 5.3 s on the idle machine (fast tier: under 1 s a test)
 def test_export_memory_does_not_grow_with_the_cohort(throwaway_postgres, monkeypatch) -> None:
     from app.core.migrate import upgrade_head
     from app.research import export, repository

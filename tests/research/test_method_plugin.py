@@ -88,6 +88,7 @@ def test_the_registry_refuses_a_name_colour_dash_or_symbol_twice() -> None:
     assert NAME not in names()
 
 
+@pytest.mark.slow  # 3.7 s on the idle machine (fast tier: under 1 s a test)
 def test_a_plugin_flows_through_report_store_dashboard_and_exports(
         plugin, phantom, app, client, actors) -> None:
     from app.analysis import analyze_bundle

@@ -7,6 +7,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 #: Libraries the API imports only when a request calls into them: SciPy and OpenCV
 #: (the analysis, run by the worker), Plotly (the figure endpoints), Arrow (Parquet
 #: exports), Celery (the first enqueued analysis).
@@ -26,6 +28,7 @@ def _import_app() -> dict[str, object]:
     return dict(json.loads(done.stdout.splitlines()[-1]))
 
 
+@pytest.mark.slow  # 2.1 s on the idle machine (fast tier: under 1 s a test)
 def test_importing_the_app_loads_no_heavy_library() -> None:
     probe = _import_app()
     loaded = set(probe["loaded"])  # type: ignore[call-overload]

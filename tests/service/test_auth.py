@@ -73,6 +73,7 @@ def test_old_hash_is_replaced_on_login(app, client: TestClient, actors: Actors) 
     assert ok and again is None  # current parameters: no further rehash
 
 
+@pytest.mark.slow  # 1.4 s on the idle machine (fast tier: under 1 s a test)
 def test_a_deployment_hashes_at_the_production_cost() -> None:
     """A fresh interpreter, as a deployment starts (the test processes hash cheaply,
     ``tests/conftest.py``): RFC 9106's low-memory Argon2id, 3 passes over 64 MiB."""

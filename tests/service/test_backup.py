@@ -145,6 +145,7 @@ def test_backup_of_a_live_service_restores_identically(
     assert refused.returncode == 1 and "not empty" in refused.stderr
 
 
+@pytest.mark.slow  # 5.5 s on the idle machine (fast tier: under 1 s a test)
 def test_check_finds_a_damaged_or_missing_file(
         ingest_app: FastAPI, ingest_client: TestClient, actors: Actors, database_url: str,
         bundle_zip: bytes, tmp_path: Path) -> None:
@@ -165,6 +166,7 @@ def test_check_finds_a_damaged_or_missing_file(
     assert not (tmp_path / "b").exists() and not (tmp_path / "b.partial").exists()
 
 
+@pytest.mark.slow  # 4.3 s on the idle machine (fast tier: under 1 s a test)
 def test_a_damaged_backup_is_refused_before_anything_is_loaded(
         ingest_app: FastAPI, ingest_client: TestClient, actors: Actors, database_url: str,
         other_database: str, bundle_zip: bytes, tmp_path: Path) -> None:

@@ -70,6 +70,7 @@ def _free_port() -> int:
         return sock.getsockname()[1]
 
 
+@pytest.mark.slow  # 6.7 s on the idle machine (fast tier: under 1 s a test)
 def test_tremor_serve_boots_with_no_configuration(tmp_path: Path) -> None:
     env = {k: v for k, v in os.environ.items() if not k.startswith("TREMOR_")}
     port = _free_port()
@@ -106,6 +107,7 @@ def test_tremor_serve_boots_with_no_configuration(tmp_path: Path) -> None:
     assert (tmp_path / "var" / "tremor.db").is_file()
 
 
+@pytest.mark.slow  # 1.2 s on the idle machine (fast tier: under 1 s a test)
 def test_tremor_serve_on_a_taken_port_says_so_before_seeding(tmp_path: Path) -> None:
     env = {k: v for k, v in os.environ.items() if not k.startswith("TREMOR_")}
     with socket.socket() as taken:
@@ -125,6 +127,7 @@ def test_tremor_serve_on_a_taken_port_says_so_before_seeding(tmp_path: Path) -> 
 
 
 @pytest.mark.parametrize("env", ["production", "test"])
+@pytest.mark.slow  # 3.0 s on the idle machine (fast tier: under 1 s a test)
 def test_embedded_default_refuses_anything_but_development(tmp_path: Path, unconfigured,
                                                            monkeypatch, env: str) -> None:
     """The filed probe: TREMOR_ENV=production without a database URL ran as development,

@@ -326,6 +326,7 @@ def _lock_waiters(engine) -> int:
 
 @pytest.mark.parametrize("database_url", [pytest.param("postgresql", marks=pytest.mark.postgres)],
                          indirect=True)
+@pytest.mark.slow  # 1.2 s on the idle machine (fast tier: under 1 s a test)
 def test_a_parallel_duplicate_caught_by_the_unique_constraint_is_a_duplicate(
         ingest_app: FastAPI, actors, tmp_path: Path) -> None:
     """Two uploads of one bundle at once: the second one's duplicate check runs while the

@@ -106,6 +106,7 @@ def test_over_the_limit_is_413_from_content_length_and_while_streaming(
     assert data_files(ingest_app.state.settings.data_dir) == []
 
 
+@pytest.mark.slow  # 1.1 s on the idle machine (fast tier: under 1 s a test)
 def test_malformed_requests_and_wrong_callers(ingest_app, ingest_client, actors) -> None:
     data = zip_bytes([MANIFEST])
     r = ingest_client.post("/api/v1/sessions", headers=actors.headers("station"),

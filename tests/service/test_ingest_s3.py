@@ -52,6 +52,7 @@ def _local_files(app: FastAPI) -> list[str]:
                   if p.is_file() and not is_process_lock(p))
 
 
+@pytest.mark.slow  # 6.3 s on the idle machine (fast tier: under 1 s a test)
 def test_patches_on_alternating_replicas_store_the_identical_bundle_in_s3(
         replicas: list[FastAPI], actors, bundle_zip: bytes, tmp_path: Path) -> None:
     one_app, two_app = replicas
@@ -86,6 +87,7 @@ def test_patches_on_alternating_replicas_store_the_identical_bundle_in_s3(
         assert len(content) == size and hashlib.sha256(content).hexdigest() == sha256
 
 
+@pytest.mark.slow  # 4.5 s on the idle machine (fast tier: under 1 s a test)
 def test_a_stopped_store_answers_503_keeps_nothing_and_the_upload_resumes(
         replicas: list[FastAPI], actors, bundle_zip: bytes, s3_server) -> None:
     one_app, two_app = replicas

@@ -61,6 +61,7 @@ def test_options_advertise_the_server(ingest_client: TestClient) -> None:
     assert int(r.headers["Tus-Max-Size"]) == 64 << 20
 
 
+@pytest.mark.slow  # 1.4 s on the idle machine (fast tier: under 1 s a test)
 def test_core_creation_checksum_and_termination_semantics(ingest_client: TestClient,
                                                           actors) -> None:
     st = actors.headers("station")
@@ -138,6 +139,7 @@ def _session_count(app: FastAPI) -> int:
         return len(s.scalars(select(RecordingSession)).all())
 
 
+@pytest.mark.slow  # 1.3 s on the idle machine (fast tier: under 1 s a test)
 def test_tuspy_uploads_a_bundle_to_a_live_server(
         ingest_app: FastAPI, actors, bundle_zip: bytes, tmp_path: Path) -> None:
     archive = tmp_path / "bundle.zip"
@@ -190,6 +192,7 @@ def bundle_tar_gz(tmp_path_factory: pytest.TempPathFactory) -> bytes:
 
 
 @pytest.mark.parametrize("kind", ["zip", "tar", "tar.gz"])
+@pytest.mark.slow  # 1.2 s on the idle machine (fast tier: under 1 s a test)
 def test_upload_cut_off_halfway_resumes_to_the_identical_bundle(
         ingest_app: FastAPI, actors, tmp_path: Path, kind: str, request) -> None:
     """Cut inside the large payload member (tar), or anywhere (zip, tar.gz). A zip is
@@ -225,6 +228,7 @@ def test_upload_cut_off_halfway_resumes_to_the_identical_bundle(
     assert _session_count(ingest_app) == 1
 
 
+@pytest.mark.slow  # 1.1 s on the idle machine (fast tier: under 1 s a test)
 def test_tremor_upload_survives_a_dropped_connection_and_a_rerun_is_a_duplicate(
         ingest_app: FastAPI, actors, bundle_zip: bytes, tmp_path: Path) -> None:
     archive = tmp_path / "bundle.zip"
@@ -486,6 +490,7 @@ def _stored_sha(ingest_client: TestClient, headers: dict, loc: str) -> str:
     return status["sha256"]
 
 
+@pytest.mark.slow  # 1.6 s on the idle machine (fast tier: under 1 s a test)
 def test_patches_become_parts_any_replica_can_assemble(
         database_url, ingest_app: FastAPI, actors, bundle_tar, monkeypatch) -> None:
     """Two apps on one database and one store, as two API replicas: the PATCHes

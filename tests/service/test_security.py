@@ -88,6 +88,7 @@ def _without_tremor_environment(**extra: str) -> dict[str, str]:
 
 # =========================================================================== 1. secrets
 @pytest.mark.parametrize("command", ["tremor serve", "uvicorn factory"])
+@pytest.mark.slow  # 2.4 s on the idle machine (fast tier: under 1 s a test)
 def test_a_configured_start_with_the_public_secret_exits_with_one_line(
         tmp_path: Path, command: str) -> None:
     """``TREMOR_DATABASE_URL`` set, neither ``TREMOR_ENV`` nor a secret: the start is
@@ -201,6 +202,7 @@ def _analysed(db, patient, station, session_id: uuid.UUID, acquired_at: datetime
     db.flush()
 
 
+@pytest.mark.slow  # 1.1 s on the idle machine (fast tier: under 1 s a test)
 def test_research_rows_come_in_an_order_unrelated_to_acquisition(
         app: FastAPI, client: TestClient, actors: Actors) -> None:
     """200 sessions of 20 patients stored in acquisition order (upload order, as in the
@@ -283,6 +285,7 @@ def test_failures_over_unknown_accounts_do_not_lock_out_a_clinic_behind_one_addr
     assert _sign_in(client, RESEARCHER).status_code == 200
 
 
+@pytest.mark.slow  # 1.4 s on the idle machine (fast tier: under 1 s a test)
 def test_a_concurrent_burst_checks_at_most_the_limit_of_passwords(
         app: FastAPI, clean_db, actors: Actors) -> None:
     from app.auth import throttle
@@ -555,6 +558,7 @@ def _caller(path: str, method: str) -> str:
     return "clinician"
 
 
+@pytest.mark.slow  # 1.1 s on the idle machine (fast tier: under 1 s a test)
 def test_a_nul_in_every_string_field_of_the_openapi_document_is_refused(
         app: FastAPI, actors: Actors, patient_data: PatientData,
         caplog: pytest.LogCaptureFixture) -> None:
@@ -752,6 +756,7 @@ os.kill(os.getpid(), signal.SIGKILL)
 """
 
 
+@pytest.mark.slow  # 3.7 s on the idle machine (fast tier: under 1 s a test)
 def test_scratch_left_by_a_killed_process_is_reported_and_swept_at_start(
         database_url: str, clean_db, tmp_path: Path) -> None:
     """A process killed (``kill -9``) while it held an upload's spool and extracted files:
@@ -781,6 +786,7 @@ def test_scratch_left_by_a_killed_process_is_reported_and_swept_at_start(
     live.unlink()
 
 
+@pytest.mark.slow  # 1.3 s on the idle machine (fast tier: under 1 s a test)
 def test_an_embedded_restart_requeues_its_own_sessions_at_once(tmp_path: Path) -> None:
     """A session queued a moment before the process died (``kill -9``): the next start's
     first sweep sends it, instead of waiting ten minutes for the requeue rule."""
@@ -849,6 +855,7 @@ def test_booleans_and_dates_refuse_integers(client: TestClient, actors: Actors) 
 HTTP_METHODS = ("delete", "get", "head", "options", "patch", "post", "put")
 
 
+@pytest.mark.slow  # 1.3 s on the idle machine (fast tier: under 1 s a test)
 def test_every_405_names_every_method_of_its_path(client: TestClient) -> None:
     doc = client.get("/api/v1/openapi.json").json()
     wrong: list[tuple[str, str, str | None]] = []

@@ -109,6 +109,7 @@ def test_a_port_that_is_not_http_is_exit_4_within_the_deadline(
     assert not any("checking" in ln or "packing" in ln for ln in lines)  # nothing read
 
 
+@pytest.mark.slow  # 1.6 s on the idle machine (fast tier: under 1 s a test)
 def test_a_silent_port_is_not_found_within_a_short_deadline() -> None:
     with _raw_server(None) as port:
         started = time.monotonic()
@@ -151,6 +152,7 @@ def _tremor(*args: str, env_extra: dict[str, str] | None = None) -> subprocess.P
 
 
 @pytest.mark.skipif(os.name == "nt", reason="SIGINT to a child process is POSIX")
+@pytest.mark.slow  # 1.6 s on the idle machine (fast tier: under 1 s a test)
 def test_ctrl_c_while_asking_the_service_is_one_line_and_exit_130(tmp_path: Path) -> None:
     root = make_bundle(tmp_path / "bundle")
     with _raw_server(None) as port:  # the question hangs: Ctrl-C arrives meanwhile
@@ -197,6 +199,7 @@ def test_ctrl_c_while_the_phantom_renders_is_exit_130_every_time(tmp_path: Path)
 
 
 @pytest.mark.skipif(os.name == "nt", reason="SIGINT to a child process is POSIX")
+@pytest.mark.slow  # 2.8 s on the idle machine (fast tier: under 1 s a test)
 def test_ctrl_c_while_sending_is_one_line_exit_130_and_the_upload_resumes(
         ingest_app: FastAPI, actors, tmp_path: Path) -> None:
     root = make_bundle(tmp_path / "bundle", station_id="station-a-1", n_frames=200,
@@ -229,6 +232,7 @@ def test_ctrl_c_while_sending_is_one_line_exit_130_and_the_upload_resumes(
         assert row_counts(db)["sessions"] == 1
 
 
+@pytest.mark.slow  # 1.6 s on the idle machine (fast tier: under 1 s a test)
 def test_simulate_writes_the_keys_station_and_a_default_that_station_add_uses(
         ingest_app: FastAPI, actors, tmp_path: Path, capsys, monkeypatch) -> None:
     import json

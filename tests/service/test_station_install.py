@@ -66,6 +66,7 @@ def test_upload_help_is_quick_on_the_station_install(station_python: Path) -> No
     assert r.returncode == 0 and "--wait" in r.stdout
 
 
+@pytest.mark.slow  # 3.8 s on the idle machine (fast tier: under 1 s a test)
 def test_upload_watch_and_research_table_work_from_the_station_install(
         station_python: Path, ingest_app: FastAPI, actors, tmp_path: Path) -> None:
     bundle = make_bundle(tmp_path / "bundle", station_id="station-a-1")

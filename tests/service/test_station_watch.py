@@ -47,6 +47,7 @@ def _sessions(app: FastAPI) -> int:
         return row_counts(db)["sessions"]
 
 
+@pytest.mark.slow  # 5.2 s on the idle machine (fast tier: under 1 s a test)
 def test_a_folder_is_uploaded_once_and_nothing_is_sent_twice(
         ingest_app: FastAPI, actors, tmp_path: Path) -> None:
     folder = tmp_path / "export"
@@ -86,6 +87,7 @@ def test_a_folder_is_uploaded_once_and_nothing_is_sent_twice(
             watcher.close()
 
 
+@pytest.mark.slow  # 1.7 s on the idle machine (fast tier: under 1 s a test)
 def test_a_server_that_is_down_is_waited_for_and_the_bundle_goes_once_it_is_back(
         ingest_app: FastAPI, actors, tmp_path: Path) -> None:
     folder = tmp_path / "export"
@@ -140,6 +142,7 @@ def _watch_process(folder: Path, url: str, key: str, log: Path) -> subprocess.Po
 
 
 @pytest.mark.timeout(300)
+@pytest.mark.slow  # 3.2 s on the idle machine (fast tier: under 1 s a test)
 def test_the_watcher_killed_mid_upload_resumes_after_a_server_restart(
         ingest_app: FastAPI, actors, tmp_path: Path) -> None:
     folder = tmp_path / "export"

@@ -145,6 +145,7 @@ def test_a_streamed_part_is_stored_whole_or_not_at_all(store: ObjectStore) -> No
     store.delete_parts(upload_id)
 
 
+@pytest.mark.slow  # 1.2 s on the idle machine (fast tier: under 1 s a test)
 def test_a_streamed_part_to_an_unreachable_store_fails_the_writer() -> None:
     store, _ = _unreachable_s3()
     buffer = b"x" * (1 << 20)
@@ -173,6 +174,7 @@ def test_start_up_check_names_what_is_wrong_in_one_line(s3_server, tmp_path: Pat
     assert check_store(make_test_settings("sqlite://", tmp_path / "local")) is None
 
 
+@pytest.mark.slow  # 2.0 s on the idle machine (fast tier: under 1 s a test)
 def test_an_unreachable_store_is_unavailable_not_an_error(tmp_path: Path) -> None:
     store, port = _unreachable_s3()
     src = tmp_path / "x.bin"

@@ -9,6 +9,7 @@ import json
 import socket
 from pathlib import Path
 
+import pytest
 from fastapi import FastAPI
 
 from app.cli import main
@@ -46,6 +47,7 @@ def test_exit_codes_are_distinct_per_kind_of_failure() -> None:
     assert len(codes) == 4 and 0 not in codes and 1 not in codes
 
 
+@pytest.mark.slow  # 1.4 s on the idle machine (fast tier: under 1 s a test)
 def test_wrong_key_wrong_path_and_server_down_give_one_line_and_their_codes(
         ingest_app: FastAPI, actors, tmp_path: Path, capsys) -> None:
     root = make_bundle(tmp_path / "bundle", station_id="station-a-1")
