@@ -3,7 +3,9 @@
 :func:`count_members` reads one 512-byte header per entry (and pax records), never the
 data, so an archive with more entries than allowed is refused in well under a second.
 A header it does not follow (odd pax, GNU sparse, a bad checksum) makes it give up
-(``None``), and the extraction then counts as it goes.
+(``None``), and the extraction then counts as it goes. Against ``tarfile`` iterated to
+the same limit: 2.6-4x faster, no allocation per entry (``bench/tarcount.py``,
+``docs/benchmarks.md``).
 """
 from __future__ import annotations
 
