@@ -99,11 +99,13 @@ def samples_dir() -> Path:
 
 @pytest.fixture(scope="session")
 def phantoms(tmp_path_factory: pytest.TempPathFactory):
-    """Phantoms rendered once per session, cached by their parameters
-    (:mod:`tests.phantoms`; their bundles are shared: copy one before changing it)."""
+    """Phantoms rendered once per run, cached by their parameters (:mod:`tests.phantoms`;
+    their bundles are shared: copy one before changing it). An xdist process's base
+    temporary directory is ``<the run's>/<worker id>``: the run's is shared."""
     from tests.phantoms import cache_from_environment
 
-    return cache_from_environment(tmp_path_factory.mktemp("phantoms"))
+    run_tmp = tmp_path_factory.getbasetemp().parent if XDIST_WORKER else None
+    return cache_from_environment(tmp_path_factory.mktemp("phantoms"), run_tmp)
 
 
 @pytest.fixture(scope="session")

@@ -35,3 +35,27 @@ def test_kept_across_runs_until_the_writer_changes(tmp_path: Path,
     changed = PhantomCache(tmp_path, persistent=True)
     assert changed.key(TINY) != again.key(TINY)
     assert changed.get(TINY).bundle_dir != made.bundle_dir and changed.rendered == 1
+
+
+def test_processes_sharing_a_cache_render_each_phantom_once(tmp_path: Path) -> None:
+    """Two caches on one folder (as two xdist processes of a run hold them) asked for the
+    same phantom at once: one renders under the key's lock, the other waits and loads it."""
+    import threading
+
+    caches = [PhantomCache(tmp_path, shared=True) for _ in range(2)]
+    results: list = [None, None]
+    start = threading.Barrier(2)
+
+    def ask(i: int) -> None:
+        start.wait()
+        results[i] = caches[i].get(TINY)
+
+    threads = [threading.Thread(target=ask, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sum(c.rendered for c in caches) == 1
+    assert results[0].bundle_dir == results[1].bundle_dir
+    assert results[0].truth == results[1].truth
+    assert (results[0].bundle_dir / "manifest.json").is_file()
