@@ -45,8 +45,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from app.analysis.phantom import SimulationParams, simulate_bundle  # noqa: E402
-from app.core.db import make_engine, make_sessionmaker, session_scope  # noqa: E402
-from app.models import RecordingSession, SessionStatus  # noqa: E402
+from app.core.db import make_engine, make_sessionmaker  # noqa: E402
+from app.models import SessionStatus  # noqa: E402
 from app.store.s3 import S3Store  # noqa: E402
 from bench.pipeline import drop_database, setup_database  # noqa: E402
 from tests.pipeline.conftest import PHANTOM  # noqa: E402
@@ -55,6 +55,7 @@ from tests.pipeline.helpers import (  # noqa: E402
     make_clinic,
     store_session,
     wait_for,
+    wait_terminal,
     worker_env,
 )
 from tests.s3server import ACCESS_KEY, SECRET_KEY, SeaweedS3, weed_binary  # noqa: E402
@@ -63,27 +64,6 @@ from tests.s3server import ACCESS_KEY, SECRET_KEY, SeaweedS3, weed_binary  # noq
 #: sessions while they wait their turn, which is not what a deployment does).
 PIPELINE = {"lease_s": "120", "requeue_after_s": "600", "sweep_every_s": "60",
             "progress_interval_s": "1"}
-
-
-ENDED = (SessionStatus.done, SessionStatus.failed)
-
-
-def wait_ended(factory, sids: list[uuid.UUID], timeout_s: float) -> dict[uuid.UUID, SessionStatus]:
-    """Poll (one count query every 0.1 s) until every session is done or failed."""
-    from sqlalchemy import func, select
-
-    deadline = time.monotonic() + timeout_s
-    open_ = select(func.count()).select_from(RecordingSession).where(
-        RecordingSession.id.in_(sids), RecordingSession.status.not_in(ENDED))
-    while time.monotonic() < deadline:
-        with session_scope(factory) as db:
-            if db.scalar(open_) == 0:
-                break
-        time.sleep(0.1)
-    with session_scope(factory) as db:
-        rows = db.execute(select(RecordingSession.id, RecordingSession.status)
-                          .where(RecordingSession.id.in_(sids)))
-        return {r.id: r.status for r in rows}
 
 
 def cpu_by_party(database: str, workers: list, weed_pid: int) -> dict[str, float]:
@@ -151,14 +131,15 @@ def run(n_workers: int, n_sessions: int, *, db_url: str, database: str, broker_u
         t0 = time.perf_counter()
         for sid in sids:
             sender.send_task("tremor.process_session", args=[str(sid)], queue=queue)
-        states = wait_ended(factory, sids, 3600)
+        states = wait_terminal(factory, sids, 3600,
+                               lambda: "\n".join(w.log()[-3000:] for w in workers))
         elapsed = time.perf_counter() - t0
         cpu1 = cpu_by_party(database, workers, s3.proc.pid)
         sender.close()
     finally:
         for w in workers:
             w.stop()
-    done = sum(1 for s in states.values() if s is SessionStatus.done)
+    done = sum(1 for s in states.values() if s[0] is SessionStatus.done)
     cpu = {k: cpu1[k] - cpu0[k] for k in cpu1}
     cpu["rest of the machine"] = cpu.pop("machine") - sum(cpu.values())
     return {"workers": n_workers, "seconds": elapsed, "done": done,

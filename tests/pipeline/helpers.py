@@ -131,15 +131,24 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float, what: str,
 
 def wait_terminal(factory: sessionmaker[Session], session_ids: list[uuid.UUID],
                   timeout_s: float, logs: Callable[[], str] | None = None) -> dict:
-    states: dict = {}
+    """Wait until every session is done or failed, then each one's :func:`session_state`.
 
-    def done() -> bool:
-        for sid in session_ids:
-            states[sid] = session_state(factory, sid)
-        return all(s[0] in (SessionStatus.done, SessionStatus.failed) for s in states.values())
+    Each poll is one count query (``bench/workers_scale.py`` waits with this too: the
+    wait takes little of the CPU the workers use); a timeout says the states reached."""
+    still_open = select(func.count()).select_from(RecordingSession).where(
+        RecordingSession.id.in_(session_ids),
+        RecordingSession.status.not_in((SessionStatus.done, SessionStatus.failed)))
 
-    wait_for(done, timeout_s, f"sessions to finish: {states}", logs)
-    return states
+    def ended() -> bool:
+        with session_scope(factory) as db:
+            return db.scalar(still_open) == 0
+
+    def states() -> dict:
+        return {sid: session_state(factory, sid) for sid in session_ids}
+
+    wait_for(ended, timeout_s, "sessions to finish",
+             lambda: f"states: {states()}\n{logs() if logs else ''}")
+    return states()
 
 
 def analyse_in_worker(factory: sessionmaker[Session], *, database_url: str, broker_url: str,
