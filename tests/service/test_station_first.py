@@ -91,8 +91,8 @@ def test_a_url_without_scheme_is_a_usage_error_at_once(tmp_path: Path, capsys) -
 @pytest.mark.parametrize("answer", [
     b"\x00\x00\x00\x08\x04\xd2\x16/",  # a binary protocol (PostgreSQL's SSL request shape)
     b"SSH-2.0-OpenSSH_9.6\r\n",
-    # accepts and never answers: waits out the whole 10 s deadline (slow; the same
-    # silence under a short deadline is the fast test below)
+    # accepts and never answers: waits out the whole 10 s deadline (the same silence
+    # under a 1.5 s deadline is the test below)
     pytest.param(None, marks=pytest.mark.slow),
 ], ids=["binary", "ssh", "silent"])
 def test_a_port_that_is_not_http_is_exit_4_within_the_deadline(
